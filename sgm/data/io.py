@@ -1,0 +1,79 @@
+"""Writing processed datasets safely: a temporary folder renamed into place, and the index.
+
+A processed root looks like::
+
+    <root>/index.json            what is in it (source, config, one entry per sequence)
+    <root>/sequences/<name>.npz  one canonical sequence each (sgm.data.format)
+    <root>/stats.json            normalisation statistics of the training split
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any, Iterator
+
+from sgm.data.format import FORMAT_VERSION, DataFormatError, Sequence
+
+INDEX_NAME = "index.json"
+SEQUENCE_DIR = "sequences"
+
+
+@contextlib.contextmanager
+def atomic_output_dir(out: str | os.PathLike, overwrite: bool = False) -> Iterator[Path]:
+    """Yield a temporary sibling folder of ``out``; on success it replaces ``out``.
+
+    On any exception the temporary folder is removed and ``out`` is left as it was, so a
+    failed or interrupted build never leaves a half-written dataset behind.
+    """
+    out = Path(out).resolve()
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"{out} already exists (pass overwrite=true to replace it)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        yield tmp
+        if out.exists():
+            old = out.with_name(f".{out.name}.old-{os.getpid()}")
+            os.replace(out, old)
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def index_entry(seq: Sequence, file: str) -> dict[str, Any]:
+    return {"file": file, "name": seq.name, "split": seq.split, "scene_id": seq.scene_id,
+            "num_frames": seq.num_frames, "fps": seq.fps, "joint_set": seq.joint_set}
+
+
+def write_index(root: Path, source: str, entries: list[dict[str, Any]], info: dict[str, Any]) -> Path:
+    index = {"format_version": FORMAT_VERSION, "source": source, "info": info,
+             "sequences": sorted(entries, key=lambda e: e["name"])}
+    path = Path(root) / INDEX_NAME
+    path.write_text(json.dumps(index, indent=1, sort_keys=True))
+    return path
+
+
+def read_index(root: str | os.PathLike) -> dict[str, Any]:
+    """Read ``<root>/index.json``; DataFormatError if missing or malformed."""
+    path = Path(root) / INDEX_NAME
+    if not path.is_file():
+        raise DataFormatError(path, None, "missing: not a processed sgm dataset (run sgm-data first)")
+    try:
+        index = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise DataFormatError(path, None, f"not valid JSON ({e})") from None
+    for k in ("format_version", "source", "sequences"):
+        if k not in index:
+            raise DataFormatError(path, k, "missing")
+    if index["format_version"] != FORMAT_VERSION:
+        raise DataFormatError(path, "format_version", f"unknown version {index['format_version']}")
+    return index
