@@ -1,0 +1,1 @@
+"""Console scripts (``sgm-*``), each a thin Hydra wrapper around a library function."""

@@ -1,0 +1,32 @@
+"""Shared bits of the console scripts: one-line errors instead of tracebacks."""
+
+from __future__ import annotations
+
+import functools
+import logging
+import sys
+
+from sgm.data.format import DataFormatError
+
+#: Errors that are the user's input, reported as one line (exit status 2).
+USER_ERRORS = (ValueError, KeyError, FileNotFoundError, FileExistsError, NotADirectoryError,
+               DataFormatError, PermissionError)
+
+
+def one_line_errors(prog: str):
+    """Decorator: user errors print ``<prog>: error: <message>`` and exit with status 2."""
+
+    def wrap(fn):
+        @functools.wraps(fn)
+        def inner(*args, **kwargs):
+            try:
+                return fn(*args, **kwargs)
+            except USER_ERRORS as e:
+                msg = e.args[0] if isinstance(e, KeyError) and e.args else e
+                logging.getLogger(prog).debug("user error", exc_info=True)
+                print(f"{prog}: error: {msg}", file=sys.stderr)
+                sys.exit(2)
+
+        return inner
+
+    return wrap

@@ -1,0 +1,65 @@
+"""``sgm-data``: build the synthetic benchmark or convert GTA-IM into the canonical format."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from sgm import CONFIG_DIR
+from sgm.cli.common import one_line_errors
+
+log = logging.getLogger("sgm-data")
+SOURCES = ("synth", "gta_im")
+
+
+def run_data(cfg: DictConfig) -> dict:
+    """Build/convert as ``cfg`` says (the same function the CLI and the tests call)."""
+    if cfg.source not in SOURCES:
+        raise ValueError(f"source={cfg.source!r} is not a known data source; choose one of {', '.join(SOURCES)}")
+    if cfg.out is None:
+        raise ValueError("out is required: the folder to write the processed dataset to")
+    out = Path(str(cfg.out))
+    if out.exists() and not cfg.overwrite:
+        raise FileExistsError(f"out={out} already exists (add overwrite=true to replace it)")
+    if cfg.source == "synth":
+        from sgm.data.synth.build import PRESETS, build_synth
+
+        if cfg.preset not in PRESETS:
+            raise ValueError(f"preset={cfg.preset!r} is not a synthetic preset; choose one of {', '.join(PRESETS)}")
+        result = build_synth(out, preset=cfg.preset, seed=int(cfg.seed), workers=cfg.workers,
+                             overwrite=bool(cfg.overwrite), progress=bool(cfg.progress),
+                             summary=bool(cfg.summary))
+    else:
+        from sgm.data.gta_im import convert_gta_im
+        from sgm.data.synth.build import finalize
+
+        if cfg.raw is None:
+            raise ValueError("raw is required for source=gta_im: the folder holding the GTA-IM sequences")
+        g = cfg.gta_im
+        result = convert_gta_im(Path(str(cfg.raw)), out, height=g.height, window_step=g.window_step,
+                                splits=OmegaConf.to_container(g.splits) or None, default_split=g.default_split,
+                                overwrite=bool(cfg.overwrite), progress=bool(cfg.progress), fps=g.fps,
+                                min_frames=g.min_frames)
+        result.update(finalize(out, bool(cfg.summary)))
+    if "summary" in result:
+        for split, s in result["summary"]["splits"].items():
+            log.info("%-9s %4d sequences %7d frames %6d windows | walking speed p50 %.2f m/s",
+                     split, s["sequences"], s["frames"], s["windows"],
+                     s["walking_speed_m_s"].get("p50", float("nan")))
+        log.info("summary: %s  contact sheet: %s", out / "summary.json", out / "contact_sheet.png")
+    return result
+
+
+@hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="data")
+@one_line_errors("sgm-data")
+def main(cfg: DictConfig) -> None:
+    result = run_data(cfg)
+    print(json.dumps({k: v for k, v in result.items() if k != "summary"}, default=str))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,306 @@
+"""Torch dataset of windows and the Lightning DataModule over a processed root.
+
+A processed root is ``<root>/index.json`` + ``<root>/sequences/*.npz`` (``sgm.data.io``) and,
+once computed, ``<root>/stats.json`` (``sgm.data.stats``). Each split's sequences are loaded once
+(images included) and kept as loaded: a sequence with one static image holds that one image,
+shared by all of its windows. Samples are cut on the fly by ``sgm.data.windows.extract_window``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections import OrderedDict
+from pathlib import Path
+from typing import Any, Sequence as TypingSequence
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from sgm.data.format import Sequence, load_sequence
+from sgm.data.io import read_index
+from sgm.data.stats import compute_stats, load_stats, save_stats, stats_match
+from sgm.data.windows import (
+    WindowSpec,
+    build_window_index,
+    check_root,
+    extract_window,
+    format_skips,
+    sequence_path,
+    split_entries,
+)
+from sgm.geometry import depth_to_points
+from sgm.skeleton import get_joint_set
+
+log = logging.getLogger(__name__)
+
+
+class EmptySplitError(ValueError):
+    """A split has no sequences or no valid windows (the message says which and why)."""
+
+
+def _scene_pixel_intrinsics(K: np.ndarray, stride: int) -> np.ndarray:
+    """Intrinsics of ``depth[::stride, ::stride]`` with its pixel centres kept at the source
+    centres: u_sub + 0.5 = (u_src + 0.5 - 0.5) / stride + 0.5 for sampled pixels."""
+    Ks = np.array(K, dtype=np.float64, copy=True)
+    Ks[0, 0] /= stride
+    Ks[1, 1] /= stride
+    Ks[0, 2] = (Ks[0, 2] - 0.5) / stride + 0.5
+    Ks[1, 2] = (Ks[1, 2] - 0.5) / stride + 0.5
+    return Ks
+
+
+class WindowDataset(Dataset):
+    """Windows of one split of a processed root, as dicts of torch tensors.
+
+    ``sequences``: already loaded sequences to use as they are (no split filtering; ``root``
+    may then be None). ``scene_names``: the scene list whose positions are the ``scene_id``
+    codes (default: the sorted scene ids of the whole index, so codes agree across splits).
+    """
+
+    def __init__(self, root: str | os.PathLike | None, split: str, spec: WindowSpec = WindowSpec(),
+                 sequences: TypingSequence[Sequence] | None = None,
+                 scene_names: TypingSequence[str] | None = None):
+        self.root = None if root is None else Path(root)
+        self.split = split
+        self.spec = spec
+        if sequences is None:
+            if root is None:
+                raise ValueError("WindowDataset needs a root or sequences")
+            check_root(root)
+            index = read_index(root)
+            entries = split_entries(index, split)
+            if not entries:
+                present = sorted({e.get("split") for e in index["sequences"]})
+                raise EmptySplitError(f"{root}: split {split!r} has no sequences (splits present: {present})")
+            sequences = [load_sequence(sequence_path(root, e)) for e in entries]
+            all_scenes = sorted({e["scene_id"] for e in index["sequences"]})
+        else:
+            sequences = list(sequences)
+            all_scenes = sorted({s.scene_id for s in sequences})
+        self.sequences: list[Sequence] = sequences
+        self.scene_names: tuple[str, ...] = tuple(scene_names) if scene_names is not None else tuple(all_scenes)
+        code = {n: i for i, n in enumerate(self.scene_names)}
+        missing = sorted({s.scene_id for s in sequences} - set(code))
+        if missing:
+            raise ValueError(f"scene ids {missing} are not in scene_names {list(self.scene_names)}")
+        self._scene_code = np.array([code[s.scene_id] for s in sequences], dtype=np.int64)
+        joint_sets = sorted({s.joint_set for s in sequences})
+        if len(joint_sets) > 1:
+            raise ValueError(f"{self._where()}: split {split!r} mixes joint sets {joint_sets}")
+        self.index, self.skipped = build_window_index(sequences, spec)
+        if len(self.index) == 0:
+            raise EmptySplitError(
+                f"{self._where()}: split {split!r} has no valid windows of {spec.length} frames "
+                f"(step {spec.step}) in {len(sequences)} sequences; skipped: {format_skips(self.skipped)}")
+        self._points_cache: OrderedDict[tuple[int, int, int], np.ndarray] = OrderedDict()
+
+    def _where(self) -> str:
+        return str(self.root) if self.root is not None else "<given sequences>"
+
+    # ---- properties ------------------------------------------------------------------------
+    @property
+    def joint_set(self) -> str:
+        return self.sequences[0].joint_set
+
+    @property
+    def num_joints(self) -> int:
+        return get_joint_set(self.joint_set).num_joints
+
+    def __len__(self) -> int:
+        return int(len(self.index))
+
+    def window(self, i: int) -> tuple[int, int]:
+        """(sequence index, start frame) of window ``i``."""
+        s, t = self.index[i]
+        return int(s), int(t)
+
+    def sequence(self, i: int) -> Sequence:
+        return self.sequences[self.window(i)[0]]
+
+    def scene_name(self, i: int) -> str:
+        return self.sequences[self.window(i)[0]].scene_id
+
+    def sequence_name(self, i: int) -> str:
+        return self.sequences[self.window(i)[0]].name
+
+    # ---- samples ---------------------------------------------------------------------------
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        if i < 0:
+            i += len(self)
+        s, t = self.window(i)
+        w = extract_window(self.sequences[s], t, self.spec, seq_idx=s)
+        out = {k: torch.from_numpy(np.asarray(v)) for k, v in w.items()}
+        out["scene_id"] = torch.tensor(int(self._scene_code[s]), dtype=torch.int64)
+        out["index"] = torch.tensor(int(i), dtype=torch.int64)
+        return out
+
+    def scene_points(self, i: int, stride: int = 1) -> np.ndarray:
+        """(N, 3) float32 camera-frame points (camera of the window's condition frame) of the
+        full condition depth map, person pixels and pixels without depth removed.
+
+        ``stride`` > 1 keeps every stride-th pixel in each direction (exact pixel centres).
+        """
+        s, t = self.window(i)
+        seq = self.sequences[s]
+        img = seq.image_index(t)
+        key = (s, img, int(stride))
+        pts = self._points_cache.get(key)
+        if pts is None:
+            st = int(stride)
+            depth = seq.depth[img][::st, ::st]
+            mask = None if seq.person_mask is None else seq.person_mask[img][::st, ::st]
+            K = seq.intrinsics if st == 1 else _scene_pixel_intrinsics(seq.intrinsics, st)
+            pts = depth_to_points(depth, K, mask)
+            pts.setflags(write=False)
+            self._points_cache[key] = pts
+            while len(self._points_cache) > 4:
+                self._points_cache.popitem(last=False)
+        else:
+            self._points_cache.move_to_end(key)
+        return pts
+
+
+class SceneMotionDataModule(L.LightningDataModule):
+    """Train / val / test loaders of windows over one processed root.
+
+    ``stats`` (sgm.data.stats) are loaded from ``<root>/stats.json``; when absent they are
+    computed from the training split and saved; when present but computed for another window
+    length/step they are recomputed in memory (the file is left alone) with a warning.
+    ``seed`` fixes the training shuffle (None: the global torch RNG, e.g. ``seed_everything``).
+    """
+
+    def __init__(self, root: str | os.PathLike, batch_size: int = 32, num_workers: int = 0,
+                 window_length: int = 65, window_step: int = 5, crop_px: int | None = None,
+                 crop_size: int = 128, train_split: str = "train", val_split: str | None = "val",
+                 test_splits: TypingSequence[str] = ("test", "test_view"), pin_memory: bool = False,
+                 seed: int | None = None):
+        super().__init__()
+        self.save_hyperparameters()
+        self.root = Path(root)
+        self.batch_size = int(batch_size)
+        self.num_workers = int(num_workers)
+        self.spec = WindowSpec(int(window_length), int(window_step),
+                               None if crop_px is None else int(crop_px), int(crop_size))
+        self.train_split = train_split
+        self.val_split = val_split
+        self.test_splits = tuple(test_splits)
+        self.pin_memory = bool(pin_memory)
+        self.seed = seed
+        self.train_set: WindowDataset | None = None
+        self.val_set: WindowDataset | None = None
+        self.test_sets: dict[str, WindowDataset] = {}
+        self.stats: dict[str, Any] | None = None
+        self._index: dict[str, Any] | None = None
+        self._tests_built = False
+        self._val_built = False
+
+    # ---- index-level facts (available before setup) ------------------------------------------
+    @property
+    def index(self) -> dict[str, Any]:
+        if self._index is None:
+            check_root(self.root)
+            self._index = read_index(self.root)
+        return self._index
+
+    @property
+    def scene_names(self) -> tuple[str, ...]:
+        return tuple(sorted({e["scene_id"] for e in self.index["sequences"]}))
+
+    def _split_present(self, split: str | None) -> bool:
+        return split is not None and bool(split_entries(self.index, split))
+
+    @property
+    def joint_set(self) -> str:
+        names = sorted({e["joint_set"] for e in self.index["sequences"]})
+        if len(names) != 1:
+            raise ValueError(f"{self.root}: the index mixes joint sets {names}")
+        return names[0]
+
+    @property
+    def num_joints(self) -> int:
+        return get_joint_set(self.joint_set).num_joints
+
+    @property
+    def fps(self) -> float:
+        rates = sorted({float(e["fps"]) for e in self.index["sequences"]})
+        if len(rates) != 1:
+            raise ValueError(f"{self.root}: the index mixes frame rates {rates}")
+        return rates[0]
+
+    # ---- setup -----------------------------------------------------------------------------------
+    def _dataset(self, split: str) -> WindowDataset:
+        return WindowDataset(self.root, split, self.spec, scene_names=self.scene_names)
+
+    def setup(self, stage: str | None = None) -> None:
+        check_root(self.root)
+        if stage in (None, "fit") and self.train_set is None:
+            self.train_set = self._dataset(self.train_split)
+        if stage in (None, "fit", "validate") and not self._val_built:
+            if self._split_present(self.val_split):
+                self.val_set = self._dataset(self.val_split)
+            else:
+                log.info("%s: no %r split; validation disabled", self.root, self.val_split)
+            self._val_built = True
+        if stage in (None, "test") and not self._tests_built:
+            for split in self.test_splits:
+                if self._split_present(split):
+                    self.test_sets[split] = self._dataset(split)
+                else:
+                    log.info("%s: no %r split; skipping it for testing", self.root, split)
+            self._tests_built = True
+        if self.stats is None:
+            self.stats = self._load_or_compute_stats()
+
+    def _load_or_compute_stats(self) -> dict[str, Any]:
+        train_seqs = self.train_set.sequences if self.train_set is not None else None
+        try:
+            stats = load_stats(self.root)
+        except FileNotFoundError:
+            stats = None
+        if stats is not None and stats_match(stats, self.spec, self.joint_set) and stats.get("split") == self.train_split:
+            return stats
+        fresh = compute_stats(self.root, self.spec, sequences=train_seqs, split=self.train_split)
+        if stats is None:
+            save_stats(self.root, fresh)
+            log.info("%s: computed and saved stats.json (%d training windows)", self.root, fresh["num_windows"])
+        else:
+            log.warning("%s: stats.json was computed for other windows (%s, split %r); using statistics "
+                        "recomputed in memory for length %d step %d", self.root, stats.get("window"),
+                        stats.get("split"), self.spec.length, self.spec.step)
+        return fresh
+
+    # ---- loaders -------------------------------------------------------------------------------
+    def _loader(self, ds: Dataset, train: bool) -> DataLoader:
+        gen = None
+        if train and self.seed is not None:
+            gen = torch.Generator()
+            gen.manual_seed(int(self.seed))
+        return DataLoader(ds, batch_size=self.batch_size, shuffle=train, drop_last=train,
+                          num_workers=self.num_workers, pin_memory=self.pin_memory,
+                          persistent_workers=self.num_workers > 0, generator=gen)
+
+    def train_dataloader(self) -> DataLoader:
+        if self.train_set is None:
+            self.setup("fit")
+        if len(self.train_set) < self.batch_size:
+            log.warning("%s: %d training windows < batch size %d: drop_last leaves no batch",
+                        self.root, len(self.train_set), self.batch_size)
+        return self._loader(self.train_set, train=True)
+
+    def val_dataloader(self) -> DataLoader | list:
+        if not self._val_built:
+            self.setup("validate")
+        return [] if self.val_set is None else self._loader(self.val_set, train=False)
+
+    def test_dataloader(self) -> list[DataLoader]:
+        """One loader per present test split, in the order of ``test_split_names``."""
+        if not self._tests_built:
+            self.setup("test")
+        return [self._loader(ds, train=False) for ds in self.test_sets.values()]
+
+    @property
+    def test_split_names(self) -> list[str]:
+        return list(self.test_sets)

@@ -1,0 +1,1 @@
+"""The procedural synthetic indoor benchmark: scenes, ray-cast rendering, planned motions."""

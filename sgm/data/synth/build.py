@@ -1,0 +1,187 @@
+"""Build the synthetic benchmark: scenes -> views -> rendered condition frames -> motions -> files.
+
+Seeds: every scene, view and sequence draws from its own ``numpy.random.SeedSequence`` keyed
+by (seed, kind, indices), so the bytes written depend only on the seed and the preset, not on
+the number of worker processes or the order in which they finish.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from sgm.data.format import Sequence, save_sequence
+from sgm.data.io import SEQUENCE_DIR, atomic_output_dir, index_entry, write_index
+from sgm.data.synth.motion import MotionSettings, generate_motion
+from sgm.data.synth.render import render
+from sgm.data.synth.scenes import Scene, View, generate_scene, generate_views
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class SynthConfig:
+    """Size of a synthetic benchmark. Split protocol (as GTA-IM in the paper): the first
+    ``train_scenes`` scenes are training scenes, the rest are test scenes never seen in
+    training; in training scenes the last view is held out as the "seen scene, new camera
+    view" split ``test_view``; ``val`` sequences come from training views."""
+
+    scenes: int = 10
+    train_scenes: int = 7
+    views: int = 3
+    train_seqs_per_view: int = 10
+    val_seqs_per_view: int = 1
+    test_seqs_per_view: int = 3
+    test_view_seqs: int = 3
+    height: int = 180
+    width: int = 320
+    legs: tuple[int, int] = (3, 5)
+    fps: float = 30.0
+
+
+PRESETS: dict[str, SynthConfig] = {
+    "tiny": SynthConfig(scenes=3, train_scenes=2, views=2, train_seqs_per_view=2, val_seqs_per_view=1,
+                        test_seqs_per_view=1, test_view_seqs=1, height=90, width=160, legs=(2, 3)),
+    "default": SynthConfig(),
+    "large": SynthConfig(scenes=40, train_scenes=30, views=4, train_seqs_per_view=16, val_seqs_per_view=2,
+                         test_seqs_per_view=4, test_view_seqs=4, height=360, width=640, legs=(4, 6)),
+}
+
+
+@dataclass
+class _SceneBundle:
+    scene: Scene
+    views: list[View]
+    images: list[tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass
+class _Job:
+    scene: int
+    view: int
+    index: int
+    split: str
+    name: str = field(init=False)
+
+    def __post_init__(self):
+        self.name = f"synth_s{self.scene:03d}_v{self.view}_{self.split}_{self.index:03d}"
+
+
+def _rng(seed: int, *key: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([seed, *key]))
+
+
+def make_scene(seed: int, i: int, cfg: SynthConfig) -> _SceneBundle:
+    rng = _rng(seed, 0, i)
+    scene = generate_scene(rng)
+    views = generate_views(rng, scene, cfg.views, cfg.height, cfg.width)
+    images = [render(scene.geometry, v.camera, v.world2cam, v.intrinsics, cfg.height, cfg.width,
+                     _rng(seed, 2, i, k)) for k, v in enumerate(views)]
+    return _SceneBundle(scene, views, images)
+
+
+def plan_jobs(cfg: SynthConfig) -> list[_Job]:
+    jobs = []
+    for s in range(cfg.scenes):
+        for v in range(cfg.views):
+            if s >= cfg.train_scenes:
+                jobs += [_Job(s, v, q, "test") for q in range(cfg.test_seqs_per_view)]
+            elif cfg.views > 1 and v == cfg.views - 1:
+                jobs += [_Job(s, v, q, "test_view") for q in range(cfg.test_view_seqs)]
+            else:
+                jobs += [_Job(s, v, q, "train") for q in range(cfg.train_seqs_per_view)]
+                jobs += [_Job(s, v, q, "val") for q in range(cfg.val_seqs_per_view)]
+    return jobs
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(bundles, cfg, seed, root):
+    _WORKER.update(bundles=bundles, cfg=cfg, seed=seed, root=root)
+
+
+def _run_job(job: _Job) -> dict[str, Any]:
+    w = _WORKER
+    cfg: SynthConfig = w["cfg"]
+    bundle: _SceneBundle = w["bundles"][job.scene]
+    view = bundle.views[job.view]
+    split_code = {"train": 0, "val": 1, "test": 2, "test_view": 3}[job.split]
+    rng = _rng(w["seed"], 1, job.scene, job.view, split_code, job.index)
+    joints, actions, info = generate_motion(bundle.scene, view, rng,
+                                            MotionSettings(legs=tuple(cfg.legs), fps=cfg.fps))
+    rgb, depth = bundle.images[job.view]
+    seq = Sequence(
+        name=job.name, joints_world=joints, joint_set="GTA19", fps=cfg.fps,
+        world2cam=view.world2cam.astype(np.float64), intrinsics=view.intrinsics.astype(np.float64),
+        image_frames=np.array([-1], np.int32), rgb=rgb[None], depth=depth[None],
+        scene_id=f"synth_scene_{job.scene:03d}", split=job.split, actions=actions,
+        geometry=bundle.scene.geometry, camera=view.camera,
+        meta={"source": "synth", "seed": w["seed"], "scene": job.scene, "view": job.view, **info},
+    )
+    file = f"{SEQUENCE_DIR}/{job.name}.npz"
+    save_sequence(seq, Path(w["root"]) / file)
+    return index_entry(seq, file) | {"legs": info["legs"], "cruise_speeds": info["cruise_speeds"],
+                                     "scale": info["scale"]}
+
+
+def build_synth(out: str | os.PathLike, preset: str = "default", seed: int = 0, workers: int | None = None,
+                overwrite: bool = False, progress: bool = True, config: SynthConfig | None = None,
+                summary: bool = True) -> dict[str, Any]:
+    """Generate the benchmark into ``out`` (written to a temporary folder, then renamed)."""
+    if config is None:
+        if preset not in PRESETS:
+            raise ValueError(f"unknown synthetic preset {preset!r}; choose one of {sorted(PRESETS)}")
+        config = PRESETS[preset]
+    cfg = config
+    if not 0 < cfg.train_scenes <= cfg.scenes:
+        raise ValueError(f"train_scenes must lie in [1, scenes={cfg.scenes}], got {cfg.train_scenes}")
+    workers = workers or min(os.cpu_count() or 1, 8)
+    jobs = plan_jobs(cfg)
+    with atomic_output_dir(out, overwrite) as tmp:
+        bundles = [make_scene(seed, i, cfg)
+                   for i in tqdm(range(cfg.scenes), desc="scenes", disable=not progress, leave=False)]
+        entries: list[dict[str, Any]] = []
+        bar = tqdm(total=len(jobs), desc="sequences", disable=not progress)
+        if workers <= 1:
+            _init_worker(bundles, cfg, seed, str(tmp))
+            for job in jobs:
+                entries.append(_run_job(job))
+                bar.update()
+        else:
+            ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+            with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
+                                     initargs=(bundles, cfg, seed, str(tmp))) as ex:
+                for entry in ex.map(_run_job, jobs, chunksize=1):
+                    entries.append(entry)
+                    bar.update()
+        bar.close()
+        info = {"preset": preset, "seed": seed, "config": asdict(cfg)}
+        write_index(tmp, "synth", entries, info)
+        result = {"out": str(Path(out).resolve()), "sequences": len(entries)}
+        result.update(finalize(tmp, summary))
+    return result
+
+
+def finalize(root: Path, summary: bool) -> dict[str, Any]:
+    """Training-split normalisation statistics and (optionally) the summary, written into root."""
+    from sgm.data.stats import compute_stats, save_stats
+
+    out: dict[str, Any] = {}
+    try:
+        save_stats(root, compute_stats(root))
+    except ValueError as e:  # e.g. a converted subset with no training split
+        log.warning("no normalisation statistics written: %s", e)
+    if summary:
+        from sgm.data.summary import write_summary
+
+        out["summary"] = write_summary(root)
+    return out

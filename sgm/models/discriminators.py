@@ -1,0 +1,250 @@
+"""The four WGAN-GP critics of the discriminator branch (paper Sec. 3.3).
+
+All critics return raw scores (B,) (no sigmoid), use no batch normalisation (the gradient
+penalty is per sample), and are conditioned on the scene feature f_scene, which they DETACH
+(critics never train the scene encoder). Conditioning: an MLP embedding of the condition,
+broadcast and concatenated to the input features, and concatenated again to the pooled
+features before the final MLP.
+
+Camera frame OpenCV (x right, y down, z forward), metres. Projection to the crop:
+u = fx x / z + cx, v = fy y / z + cy with z clamped at ``z_min`` (> 0) so that points at or
+behind the camera stay finite (the gradient w.r.t. z vanishes below z_min). Normalised image
+coordinates follow ``grid_sample(align_corners=False)``: u_n = 2 u / W - 1, v_n = 2 v / H - 1
+(pixel i covers [i, i+1), as in ``sgm.geometry.pixel_centres``).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from sgm.models.graph import GraphDownsample, STGraphBlock, graph_hierarchy
+from sgm.skeleton import JointSet
+
+
+def _size2(s: int | tuple[int, int]) -> tuple[int, int]:
+    return (s, s) if isinstance(s, int) else (int(s[0]), int(s[1]))
+
+
+def project_points(points: Tensor, intrinsics: Tensor, image_size: tuple[int, int], z_min: float = 0.05
+                   ) -> tuple[Tensor, Tensor, Tensor]:
+    """points (B, ..., 3) camera frame, intrinsics (B, 3, 3) -> (uv_norm (B,...,2), z_clamped, uv_pixels).
+
+    ``image_size`` is (H, W) of the image the intrinsics belong to.
+    """
+    H, W = image_size
+    shape = (points.shape[0],) + (1,) * (points.dim() - 2)
+    fx, fy = intrinsics[:, 0, 0].view(shape), intrinsics[:, 1, 1].view(shape)
+    cx, cy = intrinsics[:, 0, 2].view(shape), intrinsics[:, 1, 2].view(shape)
+    z = points[..., 2].clamp(min=z_min)
+    u = fx * points[..., 0] / z + cx
+    v = fy * points[..., 1] / z + cy
+    uv = torch.stack([u, v], dim=-1)
+    uvn = torch.stack([2.0 * u / W - 1.0, 2.0 * v / H - 1.0], dim=-1)
+    return uvn, z, uv
+
+
+class _CondHead(nn.Module):
+    """Condition embedding + final MLP on [pooled features, embedding] -> (B,)."""
+
+    def __init__(self, cond_dim: int, embed: int, feat: int, slope: float = 0.2):
+        super().__init__()
+        self.embed = nn.Sequential(nn.Linear(cond_dim, embed), nn.LeakyReLU(slope))
+        self.head = nn.Sequential(nn.Linear(feat + embed, feat), nn.LeakyReLU(slope), nn.Linear(feat, 1))
+
+    def cond(self, scene: Tensor, init_pose: Tensor | None) -> Tensor:
+        c = scene.detach()
+        if init_pose is not None:
+            c = torch.cat([c, init_pose.flatten(1)], dim=1)
+        return self.embed(c)
+
+    def score(self, pooled: Tensor, e: Tensor) -> Tensor:
+        return self.head(torch.cat([pooled, e], dim=1)).squeeze(1)
+
+
+class TrajectoryCritic(nn.Module):
+    """D_traj on velocities (B, T, 3): Conv1d stem, ``num_down`` stride-2 convs, time average.
+
+    ``init_pose_joints`` > 0 also conditions on the flattened initial pose (B, J, 3).
+    ``forward(velocities, scene (B, scene_dim), init_pose=None) -> (B,)``.
+    Velocities are divided by ``vel_scale`` inside (metres/frame -> O(1)).
+    """
+
+    def __init__(self, scene_dim: int, hidden: int = 128, num_down: int = 3, init_pose_joints: int = 0,
+                 vel_scale: float = 0.1, slope: float = 0.2):
+        super().__init__()
+        self.vel_scale, self.use_init = float(vel_scale), init_pose_joints > 0
+        e = hidden // 2
+        self.cond = _CondHead(scene_dim + 3 * init_pose_joints, e, hidden, slope)
+        layers: list[nn.Module] = [nn.Conv1d(3 + e, hidden, 3, padding=1), nn.LeakyReLU(slope)]
+        for _ in range(num_down):
+            layers += [nn.Conv1d(hidden, hidden, 4, stride=2, padding=1), nn.LeakyReLU(slope)]
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, velocities: Tensor, scene: Tensor, init_pose: Tensor | None = None) -> Tensor:
+        if self.use_init and init_pose is None:
+            raise ValueError("this TrajectoryCritic was built with init_pose_joints > 0: pass init_pose")
+        e = self.cond.cond(scene, init_pose if self.use_init else None)
+        x = velocities.transpose(1, 2) / self.vel_scale
+        x = torch.cat([x, e[:, :, None].expand(-1, -1, x.shape[-1])], 1)
+        return self.cond.score(self.net(x).mean(-1), e)
+
+
+class _GraphCriticBody(nn.Module):
+    """STGraphBlocks with temporal stride 2 and GraphDownsample J -> 10 -> 5 -> 1, then a
+    stride-1 block on the single node; output pooled over time and nodes (B, hidden)."""
+
+    def __init__(self, joint_set: JointSet, cin: int, hidden: int, kt: int = 3):
+        super().__init__()
+        hier = graph_hierarchy(joint_set)
+        blocks, downs = [], []
+        c = cin
+        for lv, S in zip(hier.levels[:-1], hier.assign):
+            blocks.append(STGraphBlock(c, hidden, lv.adjacency, kt, temporal_stride=2))
+            downs.append(GraphDownsample(S))
+            c = hidden
+        self.blocks, self.downs = nn.ModuleList(blocks), nn.ModuleList(downs)
+        self.last = STGraphBlock(hidden, hidden, hier.levels[-1].adjacency, kt)
+
+    def forward(self, x: Tensor) -> Tensor:
+        for blk, down in zip(self.blocks, self.downs):
+            x = down(blk(x))
+        return self.last(x).mean(dim=(2, 3))
+
+
+class PoseCritic(nn.Module):
+    """D_pose on root-relative poses (B, T, J, 3) with the initial pose (B, J, 3).
+
+    Per joint and frame the input is [P_t, P_0] (6 channels) plus the scene embedding.
+    ``forward(poses, init_pose, scene) -> (B,)``.
+    """
+
+    def __init__(self, joint_set: JointSet, scene_dim: int, hidden: int = 64, slope: float = 0.2):
+        super().__init__()
+        e = hidden // 2
+        self.cond = _CondHead(scene_dim, e, hidden, slope)
+        self.body = _GraphCriticBody(joint_set, 6 + e, hidden)
+
+    def forward(self, poses: Tensor, init_pose: Tensor, scene: Tensor) -> Tensor:
+        B, T, J, _ = poses.shape
+        e = self.cond.cond(scene, None)
+        x = torch.cat([poses, init_pose[:, None].expand(-1, T, -1, -1)], dim=-1).permute(0, 3, 1, 2)
+        x = torch.cat([x, e[:, :, None, None].expand(-1, -1, T, J)], 1)
+        return self.cond.score(self.body(x), e)
+
+
+class ProjectionCritic(nn.Module):
+    """D_proj: the motion X = poses + start_root + traj (B, T, J, 3), camera frame, projected
+    into the crop with its intrinsics.
+
+    Per joint and frame: (u_n, v_n) in [-1, 1] over the crop and the scale feature
+    s = log(fy / (H z)) (log pixels-per-metre relative to the crop height; z clamped at z_min).
+    With ``init_pose`` the projected frame 0 (start_root + init_pose) is appended as 3 more
+    channels, broadcast over time. Graph convs with graph downsampling, global average pooling
+    over time. ``forward(poses, traj, start_root, intrinsics, scene, init_pose=None) -> (B,)``.
+    """
+
+    def __init__(self, joint_set: JointSet, scene_dim: int, image_size: int | tuple[int, int] = 128,
+                 hidden: int = 64, z_min: float = 0.05, slope: float = 0.2):
+        super().__init__()
+        self.image_size, self.z_min = _size2(image_size), float(z_min)
+        e = hidden // 2
+        self.cond = _CondHead(scene_dim, e, hidden, slope)
+        self.body = _GraphCriticBody(joint_set, 6 + e, hidden)
+
+    def features(self, points: Tensor, intrinsics: Tensor) -> Tensor:
+        """points (B, ..., 3) -> (B, ..., 3) = (u_n, v_n, log(fy / (H z)))."""
+        uvn, z, _ = project_points(points, intrinsics, self.image_size, self.z_min)
+        shape = (points.shape[0],) + (1,) * (points.dim() - 2)
+        fy = intrinsics[:, 1, 1].view(shape).clamp(min=1e-6)
+        return torch.cat([uvn, torch.log(fy / (self.image_size[0] * z))[..., None]], dim=-1)
+
+    def forward(self, poses: Tensor, traj: Tensor, start_root: Tensor, intrinsics: Tensor, scene: Tensor,
+                init_pose: Tensor | None = None) -> Tensor:
+        B, T, J, _ = poses.shape
+        X = poses + (start_root[:, None, :] + traj)[:, :, None, :]
+        f = self.features(X, intrinsics)  # (B, T, J, 3)
+        f0 = self.features(init_pose + start_root[:, None, :], intrinsics) if init_pose is not None else torch.zeros_like(f[:, 0])
+        x = torch.cat([f, f0[:, None].expand(-1, T, -1, -1)], dim=-1).permute(0, 3, 1, 2)
+        e = self.cond.cond(scene, None)
+        x = torch.cat([x, e[:, :, None, None].expand(-1, -1, T, J)], 1)
+        return self.cond.score(self.body(x), e)
+
+
+class ContextCritic(nn.Module):
+    """D_context: local relative-depth crops of the (estimated) depth map along the motion.
+
+    Root at step t: X_t = start_root + traj_t (the pose root is 0), projected to (u_t, v_t) with
+    depth d_t = max(z_t, z_min). Scale convention: the square window centred at (u_t, v_t) has
+    side (in pixels of the H x W depth map)
+
+        side_t = crop_size * ref_depth / d_t          (``window_m`` unset, the default)
+        side_t = fy * window_m / d_t                   (``window_m`` set)
+
+    i.e. it equals ``crop_size`` pixels at d_t = ref_depth (the paper's (Hc/d_t, Wc/d_t) is
+    ref_depth = 1 m); both forms cover a constant PHYSICAL width at the person's depth
+    (crop_size * ref_depth / fy metres, resp. window_m). The window is resampled bilinearly
+    (``affine_grid``/``grid_sample``, align_corners=False: a differentiable STN crop) to
+    crop_size x crop_size (Hc = Wc = crop_size, default image_size // 4). Outside the map the
+    depth is 0 and a validity channel marks it; the crop minus d_t (relative depth, metres,
+    zeroed where invalid) and the validity are the 2 input channels. A conv encoder shared
+    across steps -> (B, hidden, T) -> temporal convs (+ scene embedding) -> time average -> score.
+
+    ``forward(traj (B,T,3), start_root (B,3), intrinsics (B,3,3), depth (B,1,H,W), scene) -> (B,)``;
+    :meth:`crops` returns the (B, T, 2, Hc, Wc) crops.
+    """
+
+    def __init__(self, scene_dim: int, image_size: int | tuple[int, int] = 128, crop_size: int | None = None,
+                 ref_depth: float = 1.0, window_m: float | None = None, hidden: int = 64, z_min: float = 0.1,
+                 slope: float = 0.2):
+        super().__init__()
+        self.image_size = _size2(image_size)
+        self.crop_size = int(crop_size) if crop_size is not None else max(4, self.image_size[0] // 4)
+        if ref_depth <= 0 or (window_m is not None and window_m <= 0) or z_min <= 0:
+            raise ValueError("ref_depth, window_m and z_min must be > 0")
+        self.ref_depth, self.window_m, self.z_min = float(ref_depth), window_m, float(z_min)
+        e = hidden // 2
+        self.cond = _CondHead(scene_dim, e, hidden, slope)
+        self.encoder = nn.Sequential(
+            nn.Conv2d(2, 32, 3, stride=2, padding=1), nn.LeakyReLU(slope),
+            nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.LeakyReLU(slope),
+            nn.Conv2d(64, hidden, 3, stride=2, padding=1), nn.LeakyReLU(slope),
+        )
+        self.temporal = nn.Sequential(
+            nn.Conv1d(hidden + e, hidden, 3, padding=1), nn.LeakyReLU(slope),
+            nn.Conv1d(hidden, hidden, 4, stride=2, padding=1), nn.LeakyReLU(slope),
+            nn.Conv1d(hidden, hidden, 4, stride=2, padding=1), nn.LeakyReLU(slope),
+        )
+
+    def crops(self, traj: Tensor, start_root: Tensor, intrinsics: Tensor, depth: Tensor) -> Tensor:
+        B, T, _ = traj.shape
+        H, W = depth.shape[-2:]
+        if (H, W) != self.image_size:
+            raise ValueError(f"depth map is {H}x{W}; this critic was built for {self.image_size}")
+        root = start_root[:, None, :] + traj
+        uvn, d, _ = project_points(root, intrinsics, (H, W), self.z_min)  # (B,T,2), (B,T)
+        if self.window_m is None:
+            side = self.crop_size * self.ref_depth / d
+        else:
+            side = intrinsics[:, 1, 1, None] * self.window_m / d
+        c = self.crop_size
+        sx, sy = side / W, side / H  # half-extent of the window in normalised coordinates
+        zero = torch.zeros_like(sx)
+        theta = torch.stack([torch.stack([sx, zero, uvn[..., 0]], -1),
+                             torch.stack([zero, sy, uvn[..., 1]], -1)], -2)  # (B, T, 2, 3)
+        grid = F.affine_grid(theta.reshape(B * T, 2, 3), [B * T, 1, c, c], align_corners=False)
+        grid = grid.view(B, T, c, c, 2)
+        valid = (grid.detach().abs() <= 1.0).all(-1).to(depth.dtype)  # (B, T, c, c)
+        sampled = F.grid_sample(depth, grid.reshape(B, T * c, c, 2).to(depth.dtype), mode="bilinear",
+                                padding_mode="zeros", align_corners=False).view(B, T, c, c)
+        rel = (sampled - d[..., None, None].to(depth.dtype)) * valid
+        return torch.stack([rel, valid], dim=2)
+
+    def forward(self, traj: Tensor, start_root: Tensor, intrinsics: Tensor, depth: Tensor, scene: Tensor) -> Tensor:
+        B, T, _ = traj.shape
+        x = self.crops(traj, start_root, intrinsics, depth)
+        h = self.encoder(x.flatten(0, 1)).mean(dim=(2, 3)).view(B, T, -1).transpose(1, 2)
+        e = self.cond.cond(scene, None)
+        h = self.temporal(torch.cat([h, e[:, :, None].expand(-1, -1, T)], 1))
+        return self.cond.score(h.mean(-1), e)

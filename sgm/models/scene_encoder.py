@@ -1,0 +1,117 @@
+"""Scene encoder E_scene (paper Sec. 3.1): ResNet-18 trunk -> f_scene, plus a depth head.
+
+The depth head is the auxiliary task of the paper (trained with the berHu loss,
+:func:`sgm.losses.berhu_loss`): a small U-Net-style decoder over the trunk's feature maps
+(skip connections from layer3, layer2, layer1 and the stem). So that the *global* feature
+f_scene also has to carry scene structure (the paper estimates depth "from the scene feature"),
+f_scene is projected and added to the decoder's bottleneck.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from sgm.models.resnet import IMAGENET_MEAN, IMAGENET_STD, ResNet18, load_pretrained
+
+
+class SceneEncoding(NamedTuple):
+    feature: Tensor  # (B, feat_dim)
+    depth: Tensor | None  # (B, 1, S, S) metres, > 0; None without a depth head
+
+
+def _conv_block(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
+        nn.Conv2d(cout, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
+    )
+
+
+class DepthDecoder(nn.Module):
+    """Upsampling decoder: layer4 (+ f_scene) -> skips layer3, layer2, layer1, stem -> (B,1,H,W).
+
+    Output is ``softplus(x)`` with the last bias initialised so that the initial prediction is
+    about ``depth_init`` metres everywhere.
+    """
+
+    def __init__(self, feat_dim: int, width: int = 64, depth_init: float = 3.0):
+        super().__init__()
+        w = width
+        self.bottleneck = nn.Conv2d(512, 4 * w, 1)
+        self.from_feature = nn.Linear(feat_dim, 4 * w)
+        self.up3 = _conv_block(4 * w + 256, 4 * w)
+        self.up2 = _conv_block(4 * w + 128, 2 * w)
+        self.up1 = _conv_block(2 * w + 64, w)
+        self.up0 = _conv_block(w + 64, w // 2)
+        self.head = nn.Conv2d(w // 2, 1, 3, padding=1)
+        nn.init.zeros_(self.head.weight)
+        nn.init.constant_(self.head.bias, math.log(math.expm1(depth_init)))  # softplus^-1
+
+    @staticmethod
+    def _up_cat(x: Tensor, skip: Tensor) -> Tensor:
+        x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False)
+        return torch.cat([x, skip], dim=1)
+
+    def forward(self, maps: dict[str, Tensor], feature: Tensor, size: tuple[int, int]) -> Tensor:
+        x = F.relu(self.bottleneck(maps["layer4"]) + self.from_feature(feature)[:, :, None, None])
+        x = self.up3(self._up_cat(x, maps["layer3"]))
+        x = self.up2(self._up_cat(x, maps["layer2"]))
+        x = self.up1(self._up_cat(x, maps["layer1"]))
+        x = self.up0(self._up_cat(x, maps["stem"]))
+        x = F.interpolate(x, size=size, mode="bilinear", align_corners=False)
+        return F.softplus(self.head(x))
+
+
+class SceneEncoder(nn.Module):
+    """ResNet-18 scene encoder.
+
+    Args:
+        feat_dim: size of f_scene (global average pool of layer4 -> Linear -> ReLU-free).
+        depth_head: build the depth decoder (ablation flag D; also needed by the context critic).
+        pretrained_path: optional LOCAL torchvision resnet18 state dict loaded strictly into the
+            trunk before its ``fc`` is dropped.
+        normalize: apply ImageNet mean/std to the input (expects RGB in [0, 1]).
+        decoder_width: base width of the depth decoder.
+        depth_init: initial depth prediction in metres.
+
+    ``forward(rgb (B,3,S,S) in [0,1]) -> SceneEncoding(feature (B,feat_dim), depth (B,1,S,S)|None)``.
+    Works with ``rgb.to(memory_format=torch.channels_last)`` (call
+    ``encoder.to(memory_format=torch.channels_last)`` too) and under bf16 autocast.
+    """
+
+    def __init__(
+        self,
+        feat_dim: int = 256,
+        depth_head: bool = True,
+        pretrained_path: str | None = None,
+        normalize: bool = True,
+        decoder_width: int = 32,
+        depth_init: float = 3.0,
+    ):
+        super().__init__()
+        trunk = ResNet18()
+        if pretrained_path is not None:
+            load_pretrained(trunk, pretrained_path)
+        trunk.fc = nn.Identity()  # the classifier is unused; keep no dead parameters
+        self.trunk = trunk
+        self.feat_dim = feat_dim
+        self.normalize = normalize
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self.proj = nn.Linear(512, feat_dim)
+        self.depth_decoder = DepthDecoder(feat_dim, decoder_width, depth_init) if depth_head else None
+
+    def forward(self, rgb: Tensor) -> SceneEncoding:
+        if rgb.dim() != 4 or rgb.shape[1] != 3:
+            raise ValueError(f"expected rgb of shape (B, 3, H, W), got {tuple(rgb.shape)}")
+        x = (rgb - self.mean) / self.std if self.normalize else rgb
+        maps = self.trunk.features(x, return_all=True)
+        feature = self.proj(torch.flatten(F.adaptive_avg_pool2d(maps["layer4"], 1), 1))
+        depth = None
+        if self.depth_decoder is not None:
+            depth = self.depth_decoder(maps, feature, tuple(rgb.shape[-2:]))
+        return SceneEncoding(feature, depth)
