@@ -198,3 +198,15 @@ def test_input_validation():
         NonCollisionRatio().update(np.zeros((2, 3, 19, 3)), [np.zeros((4, 3))])
     with pytest.raises(ValueError):
         NonCollisionRatio().update(np.zeros((1, 3, 16, 3)), [np.zeros((4, 3))])
+
+
+def test_stacked_clouds_and_per_frame_counts():
+    rng = np.random.default_rng(9)
+    motions = random_motions(rng, n=3, T=4)
+    clouds = rng.uniform(-1, 1, (3, 5000, 3))
+    m = NonCollisionRatio()
+    counts = m.per_frame_counts(torch.tensor(motions), torch.tensor(clouds))  # (B, N, 3) stack
+    for i in range(3):
+        np.testing.assert_array_equal(counts[:, i], dense_reference_counts(motions[i], clouds[i], GTA19.bones, RADII))
+    with pytest.raises(ValueError):  # GTA21 motions against GTA19 bones
+        m.update(np.zeros((1, 3, 21, 3)), [np.zeros((4, 3))])

@@ -17,7 +17,7 @@ from typing import Any, Sequence as TypingSequence
 import lightning as L
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader, Dataset, default_collate, get_worker_info
 
 from sgm.data.format import Sequence, load_sequence
 from sgm.data.io import read_index
@@ -50,6 +50,19 @@ def _scene_pixel_intrinsics(K: np.ndarray, stride: int) -> np.ndarray:
     Ks[0, 2] = (Ks[0, 2] - 0.5) / stride + 0.5
     Ks[1, 2] = (Ks[1, 2] - 0.5) / stride + 0.5
     return Ks
+
+
+def collate_windows(items: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """Batch window samples: same result as ``default_collate`` (a dict of stacked tensors).
+
+    In the main process the stacking is done by numpy: torch's multi-threaded ``stack`` of
+    small tensors can be 100x slower when the CPU cores are oversubscribed. Worker processes
+    (one torch thread each) use ``default_collate``, which writes into shared memory directly.
+    """
+    if get_worker_info() is not None or not items or not all(
+            isinstance(v, torch.Tensor) and v.device.type == "cpu" for v in items[0].values()):
+        return default_collate(items)
+    return {k: torch.from_numpy(np.stack([it[k].numpy() for it in items])) for k in items[0]}
 
 
 class WindowDataset(Dataset):
@@ -280,7 +293,8 @@ class SceneMotionDataModule(L.LightningDataModule):
             gen.manual_seed(int(self.seed))
         return DataLoader(ds, batch_size=self.batch_size, shuffle=train, drop_last=train,
                           num_workers=self.num_workers, pin_memory=self.pin_memory,
-                          persistent_workers=self.num_workers > 0, generator=gen)
+                          persistent_workers=self.num_workers > 0, generator=gen,
+                          collate_fn=collate_windows)
 
     def train_dataloader(self) -> DataLoader:
         if self.train_set is None:

@@ -218,13 +218,18 @@ def crop_rgb(rgb: np.ndarray, u0: int, v0: int, crop_px: int, size: int) -> np.n
     ``crop_px``, zero-padded outside the image, resized bilinearly (antialiased, centre-aligned)."""
     crop = _padded_crop(rgb, u0, v0, crop_px)
     if crop_px == size:
-        return np.ascontiguousarray(crop.transpose(2, 0, 1), dtype=np.float32) / np.float32(255.0)
+        res = np.ascontiguousarray(crop.transpose(2, 0, 1), dtype=np.float32)
+        res /= np.float32(255.0)
+        return res
     crop = np.ascontiguousarray(crop)
     if not crop.flags.writeable:
         crop = crop.copy()
     t = torch.from_numpy(crop).permute(2, 0, 1)[None]  # (1, 3, c, c), channels-last memory
     out = F.interpolate(t, size=(size, size), mode="bilinear", align_corners=False, antialias=True)
-    return out[0].to(torch.float32).div_(255.0).contiguous().numpy()
+    # uint8 -> float in numpy: tiny torch element-wise ops pay thread start-up on busy machines
+    res = np.ascontiguousarray(out[0].numpy(), dtype=np.float32)
+    res /= np.float32(255.0)
+    return res
 
 
 def nearest_indices(origin: int, crop_px: int, size: int) -> np.ndarray:

@@ -65,8 +65,8 @@ def resolve_bones(bones) -> np.ndarray:
 def _radii_array(radius) -> tuple[np.ndarray, bool]:
     scalar = np.ndim(radius) == 0
     r = np.atleast_1d(np.asarray(radius, dtype=np.float64))
-    if r.ndim != 1 or not np.all(np.isfinite(r)):
-        raise ValueError(f"radius must be a finite scalar or 1-D sequence, got {radius!r}")
+    if r.ndim != 1 or not np.all(np.isfinite(r)) or np.any(r < 0):
+        raise ValueError(f"radius must be a finite scalar or 1-D sequence, >= 0, got {radius!r}")
     return r, scalar
 
 
@@ -164,7 +164,9 @@ def _fast_chunk(a, ab, ab2, p, radii, spacing):
     frac = k / np.repeat(n, n + 1).astype(np.float64)
     samples = a_f[seg_of] + frac[:, None] * ab_f[seg_of]
 
-    lo, hi = samples.min(axis=0) - query, samples.max(axis=0) + query
+    smin, smax = samples.min(axis=0), samples.max(axis=0)
+    pad = query + 1e-6 * (1.0 + max(np.abs(smin).max(), np.abs(smax).max()))  # dtype-safe slack
+    lo, hi = smin - pad, smax + pad
     inbox = (p[:, 0] >= lo[0]) & (p[:, 0] <= hi[0])  # column-wise: ~10x faster than .all(1)
     for c in (1, 2):
         inbox &= (p[:, c] >= lo[c]) & (p[:, c] <= hi[c])
@@ -292,7 +294,10 @@ class NonCollisionRatio(Metric):
         if not self.radii_mm or not self.thresholds:
             raise ValueError("radii_mm and thresholds must not be empty")
         self.bones = resolve_bones(bones)
-        self.num_joints = int(self.bones.max()) + 1 if len(self.bones) else 0
+        js = get_joint_set(bones) if isinstance(bones, str) else bones if isinstance(bones, JointSet) else None
+        #: joints a motion must have: exactly the joint set's, or at least max bone index + 1
+        self.num_joints = js.num_joints if js is not None else (int(self.bones.max()) + 1 if len(self.bones) else 0)
+        self._exact_joints = js is not None
         R, Tt = len(self.radii_mm), len(self.thresholds)
         self.add_state("collision_free", default=torch.zeros(R, Tt, dtype=torch.long), dist_reduce_fx="sum")
         self.add_state("total", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
@@ -304,11 +309,15 @@ class NonCollisionRatio(Metric):
             m = m[None]
         if m.ndim != 4 or m.shape[-1] != 3:
             raise ValueError(f"motions must be (B, T, J, 3), got shape {m.shape}")
-        if m.shape[2] < self.num_joints:
-            raise ValueError(f"motions have {m.shape[2]} joints, bones need {self.num_joints}")
+        J = m.shape[2]
+        if J < self.num_joints or (self._exact_joints and J != self.num_joints):
+            raise ValueError(f"motions have {J} joints, the bones need {self.num_joints}")
         B = m.shape[0]
-        if isinstance(scene_points, (np.ndarray, torch.Tensor)) and np.ndim(scene_points) == 2:
+        if isinstance(scene_points, (np.ndarray, torch.Tensor)) and scene_points.ndim == 2:
             scene_points = [scene_points] * B
+        # a list keeps every cloud object alive while grouping by id() (iterating a 3-D array
+        # would create temporary views whose ids can be recycled)
+        scene_points = list(scene_points)
         if len(scene_points) != B:
             raise ValueError(f"{len(scene_points)} point clouds for {B} motions")
         radii = np.asarray(self.radii_mm) / 1000.0

@@ -70,7 +70,7 @@ class SceneEncoder(nn.Module):
     """ResNet-18 scene encoder.
 
     Args:
-        feat_dim: size of f_scene (global average pool of layer4 -> Linear -> ReLU-free).
+        feat_dim: size of f_scene = Linear(global average pool of layer4) (no activation).
         depth_head: build the depth decoder (ablation flag D; also needed by the context critic).
         pretrained_path: optional LOCAL torchvision resnet18 state dict loaded strictly into the
             trunk before its ``fc`` is dropped.
