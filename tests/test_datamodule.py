@@ -8,9 +8,10 @@ import logging
 import numpy as np
 import pytest
 import torch
+from torch.utils.data import default_collate
 
 from seq_fixture import build_fixture_root, default_sequences, line_motion, make_sequence, write_root
-from sgm.data.datamodule import EmptySplitError, SceneMotionDataModule, WindowDataset
+from sgm.data.datamodule import EmptySplitError, SceneMotionDataModule, WindowDataset, collate_windows
 from sgm.data.format import load_sequence
 from sgm.data.stats import STATS_NAME, compute_stats, load_stats, save_stats
 from sgm.data.windows import WindowSpec, build_window_index, extract_window
@@ -196,3 +197,12 @@ def test_worker_loader(root):
     assert b["poses"].shape == (8, 17, 19, 3)
     seq = load_sequence(root / "sequences" / "train_line.npz")
     assert seq.rgb.shape[0] == 1
+
+
+def test_collate_matches_default(root):
+    ds = WindowDataset(root, "val", SPEC)
+    items = [ds[i] for i in range(5)]
+    a, b = collate_windows(items), default_collate(items)
+    assert set(a) == set(b)
+    for k in a:
+        assert a[k].dtype == b[k].dtype and torch.equal(a[k], b[k]), k
