@@ -163,9 +163,13 @@ def test_datamodule_batches(tmp_path, caplog):
     np.testing.assert_array_equal(dm2.stats["pose_std"], dm.stats["pose_std"])
 
 
-def _order(dm, epochs=1):
+def _order(dm, epochs=1, first_epoch=0):
     loader = dm.train_dataloader()
-    return [torch.cat([b["index"] for b in loader]).tolist() for _ in range(epochs)]
+    out = []
+    for e in range(first_epoch, first_epoch + epochs):
+        loader.sampler.set_epoch(e)  # as Lightning does at every epoch start
+        out.append(torch.cat([b["index"] for b in loader]).tolist())
+    return out
 
 
 def test_seeded_shuffle_is_deterministic(root):
@@ -178,6 +182,9 @@ def test_seeded_shuffle_is_deterministic(root):
     assert oa == ob
     assert oa[0] != oa[1] and oa[0] != oc[0]
     assert oa[0] != sorted(oa[0])
+    # the order is a function of (seed, epoch) only: a fresh loader at epoch 1 (a resumed run)
+    # sees what the continuing one saw
+    assert _order(make(3), 1, first_epoch=1)[0] == oa[1]
 
 
 def test_stats_for_other_windows_recomputed_in_memory(tmp_path):

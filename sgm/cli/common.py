@@ -30,3 +30,22 @@ def one_line_errors(prog: str):
         return inner
 
     return wrap
+
+
+def check_group_overrides(prog: str, argv: list[str]) -> None:
+    """Fail in one line on ``group=option`` overrides naming an option that has no config file
+    (Hydra's own message spans many lines)."""
+    from sgm import CONFIG_DIR
+
+    for arg in argv:
+        if "=" not in arg or arg.startswith(("-", "+", "~", "hydra")):
+            continue
+        key, value = arg.split("=", 1)
+        group = CONFIG_DIR / key
+        if "." in key or not group.is_dir() or value in ("null", ""):
+            continue
+        if not (group / f"{value}.yaml").is_file():
+            options = ", ".join(sorted(p.stem for p in group.glob("*.yaml")))
+            print(f"{prog}: error: {key}={value!r} is not a known {key} option; choose one of {options}",
+                  file=sys.stderr)
+            sys.exit(2)

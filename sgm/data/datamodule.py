@@ -17,7 +17,7 @@ from typing import Any, Sequence as TypingSequence
 import lightning as L
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset, default_collate, get_worker_info
+from torch.utils.data import DataLoader, Dataset, Sampler, default_collate, get_worker_info
 
 from sgm.data.format import Sequence, load_sequence
 from sgm.data.io import read_index
@@ -35,6 +35,26 @@ from sgm.geometry import depth_to_points
 from sgm.skeleton import get_joint_set
 
 log = logging.getLogger(__name__)
+
+
+class EpochShuffleSampler(Sampler[int]):
+    """A shuffle that is a function of (seed, epoch) only, so that a run resumed from a
+    checkpoint at an epoch boundary sees the same order as an uninterrupted one. Lightning
+    calls ``set_epoch`` at the start of every epoch (and wraps it for DDP)."""
+
+    def __init__(self, n: int, seed: int):
+        self.n, self.seed, self.epoch = int(n), int(seed), 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __iter__(self):
+        g = torch.Generator()
+        g.manual_seed(self.seed * 1_000_003 + self.epoch)
+        return iter(torch.randperm(self.n, generator=g).tolist())
 
 
 class EmptySplitError(ValueError):
@@ -287,14 +307,10 @@ class SceneMotionDataModule(L.LightningDataModule):
 
     # ---- loaders -------------------------------------------------------------------------------
     def _loader(self, ds: Dataset, train: bool) -> DataLoader:
-        gen = None
-        if train and self.seed is not None:
-            gen = torch.Generator()
-            gen.manual_seed(int(self.seed))
-        return DataLoader(ds, batch_size=self.batch_size, shuffle=train, drop_last=train,
-                          num_workers=self.num_workers, pin_memory=self.pin_memory,
-                          persistent_workers=self.num_workers > 0, generator=gen,
-                          collate_fn=collate_windows)
+        sampler = EpochShuffleSampler(len(ds), int(self.seed)) if train and self.seed is not None else None
+        return DataLoader(ds, batch_size=self.batch_size, shuffle=train and sampler is None, drop_last=train,
+                          sampler=sampler, num_workers=self.num_workers, pin_memory=self.pin_memory,
+                          persistent_workers=self.num_workers > 0, collate_fn=collate_windows)
 
     def train_dataloader(self) -> DataLoader:
         if self.train_set is None:

@@ -1,0 +1,7 @@
+# Table 1 row: M=true (separate trajectory/pose generators), D=true (depth supervision),
+# P=false (projection critic), C=false (context critic)
+name: md
+separate: true
+depth: true
+projection: false
+context: false

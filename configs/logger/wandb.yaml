@@ -1,0 +1,3 @@
+kind: wandb
+offline: true             # no network: `wandb sync <run_dir>/wandb/offline-run-*` later
+project: sgm

@@ -1,0 +1,29 @@
+# Sizes of the networks; alpha and the GP sigmas follow the paper's notation.
+feat_dim: 256
+scene_encoder:
+  pretrained_path: null    # a local torchvision resnet18 ImageNet state dict (never downloaded)
+  decoder_width: 32
+latent_channels: 32
+T0: 4                      # latent length; T = T0 * 2^K must equal window_length - 1
+K: 4
+hidden: 128
+joint_hidden: 160          # the one-stage (CSGN) generator: about the two-stage parameter budget
+alpha: 0.06                # max |velocity| per axis, metres/frame (0.06 m x 30 fps = 1.8 m/s)
+sigma_min: 0.5             # GP kernel exp(-|t1-t2| / (2 sigma_c^2)); sigmas log-spaced over channels
+sigma_max: 4.0
+critic_hidden: 64
+context:
+  crop_size: null          # Hc = Wc; null = a quarter of data.crop_size
+  ref_depth: 4.0           # the window spans crop_size pixels at this depth (paper: Hc / d_t)
+  window_m: null           # or a fixed physical window width in metres
+loss:
+  gp_weight: 10.0          # lambda
+  gp_target: 0.1           # gamma: penalty lambda / gamma^2 * E[(|grad| - gamma)^2]
+  gp_scale_by_target: true
+  drift: 0.001             # eps * E[D(real)^2] keeps critic outputs near 0
+  berhu_weight: 1.0
+  weights: {traj: 1.0, pose: 1.0, proj: 1.0, context: 1.0}
+optim:
+  lr: 2.0e-4
+  betas: [0.5, 0.999]
+  n_critic: 2

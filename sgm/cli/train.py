@@ -1,0 +1,39 @@
+"""``sgm-train``: train SGM with Hydra configs (``configs/train.yaml``)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+
+import hydra
+from omegaconf import DictConfig
+
+from sgm import CONFIG_DIR
+from sgm.cli.common import check_group_overrides, one_line_errors
+
+log = logging.getLogger("sgm-train")
+
+
+@hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="train")
+@one_line_errors("sgm-train")
+def _main(cfg: DictConfig) -> None:
+    from sgm.module import DivergenceError
+    from sgm.train import train
+
+    try:
+        result = train(cfg)
+    except DivergenceError as e:
+        print(f"sgm-train: error: {e}", file=sys.stderr)
+        sys.exit(3)
+    keep = ("run_dir", "checkpoint", "sample_sheet", "fit_seconds", "batches_seen")
+    print(json.dumps({k: result[k] for k in keep if k in result}, default=str))
+
+
+def main() -> None:
+    check_group_overrides("sgm-train", sys.argv[1:])
+    _main()
+
+
+if __name__ == "__main__":
+    main()

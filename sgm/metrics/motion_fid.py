@@ -1,0 +1,287 @@
+"""Motion FID (paper sec. 4.3): Fréchet distances between ERD features of real and generated clips.
+
+Protocol
+--------
+Motions are (B, T, J, 3) camera-frame joints in metres (``sgm.metrics.erd``: normally the 64
+generated frames 1..64 of a window, and the same frames of the real windows). For every clip
+length c in ``clip_lengths`` (2, 4, 8, 16, 32, 64) each motion is cut into ``T // c``
+non-overlapping clips aligned to its last frame (a 64-frame motion gives 64 / c clips; a 65-frame
+motion drops its condition frame 0). For every extractor e of the ``ERDBundle`` (trained on 16, 32,
+64 frames) and every c, the ERD features (final LSTM hidden state, D = the LSTM width) of the real
+and the generated clips are summarised by float64 running sums ``sum x``, ``sum x x^T`` and ``n``
+(torchmetrics states, ``dist_reduce_fx="sum"``, so DDP and ``merge_state`` just add them), and
+
+    fid[e, c] = |mu_r - mu_g|^2 + tr S_r + tr S_g - 2 tr sqrt(S_r S_g)
+
+(``sgm.metrics.frechet.frechet_distance`` on ``gaussian_from_sums``). Summaries: ``per_clip_len``
+(mean over extractors), ``short`` (clip lengths 2, 4), ``mid`` (8, 16), ``long`` (32, 64) and
+``ave`` (all (e, c) pairs); the group means are over the (e, c) pairs that have a value.
+
+Clip lengths longer than the motions of an update are skipped for that update (noted in
+``compute()['notes']``); a pair with fewer than 2 clips on either side has no value (noted too).
+A pair is ``rank_deficient`` when either side has no more clips than feature dimensions: its
+covariance estimate is singular (the distance stays finite but is biased; report the counts).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from typing import Any, Iterable, Mapping, Sequence
+
+import torch
+from torchmetrics import Metric
+
+from sgm.metrics.erd import ERDBundle, cut_clips, motion_frame_features
+from sgm.metrics.frechet import frechet_distance, gaussian_from_features, gaussian_from_sums
+
+__all__ = [
+    "CLIP_LENGTHS",
+    "GROUPS",
+    "MotionFID",
+    "pair_key",
+    "extract_clip_features",
+    "motion_fid_from_features",
+    "motion_fid",
+    "flatten_motion_fid",
+]
+
+#: The paper's clip lengths.
+CLIP_LENGTHS = (2, 4, 8, 16, 32, 64)
+#: The paper's groups of clip lengths.
+GROUPS: dict[str, tuple[int, ...]] = {"short": (2, 4), "mid": (8, 16), "long": (32, 64)}
+#: Frames per ERD forward pass chunk in ``update`` (bounds memory).
+CHUNK_FRAMES = 1 << 17
+
+
+def pair_key(extractor_len: int, clip_len: int) -> str:
+    """Flat key of an (extractor, clip length) pair: ``"erd16/clip8"``."""
+    return f"erd{int(extractor_len)}/clip{int(clip_len)}"
+
+
+def _check_clip_lengths(clip_lengths: Iterable[int]) -> tuple[int, ...]:
+    cl = tuple(sorted({int(c) for c in clip_lengths}))
+    if not cl or cl[0] < 2:
+        raise ValueError(f"clip lengths must be >= 2 (and not empty), got {list(clip_lengths)}")
+    return cl
+
+
+def _check_motions(motions, num_joints: int | None) -> torch.Tensor:
+    x = torch.as_tensor(motions)
+    if x.ndim != 4 or x.shape[-1] != 3:
+        raise ValueError(f"motions must be (B, T, J, 3), got shape {tuple(x.shape)}")
+    if num_joints is not None and x.shape[2] != num_joints:
+        raise ValueError(f"motions have {x.shape[2]} joints, the ERD bundle's joint set has {num_joints}")
+    return x
+
+
+def _chunked_features(bundle: ERDBundle, frames: torch.Tensor, e: int) -> torch.Tensor:
+    """ERD-e features of raw frame vectors (N, c, F) in chunks of ~CHUNK_FRAMES frames."""
+    model, norm = bundle.models[e], bundle.norms[e]
+    step = max(1, CHUNK_FRAMES // max(1, frames.shape[1]))
+    outs = [model.features(norm(frames[i:i + step])) for i in range(0, frames.shape[0], step)]
+    return torch.cat(outs, dim=0) if outs else frames.new_zeros(0, model.feature_dim)
+
+
+@torch.no_grad()
+def extract_clip_features(bundle: ERDBundle, motions, clip_lengths: Sequence[int] = CLIP_LENGTHS,
+                          extractor_lengths: Sequence[int] | None = None) -> dict[tuple[int, int], torch.Tensor]:
+    """ERD features of motions (B, T, J, 3) for every (extractor, clip length) pair.
+
+    Returns ``{(e, c): (B * (T // c), D_e) float32}``; clip lengths > T are left out.
+    """
+    x = _check_motions(motions, bundle.num_joints)
+    ext = tuple(bundle.lengths if extractor_lengths is None else (int(e) for e in extractor_lengths))
+    dev = next(bundle.models[ext[0]].parameters()).device
+    x = x.to(dev, torch.float32)
+    out: dict[tuple[int, int], torch.Tensor] = {}
+    for c in _check_clip_lengths(clip_lengths):
+        if c > x.shape[1]:
+            continue
+        frames = motion_frame_features(cut_clips(x, c), bundle.root)
+        for e in ext:
+            out[(e, c)] = _chunked_features(bundle, frames, e)
+    return out
+
+
+def _nan() -> torch.Tensor:
+    return torch.tensor(float("nan"), dtype=torch.float64)
+
+
+def _mean(vals: list[torch.Tensor]) -> torch.Tensor:
+    return torch.stack(vals).mean() if vals else _nan()
+
+
+def _summarise(fids: Mapping[tuple[int, int], torch.Tensor], counts: Mapping[tuple[int, int], tuple[int, int]],
+               dims: Mapping[int, int], extractors: Sequence[int], clip_lengths: Sequence[int],
+               notes: list[str]) -> dict[str, Any]:
+    """The result dict of ``MotionFID.compute`` from per-pair values and (n_real, n_fake)."""
+    res: dict[str, Any] = {"fid": {}, "n_real": {}, "n_fake": {}, "rank_deficient": {}}
+    for e in extractors:
+        for c in clip_lengths:
+            k = pair_key(e, c)
+            nr, nf = counts.get((e, c), (0, 0))
+            res["n_real"][k], res["n_fake"][k] = int(nr), int(nf)
+            res["rank_deficient"][k] = bool(min(nr, nf) <= dims[e])
+            if (e, c) in fids:
+                res["fid"][k] = fids[(e, c)]
+    res["per_clip_len"] = {f"clip{c}": _mean([fids[(e, c)] for e in extractors if (e, c) in fids])
+                           for c in clip_lengths}
+    for g, lens in GROUPS.items():
+        res[g] = _mean([v for (e, c), v in fids.items() if c in lens])
+    res["ave"] = _mean(list(fids.values()))
+    used = [k for k in res["fid"]]
+    res["any_rank_deficient"] = any(res["rank_deficient"][k] for k in used)
+    res["feature_dim"] = {f"erd{e}": int(dims[e]) for e in extractors}
+    res["notes"] = list(notes)
+    if res["any_rank_deficient"]:
+        bad = [k for k in used if res["rank_deficient"][k]]
+        warnings.warn(f"Motion FID: {len(bad)} of {len(used)} (extractor, clip) pairs have no more clips than "
+                      f"feature dimensions (rank-deficient covariances), e.g. {bad[0]}: "
+                      f"n_real={res['n_real'][bad[0]]}, n_fake={res['n_fake'][bad[0]]}", RuntimeWarning,
+                      stacklevel=3)
+    return res
+
+
+def motion_fid_from_features(real: Mapping[tuple[int, int], torch.Tensor],
+                             fake: Mapping[tuple[int, int], torch.Tensor], eps: float = 1e-6) -> dict[str, Any]:
+    """Motion FID computed directly from feature sets ``{(e, c): (N, D)}`` of both sides
+    (two-pass means/covariances, ``gaussian_from_features``); same result dict as ``compute``."""
+    pairs = sorted(set(real) | set(fake))
+    extractors = sorted({e for e, _ in pairs})
+    clip_lengths = sorted({c for _, c in pairs})
+    dims: dict[int, int] = {}
+    fids, counts, notes = {}, {}, []
+    for p in pairs:
+        r, f = real.get(p), fake.get(p)
+        d = int((r if r is not None else f).shape[1])
+        dims[p[0]] = d
+        nr = 0 if r is None else int(r.shape[0])
+        nf = 0 if f is None else int(f.shape[0])
+        counts[p] = (nr, nf)
+        if min(nr, nf) < 2:
+            notes.append(f"{pair_key(*p)}: no value ({nr} real, {nf} generated clips; need >= 2 each)")
+            continue
+        mu1, s1 = gaussian_from_features(r)
+        mu2, s2 = gaussian_from_features(f)
+        fids[p] = frechet_distance(mu1, s1, mu2, s2, eps=eps)
+    return _summarise(fids, counts, dims, extractors, clip_lengths, notes)
+
+
+def motion_fid(bundle: ERDBundle, real_motions, fake_motions, clip_lengths: Sequence[int] = CLIP_LENGTHS,
+               extractor_lengths: Sequence[int] | None = None) -> dict[str, Any]:
+    """One-shot Motion FID of two motion sets (B, T, J, 3) (features held in memory)."""
+    return motion_fid_from_features(extract_clip_features(bundle, real_motions, clip_lengths, extractor_lengths),
+                                    extract_clip_features(bundle, fake_motions, clip_lengths, extractor_lengths))
+
+
+def flatten_motion_fid(result: Mapping[str, Any], prefix: str = "motion_fid") -> dict[str, float]:
+    """Scalars of a result dict for ``log_dict``: ``{prefix}/short``, ``{prefix}/erd16/clip8``, ..."""
+    out = {f"{prefix}/{g}": float(result[g]) for g in ("short", "mid", "long", "ave")}
+    out.update({f"{prefix}/{k}": float(v) for k, v in result["per_clip_len"].items()})
+    out.update({f"{prefix}/{k}": float(v) for k, v in result["fid"].items()})
+    return out
+
+
+class MotionFID(Metric):
+    """Motion FID over (extractor, clip length) pairs, with float64 running-sum states.
+
+    ``MotionFID(bundle, clip_lengths=(2, 4, 8, 16, 32, 64), extractor_lengths=None)``: the
+    bundle's modules are copied, frozen and kept in eval mode; they are not submodules (not in
+    ``state_dict``, not touched by ``.train()``) and follow the metric's device lazily.
+
+    ``update(motions, real)``: motions (B, T, J, 3), ``real=True`` for real motions, False for
+    generated ones (see the module docstring for the clip cutting). ``compute()`` returns a dict:
+    ``fid`` {"erd16/clip8": float64 0-d tensor, ...} for the pairs with >= 2 clips on both sides;
+    ``per_clip_len`` {"clip8": mean over extractors}; ``short`` / ``mid`` / ``long`` / ``ave``;
+    ``n_real`` / ``n_fake`` / ``rank_deficient`` {key: ...} for every pair; ``any_rank_deficient``;
+    ``feature_dim`` {"erd16": D}; ``notes`` (skipped clip lengths and pairs without a value).
+    ``flatten_motion_fid(result)`` gives the scalars for logging.
+    """
+
+    full_state_update = False
+    higher_is_better = False
+    is_differentiable = False
+
+    def __init__(self, bundle: ERDBundle, clip_lengths: Sequence[int] = CLIP_LENGTHS,
+                 extractor_lengths: Sequence[int] | None = None, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        if not isinstance(bundle, ERDBundle):
+            raise TypeError(f"MotionFID needs an ERDBundle, got {type(bundle).__name__}")
+        ext = bundle.lengths if extractor_lengths is None else tuple(sorted({int(e) for e in extractor_lengths}))
+        missing = [e for e in ext if e not in bundle.models]
+        if missing:
+            raise ValueError(f"the ERD bundle has no extractors for lengths {missing} (has {list(bundle.lengths)})")
+        # a plain (non-Module) attribute: the extractors stay out of state_dict / .train()
+        self._bundle = ERDBundle({e: bundle.models[e] for e in ext}, {e: bundle.norms[e] for e in ext},
+                                 dict(bundle.meta)).copy()
+        self.extractor_lengths: tuple[int, ...] = ext
+        self.clip_lengths: tuple[int, ...] = _check_clip_lengths(clip_lengths)
+        self.joint_set = bundle.joint_set
+        self._dims = {e: self._bundle.feature_dim(e) for e in ext}
+        for c in self.clip_lengths:  # motions too short for clip length c (a count, for the notes)
+            self.add_state(f"skipped_c{c}", torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
+        for e in ext:
+            D = self._dims[e]
+            for c in self.clip_lengths:
+                for side in ("real", "fake"):
+                    self.add_state(self._state(side, "sum", e, c), torch.zeros(D, dtype=torch.float64),
+                                   dist_reduce_fx="sum")
+                    self.add_state(self._state(side, "sumsq", e, c), torch.zeros(D, D, dtype=torch.float64),
+                                   dist_reduce_fx="sum")
+                    self.add_state(self._state(side, "n", e, c), torch.tensor(0, dtype=torch.long),
+                                   dist_reduce_fx="sum")
+
+    @staticmethod
+    def _state(side: str, what: str, e: int, c: int) -> str:
+        return f"{side}_{what}_e{e}_c{c}"
+
+    @property
+    def bundle(self) -> ERDBundle:
+        return self._bundle
+
+    def _models_to(self, device: torch.device) -> None:
+        m = self._bundle.models[self.extractor_lengths[0]]
+        if next(m.parameters()).device != device:
+            self._bundle.to(device)
+
+    @torch.no_grad()
+    def update(self, motions, real: bool) -> None:  # type: ignore[override]
+        x = _check_motions(motions, self._bundle.num_joints)
+        dev = self.device
+        self._models_to(dev)
+        x = x.detach().to(dev, torch.float32)
+        side = "real" if real else "fake"
+        T = x.shape[1]
+        for c in self.clip_lengths:
+            if c > T:
+                setattr(self, f"skipped_c{c}", getattr(self, f"skipped_c{c}") + x.shape[0])
+                continue
+            frames = motion_frame_features(cut_clips(x, c), self._bundle.root)
+            for e in self.extractor_lengths:
+                f = _chunked_features(self._bundle, frames, e).double()
+                s = self._state(side, "sum", e, c)
+                setattr(self, s, getattr(self, s) + f.sum(dim=0))
+                s = self._state(side, "sumsq", e, c)
+                setattr(self, s, getattr(self, s) + f.T @ f)
+                s = self._state(side, "n", e, c)
+                setattr(self, s, getattr(self, s) + f.shape[0])
+
+    def compute(self) -> dict[str, Any]:
+        notes = [f"clip{c}: skipped for {int(getattr(self, f'skipped_c{c}'))} motion(s) shorter than {c} frames"
+                 for c in self.clip_lengths if int(getattr(self, f"skipped_c{c}"))]
+        fids, counts = {}, {}
+        for e in self.extractor_lengths:
+            for c in self.clip_lengths:
+                nr = int(getattr(self, self._state("real", "n", e, c)))
+                nf = int(getattr(self, self._state("fake", "n", e, c)))
+                counts[(e, c)] = (nr, nf)
+                if min(nr, nf) < 2:
+                    notes.append(f"{pair_key(e, c)}: no value ({nr} real, {nf} generated clips; need >= 2 each)")
+                    continue
+                mu1, s1 = gaussian_from_sums(getattr(self, self._state("real", "sum", e, c)),
+                                             getattr(self, self._state("real", "sumsq", e, c)), nr)
+                mu2, s2 = gaussian_from_sums(getattr(self, self._state("fake", "sum", e, c)),
+                                             getattr(self, self._state("fake", "sumsq", e, c)), nf)
+                fids[(e, c)] = frechet_distance(mu1, s1, mu2, s2)
+        return _summarise(fids, counts, self._dims, self.extractor_lengths, self.clip_lengths, notes)

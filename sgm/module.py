@@ -1,0 +1,350 @@
+"""SGMModule: the scene-aware generative network trained with WGAN-GP and up to four critics.
+
+One training batch (manual optimisation, paper Sec. 3-4.2):
+
+1. The scene encoder runs once on the crop: f_scene (and, with D, the estimated depth map).
+2. ``n_critic`` critic steps reuse the *detached* f_scene: fresh fake motions are drawn under
+   ``no_grad`` each step; every enabled critic adds E[D(fake)] - E[D(real)] + its gradient
+   penalty (and an optional drift term); one Adam step updates all critics together.
+3. One generator step: new fakes with gradients through the generators and the encoder; the
+   loss is the weighted sum of -E[D(fake)] over the enabled critics, plus, with D, the berHu
+   depth loss of the estimated crop depth. The context critic reads the estimated depth map
+   *detached* in both steps, so that the encoder cannot fool it by repainting the depth.
+
+Ablation flags (``ablation``): ``separate`` (M: trajectory and pose generators; otherwise one
+joint CSGN-style generator), ``depth`` (D: depth head + berHu), ``projection`` (P), ``context``
+(C, needs D). The trajectory and pose critics exist in every row.
+
+Motion convention: T = window_length - 1 generated frames; ``traj[:, t]`` is the root of frame
+t + 1 relative to the start root (camera frame of the condition image, metres), ``velocities``
+its frame-to-frame differences, ``poses`` root-relative joints; the absolute motion is
+``start_root + traj + poses``.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import lightning as L
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from sgm.losses import berhu_loss, critic_loss, generator_loss, gradient_penalty
+from sgm.metrics.diversity import apd
+from sgm.metrics.motion_stats import compare_statistics, motion_statistics
+from sgm.models import (
+    ContextCritic, JointGenerator, PoseCritic, PoseGenerator, ProjectionCritic, SceneEncoder,
+    TrajectoryCritic, TrajectoryGenerator, make_condition,
+)
+from sgm.skeleton import get_joint_set
+
+log = logging.getLogger(__name__)
+
+
+class DivergenceError(RuntimeError):
+    """A loss became NaN or infinite; the state at that point was saved."""
+
+
+class Motion(NamedTuple):
+    velocities: Tensor  # (N, T, 3)
+    traj: Tensor  # (N, T, 3)
+    poses: Tensor  # (N, T, J, 3)
+
+
+def real_motion(batch: dict[str, Tensor]) -> Motion:
+    """The generated part (frames 1..T) of a batch's windows in the generator's convention."""
+    traj_full = batch["traj"]  # (B, L, 3), traj_full[:, 0] = 0
+    return Motion(traj_full[:, 1:] - traj_full[:, :-1], traj_full[:, 1:], batch["poses"][:, 1:])
+
+
+def absolute(motion: Motion, start_root: Tensor) -> Tensor:
+    """(N, T, J, 3) camera-frame joints; start_root is (N, 3)."""
+    return motion.poses + (start_root[:, None, :] + motion.traj)[:, :, None, :]
+
+
+class SGMModule(L.LightningModule):
+    def __init__(self, model: dict[str, Any], ablation: dict[str, Any], loss: dict[str, Any],
+                 optim: dict[str, Any], joint_set: str = "GTA19", window_length: int = 65,
+                 crop_size: int = 64, fps: float = 30.0, seed: int = 0, val_samples: int = 3,
+                 sample_dir: str | None = None):
+        super().__init__()
+        self.save_hyperparameters()
+        self.automatic_optimization = False
+        m, a = model, ablation
+        if a["context"] and not a["depth"]:
+            raise ValueError("ablation.context=true needs ablation.depth=true: the context critic reads the "
+                             "encoder's estimated depth map")
+        self.flags = dict(separate=bool(a["separate"]), depth=bool(a["depth"]),
+                          projection=bool(a["projection"]), context=bool(a["context"]))
+        self.js = get_joint_set(joint_set)
+        J = self.js.num_joints
+        T = window_length - 1
+        self.T, self.fps = T, float(fps)
+        feat = int(m["feat_dim"])
+        enc = m["scene_encoder"]
+        self.encoder = SceneEncoder(feat, depth_head=self.flags["depth"], pretrained_path=enc.get("pretrained_path"),
+                                    decoder_width=int(enc.get("decoder_width", 32)))
+        if enc.get("pretrained_path") is None:
+            log.info("scene encoder: random initialisation (model.scene_encoder.pretrained_path unset)")
+        cond = feat + 3 * J
+        g = dict(latent_channels=int(m["latent_channels"]), T0=int(m["T0"]), K=int(m["K"]),
+                 sigma_min=float(m["sigma_min"]), sigma_max=float(m["sigma_max"]), T=T)
+        if self.flags["separate"]:
+            self.traj_gen = TrajectoryGenerator(cond, hidden=int(m["hidden"]), alpha=float(m["alpha"]), **g)
+            self.pose_gen = PoseGenerator(cond, self.js, hidden=int(m["hidden"]), **g)
+        else:
+            self.joint_gen = JointGenerator(cond, self.js, hidden=int(m["joint_hidden"]), alpha=float(m["alpha"]), **g)
+        ch = int(m["critic_hidden"])
+        critics: dict[str, nn.Module] = {
+            "traj": TrajectoryCritic(feat, hidden=2 * ch, init_pose_joints=J),
+            "pose": PoseCritic(self.js, feat, hidden=ch),
+        }
+        if self.flags["projection"]:
+            critics["proj"] = ProjectionCritic(self.js, feat, image_size=crop_size, hidden=ch)
+        if self.flags["context"]:
+            c = m["context"]
+            critics["context"] = ContextCritic(feat, image_size=crop_size, crop_size=c.get("crop_size"),
+                                               ref_depth=float(c.get("ref_depth", 1.0)), window_m=c.get("window_m"),
+                                               hidden=ch)
+        self.critics = nn.ModuleDict(critics)
+        self.batches_seen = 0
+        self._noise: torch.Generator | None = None
+        self._noise_state: Tensor | None = None
+        self._val: dict[str, list] = {}
+
+    # ---- randomness that resumes exactly ---------------------------------------------------------
+    @property
+    def noise(self) -> torch.Generator:
+        """The generator of every latent and gradient-penalty draw (saved in checkpoints)."""
+        if self._noise is None or self._noise.device != self.device:
+            gen = torch.Generator(device=self.device)
+            if self._noise_state is not None:
+                gen.set_state(self._noise_state)
+            else:
+                gen.manual_seed(int(self.hparams.seed))
+            self._noise = gen
+        return self._noise
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint["sgm_state"] = {"batches_seen": self.batches_seen, "noise": self.noise.get_state(),
+                                   "flags": self.flags, "joint_set": self.js.name}
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        s = checkpoint.get("sgm_state")
+        if s is None:
+            raise ValueError("not an SGM checkpoint: it has no 'sgm_state'")
+        self.batches_seen = int(s["batches_seen"])
+        self._noise_state, self._noise = s["noise"], None
+
+    # ---- generation --------------------------------------------------------------------------------
+    def generate(self, feature: Tensor, init_pose: Tensor, num_samples: int = 1,
+                 generator: torch.Generator | None = None) -> Motion:
+        """Sample motions for each condition; rows are grouped per condition (repeat_interleave)."""
+        generator = self.noise if generator is None else generator
+        cond = make_condition(feature, init_pose)
+        if self.flags["separate"]:
+            t = self.traj_gen(cond, num_samples=num_samples, generator=generator)
+            p = self.pose_gen(cond, t.traj, init_pose, num_samples=num_samples, generator=generator,
+                              velocities=t.velocities)
+            return Motion(t.velocities, t.traj, p.poses)
+        s = self.joint_gen(cond, init_pose, num_samples=num_samples, generator=generator)
+        return Motion(s.velocities, s.traj, s.poses)
+
+    @torch.no_grad()
+    def sample(self, batch: dict[str, Tensor], num_samples: int = 1, seed: int | None = None) -> dict[str, Tensor]:
+        """K motions per condition of ``batch``: ``motion`` (B, K, T, J, 3) absolute camera-frame
+        joints (metres), ``traj`` (B, K, T, 3) relative to the start root, ``poses`` root-relative."""
+        gen = None
+        if seed is not None:
+            gen = torch.Generator(device=self.device)
+            gen.manual_seed(int(seed))
+        enc = self.encoder(batch["rgb"])
+        m = self.generate(enc.feature, batch["init_pose"], num_samples, generator=gen or self.noise)
+        B = batch["rgb"].shape[0]
+        start = batch["start_root"].repeat_interleave(num_samples, 0)
+        X = absolute(m, start)
+        shape = (B, num_samples)
+        return {"motion": X.view(*shape, *X.shape[1:]), "traj": m.traj.view(*shape, *m.traj.shape[1:]),
+                "poses": m.poses.view(*shape, *m.poses.shape[1:]),
+                "depth": enc.depth}
+
+    # ---- critics -----------------------------------------------------------------------------------
+    def _critic_inputs(self, name: str, m: Motion) -> tuple[Tensor, ...]:
+        return {"traj": (m.velocities,), "pose": (m.poses,), "proj": (m.poses, m.traj), "context": (m.traj,)}[name]
+
+    def _critic_fn(self, name: str, ctx: dict[str, Tensor]):
+        D = self.critics[name]
+        f, init = ctx["feature"], ctx["init_pose"]
+        if name == "traj":
+            return lambda v: D(v, f, init)
+        if name == "pose":
+            return lambda p: D(p, init, f)
+        if name == "proj":
+            return lambda p, t: D(p, t, ctx["start_root"], ctx["intrinsics"], f, init)
+        return lambda t: D(t, ctx["start_root"], ctx["intrinsics"], ctx["depth"], f)
+
+    def critic_scores(self, m: Motion, ctx: dict[str, Tensor]) -> dict[str, Tensor]:
+        return {n: self._critic_fn(n, ctx)(*self._critic_inputs(n, m)) for n in self.critics}
+
+    # ---- training ------------------------------------------------------------------------------------
+    def configure_optimizers(self):
+        o = self.hparams.optim
+        betas = tuple(o["betas"])
+        gen_params = [p for n, p in self.named_parameters() if not n.startswith("critics.")]
+        opt_g = torch.optim.Adam(gen_params, lr=float(o["lr"]), betas=betas)
+        opt_d = torch.optim.Adam(self.critics.parameters(), lr=float(o.get("lr_critic", o["lr"])), betas=betas)
+        return [opt_g, opt_d]
+
+    def _context(self, batch, feature: Tensor, depth: Tensor | None) -> dict[str, Tensor]:
+        ctx = {"feature": feature, "init_pose": batch["init_pose"], "start_root": batch["start_root"],
+               "intrinsics": batch["intrinsics"]}
+        if depth is not None:
+            ctx["depth"] = depth.float()
+        return ctx
+
+    def _check_finite(self, values: dict[str, Tensor]) -> None:
+        bad = [k for k, v in values.items() if not torch.isfinite(v.detach()).all()]
+        if bad:
+            path = None
+            if self._trainer is not None:
+                path = Path(self.trainer.default_root_dir) / "diverged.ckpt"
+                try:
+                    self.trainer.save_checkpoint(path)
+                except Exception as e:  # saving must not hide the divergence itself
+                    log.error("could not save the diverged state: %s", e)
+                    path = None
+            raise DivergenceError(f"training diverged at batch {self.batches_seen}: non-finite "
+                                  f"{', '.join(bad)}" + (f"; state saved to {path}" if path else ""))
+
+    def critic_objective(self, batch: dict[str, Tensor], ctx: dict[str, Tensor], real: Motion,
+                         logs: dict[str, Tensor]) -> Tensor:
+        """Sum over enabled critics of E[D(fake)] - E[D(real)] + GP (+ drift), fresh fakes."""
+        lcfg = self.hparams.loss
+        with torch.no_grad():
+            fake = self.generate(ctx["feature"], batch["init_pose"])
+        total = torch.zeros((), device=self.device)
+        for name in self.critics:
+            fn = self._critic_fn(name, ctx)
+            r_in, f_in = self._critic_inputs(name, real), self._critic_inputs(name, fake)
+            s_real, s_fake = fn(*r_in), fn(*f_in)
+            gp = gradient_penalty(fn, tuple(x.float() for x in r_in), tuple(x.float() for x in f_in),
+                                  weight=float(lcfg["gp_weight"]), target=float(lcfg["gp_target"]),
+                                  scale_by_target=bool(lcfg["gp_scale_by_target"]), generator=self.noise)
+            lc = critic_loss(s_real.float(), s_fake.float(), drift=float(lcfg["drift"]))
+            total = total + lc + gp
+            logs[f"critic/{name}/wdist"] = (s_real.mean() - s_fake.mean()).detach().float()
+            logs[f"critic/{name}/gp"] = gp.detach()
+            logs[f"critic/{name}/loss"] = lc.detach()
+        return total
+
+    def generator_objective(self, batch: dict[str, Tensor], enc, ctx: dict[str, Tensor],
+                            logs: dict[str, Tensor]) -> Tensor:
+        """Weighted -E[D(fake)] over enabled critics (+ berHu depth loss with D)."""
+        lcfg = self.hparams.loss
+        fake = self.generate(enc.feature, batch["init_pose"])
+        scores = self.critic_scores(fake, dict(ctx, feature=enc.feature))  # critics detach it themselves
+        total = torch.zeros((), device=self.device)
+        for name, s in scores.items():
+            lg = generator_loss(s.float())
+            total = total + float(lcfg["weights"][name]) * lg
+            logs[f"gen/{name}"] = lg.detach()
+        if self.flags["depth"]:
+            ld = berhu_loss(enc.depth.float(), batch["depth"], mask=batch["depth"] > 0)
+            total = total + float(lcfg["berhu_weight"]) * ld
+            logs["gen/berhu"] = ld.detach()
+        return total
+
+    def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
+        opt_g, opt_d = self.optimizers()
+        real = real_motion(batch)
+        enc = self.encoder(batch["rgb"])  # once per batch; critic steps reuse it detached
+        depth_det = enc.depth.detach() if enc.depth is not None else None
+        ctx = self._context(batch, enc.feature.detach(), depth_det)
+        logs: dict[str, Tensor] = {}
+
+        self.toggle_optimizer(opt_d)
+        for _ in range(int(self.hparams.optim["n_critic"])):
+            c_total = self.critic_objective(batch, ctx, real, logs)
+            self._check_finite({"critic_loss": c_total})
+            opt_d.zero_grad(set_to_none=True)
+            self.manual_backward(c_total)
+            opt_d.step()
+        self.untoggle_optimizer(opt_d)
+
+        self.toggle_optimizer(opt_g)
+        g_total = self.generator_objective(batch, enc, ctx, logs)
+        self._check_finite({"generator_loss": g_total})
+        opt_g.zero_grad(set_to_none=True)
+        self.manual_backward(g_total)
+        opt_g.step()
+        self.untoggle_optimizer(opt_g)
+
+        self.batches_seen += 1
+        logs["critic/total"], logs["gen/total"] = c_total.detach(), g_total.detach()
+        logs["batches_seen"] = torch.tensor(float(self.batches_seen))
+        bs = batch["rgb"].shape[0]
+        self.log_dict({f"train/{k}": v for k, v in logs.items()}, on_step=True, on_epoch=False, batch_size=bs)
+        wd = sum(logs[f"critic/{n}/wdist"] for n in self.critics)
+        self.log("train/wdist", wd, prog_bar=True, on_step=True, on_epoch=False, batch_size=bs)
+
+    # ---- validation ------------------------------------------------------------------------------------
+    def on_validation_epoch_start(self) -> None:
+        self._val = {"fake": [], "real": [], "apd": []}
+
+    def validation_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
+        K = int(self.hparams.val_samples)
+        out = self.sample(batch, K, seed=int(self.hparams.seed) * 100003 + batch_idx)
+        real = absolute(real_motion(batch), batch["start_root"])
+        self._val["fake"].append(out["motion"][:, 0].float().cpu())
+        self._val["real"].append(real.float().cpu())
+        if K > 1:
+            self._val["apd"] += [apd(out["motion"][i].flatten(1)) for i in range(out["motion"].shape[0])]
+        if batch_idx == 0:
+            self._log_samples(batch, out["motion"], real)
+
+    def on_validation_epoch_end(self) -> None:
+        if not self._val.get("fake"):
+            return
+        js, fps = self.js.name, self.fps
+        fs = motion_statistics(torch.cat(self._val["fake"]), js, fps)
+        rs = motion_statistics(torch.cat(self._val["real"]), js, fps)
+        cmp = compare_statistics(fs, rs)
+        gaps = [cmp[f"gap_{k}"] for k in ("speed", "turn_rate", "displacement", "bone_len", "jitter")]
+        metrics = {f"val/{k}": v for k, v in cmp.items()}
+        metrics["val/stat_gap"] = float(np.mean(gaps))
+        if self._val["apd"]:
+            metrics["val/apd"] = float(torch.stack(self._val["apd"]).mean())
+        gap = metrics.pop("val/stat_gap")
+        self.log_dict(metrics, prog_bar=False)
+        self.log("val/stat_gap", gap, prog_bar=True)
+
+    def _log_samples(self, batch, fake: Tensor, real: Tensor) -> None:
+        if self.trainer is None or getattr(self.trainer, "sanity_checking", False):
+            return
+        from sgm.viz import sample_sheet
+
+        sample_dir = self.hparams.sample_dir
+        path = None if sample_dir is None else Path(sample_dir) / f"val_epoch{self.current_epoch:03d}.png"
+        img = sample_sheet(batch["rgb"].float().cpu().numpy(), batch["intrinsics"].float().cpu().numpy(),
+                           real.float().cpu().numpy(), fake.float().cpu().numpy(), self.js.name, path,
+                           title=f"epoch {self.current_epoch}, batch {self.batches_seen}")
+        for lg in self.loggers:
+            if hasattr(lg, "log_image"):
+                lg.log_image("val/samples", [img], step=self.global_step)
+
+
+def count_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def describe(module: SGMModule) -> dict[str, int]:
+    parts = {"encoder": module.encoder}
+    for n in ("traj_gen", "pose_gen", "joint_gen"):
+        if hasattr(module, n):
+            parts[n] = getattr(module, n)
+    parts.update({f"critic_{k}": v for k, v in module.critics.items()})
+    return {k: count_parameters(v) for k, v in parts.items()}
+

@@ -1,0 +1,80 @@
+"""Drawing motions over scene images: trajectories and skeletons projected with the crop intrinsics."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from sgm.skeleton import get_joint_set
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def project_np(points: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(..., 3) camera-frame points -> (..., 2) pixels and a mask of points in front (z > 5 cm)."""
+    z = points[..., 2]
+    ok = z > 0.05
+    zs = np.where(ok, z, 1.0)
+    uv = np.stack([K[0, 0] * points[..., 0] / zs + K[0, 2], K[1, 1] * points[..., 1] / zs + K[1, 2]], -1)
+    return uv, ok
+
+
+def draw_motion(ax, motion: np.ndarray, K: np.ndarray, joint_set: str, colour, frames=(0, 21, 42, 63),
+                lw: float = 1.0, skeleton: bool = True) -> None:
+    """Draw a motion (T, J, 3) (camera frame): root path, plus skeletons at ``frames``."""
+    js = get_joint_set(joint_set)
+    uv, ok = project_np(motion, K)
+    r = js.root
+    good = ok[:, r]
+    ax.plot(uv[good, r, 0], uv[good, r, 1], "-", color=colour, lw=lw)
+    if skeleton:
+        for t in frames:
+            if t >= len(motion) or not ok[t].all():
+                continue
+            for a, b in js.bones:
+                ax.plot(uv[t, [a, b], 0], uv[t, [a, b], 1], "-", color=colour, lw=0.7 * lw)
+
+
+def sample_sheet(rgb: np.ndarray, K: np.ndarray, real: np.ndarray, fake: np.ndarray, joint_set: str,
+                 path: str | Path | None = None, title: str = "", max_rows: int = 4):
+    """A grid: per condition the scene crop with the ground truth (left) and K samples (right).
+
+    rgb (B, 3, S, S) in [0, 1]; K (B, 3, 3) crop intrinsics; real (B, T, J, 3); fake (B, k, T, J, 3).
+    Returns the figure as an (H, W, 3) uint8 array (and saves it when ``path`` is given).
+    """
+    plt = _plt()
+    B = min(len(rgb), max_rows)
+    fig, axes = plt.subplots(B, 2, figsize=(5.0, 2.5 * B), squeeze=False)
+    colours = plt.cm.autumn(np.linspace(0, 0.8, fake.shape[1]))
+    for i in range(B):
+        img = np.clip(np.transpose(rgb[i], (1, 2, 0)), 0, 1)
+        S = img.shape[0]
+        for j, ax in enumerate(axes[i]):
+            ax.imshow(img)
+            ax.set_xlim(0, S)
+            ax.set_ylim(S, 0)
+            ax.axis("off")
+        draw_motion(axes[i, 0], real[i], K[i], joint_set, (0.2, 0.9, 0.3))
+        for k in range(fake.shape[1]):
+            draw_motion(axes[i, 1], fake[i, k], K[i], joint_set, colours[k], skeleton=(k == 0))
+        if i == 0:
+            axes[0, 0].set_title("ground truth", fontsize=8)
+            axes[0, 1].set_title(f"{fake.shape[1]} samples", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=8)
+    fig.tight_layout()
+    fig.canvas.draw()
+    arr = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return arr

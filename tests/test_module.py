@@ -1,0 +1,204 @@
+"""SGMModule and train(cfg): every ablation row runs, gradients go where they should, resume is exact."""
+
+import subprocess
+import sys
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+
+from sgm import CONFIG_DIR
+from sgm.train import ConfigError, make_datamodule, make_module, train, validate_config
+
+# Small networks so that CPU tests take seconds.
+SMALL = [
+    "model.feat_dim=32", "model.latent_channels=8", "model.hidden=32", "model.joint_hidden=40",
+    "model.critic_hidden=16", "model.scene_encoder.decoder_width=8", "data.crop_size=32",
+    "data.batch_size=4", "logger=none", "trainer.enable_progress_bar=false", "trainer.precision=32-true",
+]
+
+
+def compose_cfg(root, tmp_path, *overrides):
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONFIG_DIR)):
+        cfg = compose("train", overrides=[f"data.root={root}", f"run_dir={tmp_path}/run", *SMALL, *overrides])
+    GlobalHydra.instance().clear()
+    return cfg
+
+
+@pytest.mark.parametrize("ablation", ["csgn", "m", "md", "mdp", "mdc", "mdpc"])
+def test_fast_dev_run_every_ablation(tiny_synth, tmp_path, ablation):
+    cfg = compose_cfg(tiny_synth, tmp_path, f"ablation={ablation}", "debug=fdr", "data.batch_size=2")
+    result = train(cfg)
+    assert result["batches_seen"] == 1
+
+
+def test_critics_exist_only_when_enabled(tiny_synth, tmp_path):
+    for ab, critics, depth in [("csgn", {"traj", "pose"}, False), ("md", {"traj", "pose"}, True),
+                               ("mdp", {"traj", "pose", "proj"}, True), ("mdpc", {"traj", "pose", "proj", "context"}, True)]:
+        cfg = compose_cfg(tiny_synth, tmp_path, f"ablation={ab}")
+        dm = make_datamodule(cfg)
+        m = make_module(cfg, dm, None)
+        assert set(m.critics) == critics
+        assert (m.encoder.depth_decoder is not None) == depth
+        assert hasattr(m, "joint_gen") == (ab == "csgn") and hasattr(m, "traj_gen") == (ab != "csgn")
+
+
+class _Recorder(torch.optim.Adam):
+    """Adam that records which module parameters each step changed."""
+
+    log: list = []
+
+    def __init__(self, params, module, tag, **kw):
+        super().__init__(params, **kw)
+        self.module, self.tag = module, tag
+
+    def step(self, closure=None):
+        before = {n: p.detach().clone() for n, p in self.module.named_parameters()}
+        out = super().step(closure)
+        changed = {n for n, p in self.module.named_parameters() if not torch.equal(before[n], p.detach())}
+        _Recorder.log.append((self.tag, changed))
+        return out
+
+
+@pytest.mark.parametrize("ablation", ["m", "mdpc"])
+def test_critic_steps_touch_only_critics_and_generator_steps_never_critics(tiny_synth, tmp_path, ablation):
+    import lightning as L
+
+    from sgm.module import SGMModule
+
+    cfg = compose_cfg(tiny_synth, tmp_path, f"ablation={ablation}", "trainer.max_steps=3",
+                      "trainer.limit_val_batches=0", "model.optim.n_critic=2")
+    dm = make_datamodule(cfg)
+    dm.setup("fit")
+    module = make_module(cfg, dm, None)
+
+    def configure_optimizers():
+        gen = [p for n, p in module.named_parameters() if not n.startswith("critics.")]
+        return [_Recorder(gen, module, "g", lr=1e-3, betas=(0.5, 0.999)),
+                _Recorder(module.critics.parameters(), module, "d", lr=1e-3, betas=(0.5, 0.999))]
+
+    module.configure_optimizers = configure_optimizers
+    _Recorder.log = []
+    trainer = L.Trainer(logger=False, enable_checkpointing=False, max_steps=3, limit_val_batches=0,
+                        enable_progress_bar=False, accelerator="cpu")
+    trainer.fit(module, datamodule=dm)
+    assert [t for t, _ in _Recorder.log] == ["d", "d", "g"]  # n_critic critic steps, then the generator
+    critic_names = {n for n, _ in module.named_parameters() if n.startswith("critics.")}
+    for tag, changed in _Recorder.log:
+        if tag == "d":
+            assert changed and changed <= critic_names
+        else:
+            assert changed and not changed & critic_names
+            assert any(n.startswith("encoder.trunk") for n in changed)
+            if ablation == "mdpc":
+                assert any(n.startswith("encoder.depth_decoder") for n in changed)
+    assert isinstance(module, SGMModule)
+
+
+def test_depth_head_gets_gradient_only_from_berhu_with_d(tiny_synth, tmp_path):
+    cfg = compose_cfg(tiny_synth, tmp_path, "ablation=mdpc")
+    dm = make_datamodule(cfg)
+    dm.setup("fit")
+    m = make_module(cfg, dm, None)
+    batch = next(iter(dm.train_dataloader()))
+    enc = m.encoder(batch["rgb"])
+    ctx = m._context(batch, enc.feature.detach(), enc.depth.detach())
+    logs = {}
+    m.hparams.loss["berhu_weight"] = 0.0
+    m.generator_objective(batch, enc, ctx, logs).backward()
+    head = [p.grad for p in m.encoder.depth_decoder.head.parameters()]
+    assert all(g is None or float(g.abs().sum()) == 0.0 for g in head), "critics must not train the depth head"
+    m.zero_grad()
+    m.hparams.loss["berhu_weight"] = 1.0
+    enc = m.encoder(batch["rgb"])
+    m.generator_objective(batch, enc, ctx, logs).backward()
+    assert any(g is not None and float(g.abs().sum()) > 0 for g in (p.grad for p in m.encoder.depth_decoder.parameters()))
+
+
+def _fit(cfg):
+    return train(cfg)
+
+
+def test_resume_equals_uninterrupted(tiny_synth, tmp_path):
+    """N batches, checkpoint, resume for M more == N + M uninterrupted (same seed, CPU)."""
+    common = ["ablation=mdpc", "trainer.limit_train_batches=2", "trainer.limit_val_batches=0",
+              "sample_sheet=false", "model.optim.n_critic=1"]
+    full = train(compose_cfg(tiny_synth, tmp_path / "a", *common, "trainer.max_epochs=2"))
+    first = train(compose_cfg(tiny_synth, tmp_path / "b", *common, "trainer.max_epochs=1"))
+    resumed = train(compose_cfg(tiny_synth, tmp_path / "b", *common, "trainer.max_epochs=2",
+                                f"ckpt_path={tmp_path}/b/run/checkpoints/last.ckpt"))
+    assert full["batches_seen"] == 4 and first["batches_seen"] == 2 and resumed["batches_seen"] == 4
+    a = torch.load(full["checkpoint"], weights_only=False)["state_dict"]
+    b = torch.load(resumed["checkpoint"], weights_only=False)["state_dict"]
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+
+
+def test_sample_shapes_and_diversity(tiny_synth, tmp_path):
+    cfg = compose_cfg(tiny_synth, tmp_path, "ablation=mdpc")
+    dm = make_datamodule(cfg)
+    dm.setup("fit")
+    m = make_module(cfg, dm, None).eval()
+    batch = next(iter(dm.train_dataloader()))
+    out = m.sample(batch, num_samples=3, seed=0)
+    B, J = batch["rgb"].shape[0], dm.num_joints
+    assert out["motion"].shape == (B, 3, 64, J, 3) and out["traj"].shape == (B, 3, 64, 3)
+    root = out["motion"][:, :, :, m.js.root]
+    torch.testing.assert_close(root, batch["start_root"][:, None, None] + out["traj"])
+    assert (out["motion"][:, 0] - out["motion"][:, 1]).abs().max() > 1e-4, "samples differ"
+    again = m.sample(batch, num_samples=3, seed=0)
+    torch.testing.assert_close(out["motion"], again["motion"])
+
+
+@pytest.mark.parametrize("overrides, needle", [
+    (["model.alpha=0"], "model.alpha"),
+    (["model.alpha=-1"], "model.alpha"),
+    (["model.sigma_min=0"], "model.sigma_min"),
+    (["model.sigma_min=5", "model.sigma_max=1"], "larger than model.sigma_max"),
+    (["model.K=3"], "model.T0 * 2^model.K"),
+    (["data.window_length=60"], "data.window_length"),
+    (["ablation.depth=false"], "ablation.context=true needs ablation.depth=true"),
+    (["data.crop_px=500"], "data.crop_px=500"),
+    (["model.context.crop_size=64"], "model.context.crop_size"),
+])
+def test_config_validation(tiny_synth, tmp_path, overrides, needle):
+    cfg = compose_cfg(tiny_synth, tmp_path, "ablation=mdpc", *overrides)
+    with pytest.raises(ConfigError, match=needle.replace("^", r"\^").replace("*", r"\*")):
+        validate_config(cfg)
+
+
+def test_data_root_errors(tmp_path):
+    cfg = compose_cfg(tmp_path / "missing", tmp_path)
+    with pytest.raises(ConfigError, match="does not exist"):
+        validate_config(cfg)
+    (tmp_path / "empty").mkdir()
+    cfg = compose_cfg(tmp_path / "empty", tmp_path)
+    with pytest.raises(ConfigError, match="index.json"):
+        validate_config(cfg)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["ablation=mdx"], "ablation='mdx' is not a known ablation option; choose one of csgn, m, md, mdc, mdp, mdpc"),
+    (["data=prox"], "data='prox' is not a known data option"),
+    (["model.alpha=0", "data.root=/nonexistent"], "model.alpha must be > 0"),
+    (["data.root=/nonexistent"], "data.root=/nonexistent does not exist"),
+])
+def test_cli_one_line_errors(tmp_path, args, needle):
+    p = subprocess.run([sys.executable, "-m", "sgm.cli.train", *args, "logger=none", f"run_dir={tmp_path}/r"],
+                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert p.returncode == 2, p.stderr
+    lines = [x for x in p.stderr.splitlines() if x.strip()]
+    assert len(lines) == 1 and needle in lines[0], p.stderr
+
+
+def test_divergence_stops_with_saved_state(tiny_synth, tmp_path):
+    from sgm.module import DivergenceError
+
+    cfg = compose_cfg(tiny_synth, tmp_path, "ablation=m", "trainer.max_steps=6", "trainer.limit_val_batches=0",
+                      "model.loss.gp_weight=nan", "sample_sheet=false")
+    with pytest.raises(DivergenceError, match="non-finite critic_loss.*saved to"):
+        train(cfg)
+    assert (tmp_path / "run" / "diverged.ckpt").is_file()
