@@ -13,9 +13,11 @@ $(VENV)/.installed: pyproject.toml
 
 setup: $(VENV)/.installed
 
-# Main job: build the default synthetic benchmark and its summary (summary.json, contact_sheet.png).
+# Main job: build the default synthetic benchmark (with summary.json and contact_sheet.png) if it
+# is missing, then train the full model (mdpc) on the CPU within the cpu_budget experiment's time.
 run: $(VENV)/.installed
-	$(BIN)/sgm-data source=synth preset=default out=$(DATA) seed=0 overwrite=true
+	test -f $(DATA)/index.json || $(BIN)/sgm-data source=synth preset=default out=$(DATA) seed=0
+	$(BIN)/sgm-train data.root=$(DATA) experiment=cpu_budget
 
 test: $(VENV)/.installed
 	$(BIN)/pytest -q

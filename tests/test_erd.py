@@ -87,11 +87,11 @@ def test_features_deterministic_eval_mode():
 
 def test_fit_loss_goes_down_and_deterministic():
     clips = cut_clips(walk_motions(48), 16)
-    kw = dict(epochs=4, batch_size=32, lr=3e-3, seed=3, progress=False, **TINY)
+    kw = dict(epochs=5, batch_size=16, lr=3e-3, seed=3, progress=False, **TINY)
     m1, n1, h1 = fit_erd(clips, 12, **kw)
-    assert len(h1["loss"]) == 4 and len(h1["clean_loss"]) == 5
-    assert h1["clean_loss"][-1] < 0.7 * h1["clean_loss"][0]
-    assert h1["noise"] == noise_curriculum(4) and h1["noise"][0] < h1["noise"][-1]
+    assert len(h1["loss"]) == 5 and len(h1["clean_loss"]) == 6
+    assert h1["clean_loss"][-1] < 0.5 * h1["clean_loss"][0] and h1["loss"][-1] < h1["loss"][0]
+    assert h1["noise"] == noise_curriculum(5) and h1["noise"][0] < h1["noise"][-1]
     m2, n2, h2 = fit_erd(clips, 12, **kw)
     assert h1["loss"] == h2["loss"]
     for (k, v), (_, w) in zip(m1.state_dict().items(), m2.state_dict().items()):

@@ -202,3 +202,19 @@ def test_divergence_stops_with_saved_state(tiny_synth, tmp_path):
     with pytest.raises(DivergenceError, match="non-finite critic_loss.*saved to"):
         train(cfg)
     assert (tmp_path / "run" / "diverged.ckpt").is_file()
+
+
+@pytest.mark.slow
+def test_ddp_two_cpu_processes_gloo(tiny_synth, tmp_path):
+    """The multi-process path: 2 ranks with gloo on CPU, through the CLI (Lightning re-launches it)."""
+    run = tmp_path / "ddp"
+    p = subprocess.run(
+        [sys.executable, "-m", "sgm.cli.train", f"data.root={tiny_synth}", f"run_dir={run}", "trainer=ddp_cpu",
+         "ablation=mdpc", "trainer.max_steps=4", "trainer.limit_val_batches=0", "sample_sheet=false",
+         "model.optim.n_critic=1", *SMALL[:-1]],
+        capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert (run / "checkpoints" / "final.ckpt").is_file()
+    ck = torch.load(run / "checkpoints" / "final.ckpt", weights_only=False)
+    # max_steps counts optimizer steps: (n_critic + 1) per batch -> 2 batches per rank
+    assert ck["sgm_state"]["batches_seen"] == 2
