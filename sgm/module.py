@@ -86,7 +86,8 @@ class SGMModule(L.LightningModule):
         feat = int(m["feat_dim"])
         enc = m["scene_encoder"]
         self.encoder = SceneEncoder(feat, depth_head=self.flags["depth"], pretrained_path=enc.get("pretrained_path"),
-                                    decoder_width=int(enc.get("decoder_width", 32)))
+                                    decoder_width=int(enc.get("decoder_width", 32)),
+                                    trunk_bf16=bool(enc.get("trunk_bf16", False)))
         if enc.get("pretrained_path") is None:
             log.info("scene encoder: random initialisation (model.scene_encoder.pretrained_path unset)")
         cond = feat + 3 * J

@@ -61,7 +61,8 @@ def test_frame_features_and_clips():
     # clips: aligned to the last frame, non-overlapping
     c = cut_clips(x, 4)
     assert c.shape == (3 * 2, 4, 19, 3)
-    torch.testing.assert_close(c[0], x[0, 2:6]) and torch.testing.assert_close(c[1], x[0, 6:10])
+    torch.testing.assert_close(c[0], x[0, 2:6])
+    torch.testing.assert_close(c[1], x[0, 6:10])
     assert cut_clips(torch.zeros(2, 65, 19, 3), 64).shape == (2, 64, 19, 3)
     assert cut_clips(x, 16).shape[0] == 0
 

@@ -1,13 +1,25 @@
 # @package _global_
-# The README's main job: the full model (mdpc) on the default synthetic benchmark, CPU, ~15 min.
+# The README's main job: the full model (mdpc) on the default synthetic benchmark on a 2-core
+# CPU in about 15 minutes. Networks are narrower than the paper-scale defaults, the crop is
+# 64 px, one critic step per generator step, and only the ResNet trunk runs in bf16.
 defaults:
   - override /ablation: mdpc
+model:
+  feat_dim: 128
+  latent_channels: 16
+  hidden: 64
+  joint_hidden: 80
+  critic_hidden: 32
+  scene_encoder:
+    trunk_bf16: true
+  optim:
+    n_critic: 1
 trainer:
   max_time: "00:00:15:00"
-  val_check_interval: 200
+  val_check_interval: 100
   check_val_every_n_epoch: null
   limit_val_batches: 4
 data:
   root: data/synth_default
-  batch_size: 32
+  batch_size: 16
   crop_size: 64

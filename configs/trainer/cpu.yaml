@@ -1,6 +1,6 @@
 accelerator: cpu
 devices: 1
-precision: bf16-mixed      # 2.4x faster ResNet steps on these CPUs (ecosystem.md); "32-true" for fp32
+precision: 32-true         # CPUs: bf16 helps only the ResNet trunk; see model.scene_encoder.trunk_bf16
 max_epochs: 150            # the paper's; CPU runs are bounded by max_time instead
 max_time: null             # e.g. "00:00:15:00"
 max_steps: -1

@@ -34,7 +34,8 @@ enc 128, lstm 256, 2 layers, dec (128, 64) (``CPU_WIDTHS``, the defaults of ``tr
 ``train_erd_bundle``), giving 256-d features. Training: next-frame regression with teacher
 forcing (input frames 0..L-2 predict frames 1..L-1, MSE in normalised units), Adam, gradient
 norm clipped at 1, Gaussian input noise whose std grows over the epochs (Fragkiadaki et al.'s
-curriculum; default linear 0.01 -> 0.2 normalised units, clean targets). Features
+curriculum; default linear 0.01 -> 0.2 normalised units, clean targets), bf16 autocast where
+supported (``amp="auto"``; weights, loss and features stay float32). Features
 (``ERD.features``) are the final hidden state of the last LSTM layer after the clip's last
 frame, with a zero initial state, in eval mode, without gradients; an ERD accepts clips of any
 length T >= 2 (the LSTM just runs T steps), so each of the three extractors (trained on 16, 32,
@@ -42,6 +43,10 @@ length T >= 2 (the LSTM just runs T steps), so each of the three extractors (tra
 
 Bundles
 -------
+``train_erd_bundle`` trains one ERD per length (16, 32, 64) with the CPU widths, 10 epochs over a
+seeded random subset of ``256000 // L`` training clips (the default benchmark's windows overlap
+13-fold), batches of ``2048 // L`` clips, lr 1e-3.
+
 ``ERDBundle`` = the extractors (one per training length) + their ``MotionNorm`` + metadata
 (joint set, root joint, fps, widths, clip lengths, training data root and index hash, training
 settings, version). ``save_erd_bundle`` writes ``torch.save`` of state dicts and plain metadata
@@ -99,8 +104,8 @@ STD_FLOOR = 1e-3
 
 #: ``train_erd_bundle`` defaults, sized so that the default synthetic benchmark (~20k training
 #: windows) trains all three extractors in a few minutes on 2 CPU cores.
-BUNDLE_EPOCHS = 8
-BUNDLE_MAX_FRAMES = 192_000  # training frames per extractor: max_clips = BUNDLE_MAX_FRAMES // L
+BUNDLE_EPOCHS = 10
+BUNDLE_MAX_FRAMES = 256_000  # training frames per extractor: max_clips = BUNDLE_MAX_FRAMES // L
 BUNDLE_BATCH_FRAMES = 2048  # frames per batch: batch_size = BUNDLE_BATCH_FRAMES // L
 
 
@@ -226,6 +231,19 @@ class ERD(nn.Module):
         self._check(x)
         out, _ = self.lstm(self.encoder(x), self._zero_state(x))
         return self.decoder(out)
+
+    @torch.no_grad()
+    def hidden_states(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, T, lstm) last-layer hidden state after every frame of x (B, T, in_dim), zero
+        initial state, eval mode: ``hidden_states(x)[:, t]`` is the feature of ``x[:, :t + 1]``."""
+        self._check(x)
+        was_training = self.training
+        self.eval()
+        try:
+            out, _ = self.lstm(self.encoder(x), self._zero_state(x))
+        finally:
+            self.train(was_training)
+        return out
 
     @torch.no_grad()
     def features(self, x: torch.Tensor) -> torch.Tensor:

@@ -75,12 +75,61 @@ def _check_motions(motions, num_joints: int | None) -> torch.Tensor:
     return x
 
 
-def _chunked_features(bundle: ERDBundle, frames: torch.Tensor, e: int) -> torch.Tensor:
-    """ERD-e features of raw frame vectors (N, c, F) in chunks of ~CHUNK_FRAMES frames."""
-    model, norm = bundle.models[e], bundle.norms[e]
-    step = max(1, CHUNK_FRAMES // max(1, frames.shape[1]))
-    outs = [model.features(norm(frames[i:i + step])) for i in range(0, frames.shape[0], step)]
-    return torch.cat(outs, dim=0) if outs else frames.new_zeros(0, model.feature_dim)
+def _clip_plan(T: int, clip_lengths: Sequence[int]) -> tuple[dict[int, int], dict[int, list[tuple[int, tuple[int, ...]]]]]:
+    """Which LSTM runs give every clip of a T-frame motion.
+
+    The feature of the clip ``[s, s + c)`` is the hidden state after c steps of a run started
+    at s (zero state; the first frame's velocity zeroed), so one run from s of the longest
+    clip length that starts at s serves all the shorter ones starting there too. Returns the
+    offset ``T - (T // c) c`` of every usable clip length and ``{run length: [(start, clip
+    lengths read), ...]}``. For T = 64 and 2, 4, ..., 64 this runs 224 frames per motion instead
+    of 384.
+    """
+    need: dict[int, list[int]] = {}
+    offsets: dict[int, int] = {}
+    for c in clip_lengths:
+        if c > T:
+            continue
+        n = T // c
+        offsets[c] = T - n * c
+        for k in range(n):
+            need.setdefault(offsets[c] + k * c, []).append(c)
+    groups: dict[int, list[tuple[int, tuple[int, ...]]]] = {}
+    for s, cs in sorted(need.items()):
+        groups.setdefault(max(cs), []).append((s, tuple(sorted(cs))))
+    return offsets, groups
+
+
+@torch.no_grad()
+def _pair_features(bundle: ERDBundle, x: torch.Tensor, clip_lengths: Sequence[int],
+                   extractors: Sequence[int]) -> dict[tuple[int, int], torch.Tensor]:
+    """``{(e, c): (B * (T // c), D)}`` features of motions x (B, T, J, 3) (float32, on the
+    extractors' device), clips motion-major in time order, as ``bundle.features(x, e, c)``."""
+    B, T = x.shape[:2]
+    offsets, groups = _clip_plan(T, clip_lengths)
+    raw = motion_frame_features(x, bundle.root)  # (B, T, F); velocity of frame 0 is 0
+    out: dict[tuple[int, int], torch.Tensor] = {}
+    for e in extractors:
+        model, norm = bundle.models[e], bundle.norms[e]
+        z = norm(raw)
+        v0 = norm(torch.zeros_like(raw[0, 0]))[-3:]  # a clip's first frame has zero velocity
+        per: dict[int, list[torch.Tensor | None]] = {c: [None] * (T // c) for c in offsets}
+        for run, items in groups.items():
+            read = sorted({c for _, cs in items for c in cs})
+            seg = torch.stack([z[:, s:s + run] for s, _ in items], dim=1)  # (B, G, run, F)
+            seg[:, :, 0, -3:] = v0
+            seg = seg.reshape(B * len(items), run, seg.shape[-1])
+            step = max(1, CHUNK_FRAMES // run)
+            pos = torch.tensor([c - 1 for c in read], device=seg.device)
+            hs = torch.cat([model.hidden_states(seg[i:i + step]).index_select(1, pos)
+                            for i in range(0, seg.shape[0], step)], dim=0)
+            hs = hs.reshape(B, len(items), len(read), -1)
+            for g, (s, cs) in enumerate(items):
+                for c in cs:
+                    per[c][(s - offsets[c]) // c] = hs[:, g, read.index(c)]
+        for c, feats in per.items():
+            out[(e, c)] = torch.stack(feats, dim=1).reshape(B * len(feats), -1)  # type: ignore[arg-type]
+    return out
 
 
 @torch.no_grad()
@@ -88,20 +137,14 @@ def extract_clip_features(bundle: ERDBundle, motions, clip_lengths: Sequence[int
                           extractor_lengths: Sequence[int] | None = None) -> dict[tuple[int, int], torch.Tensor]:
     """ERD features of motions (B, T, J, 3) for every (extractor, clip length) pair.
 
-    Returns ``{(e, c): (B * (T // c), D_e) float32}``; clip lengths > T are left out.
+    Returns ``{(e, c): (B * (T // c), D_e) float32}`` (the same values as
+    ``bundle.features(motions, e, c)``, computed with shared LSTM runs); clip lengths > T are
+    left out.
     """
     x = _check_motions(motions, bundle.num_joints)
     ext = tuple(bundle.lengths if extractor_lengths is None else (int(e) for e in extractor_lengths))
     dev = next(bundle.models[ext[0]].parameters()).device
-    x = x.to(dev, torch.float32)
-    out: dict[tuple[int, int], torch.Tensor] = {}
-    for c in _check_clip_lengths(clip_lengths):
-        if c > x.shape[1]:
-            continue
-        frames = motion_frame_features(cut_clips(x, c), bundle.root)
-        for e in ext:
-            out[(e, c)] = _chunked_features(bundle, frames, e)
-    return out
+    return _pair_features(bundle, x.to(dev, torch.float32), _check_clip_lengths(clip_lengths), ext)
 
 
 def _nan() -> torch.Tensor:
@@ -256,16 +299,15 @@ class MotionFID(Metric):
         for c in self.clip_lengths:
             if c > T:
                 setattr(self, f"skipped_c{c}", getattr(self, f"skipped_c{c}") + x.shape[0])
-                continue
-            frames = motion_frame_features(cut_clips(x, c), self._bundle.root)
-            for e in self.extractor_lengths:
-                f = _chunked_features(self._bundle, frames, e).double()
-                s = self._state(side, "sum", e, c)
-                setattr(self, s, getattr(self, s) + f.sum(dim=0))
-                s = self._state(side, "sumsq", e, c)
-                setattr(self, s, getattr(self, s) + f.T @ f)
-                s = self._state(side, "n", e, c)
-                setattr(self, s, getattr(self, s) + f.shape[0])
+        feats = _pair_features(self._bundle, x, self.clip_lengths, self.extractor_lengths)
+        for (e, c), f in feats.items():
+            f = f.double()
+            s = self._state(side, "sum", e, c)
+            setattr(self, s, getattr(self, s) + f.sum(dim=0))
+            s = self._state(side, "sumsq", e, c)
+            setattr(self, s, getattr(self, s) + f.T @ f)
+            s = self._state(side, "n", e, c)
+            setattr(self, s, getattr(self, s) + f.shape[0])
 
     def compute(self) -> dict[str, Any]:
         notes = [f"clip{c}: skipped for {int(getattr(self, f'skipped_c{c}'))} motion(s) shorter than {c} frames"

@@ -91,8 +91,12 @@ class SceneEncoder(nn.Module):
         normalize: bool = True,
         decoder_width: int = 32,
         depth_init: float = 3.0,
+        trunk_bf16: bool = False,
     ):
         super().__init__()
+        # Only the ResNet trunk runs in bf16 when asked: on CPUs its convolutions are ~4x faster
+        # in bf16, while the decoder's upsampling and the small heads are slower than in fp32.
+        self.trunk_bf16 = bool(trunk_bf16)
         trunk = ResNet18()
         if pretrained_path is not None:
             load_pretrained(trunk, pretrained_path)
@@ -109,7 +113,10 @@ class SceneEncoder(nn.Module):
         if rgb.dim() != 4 or rgb.shape[1] != 3:
             raise ValueError(f"expected rgb of shape (B, 3, H, W), got {tuple(rgb.shape)}")
         x = (rgb - self.mean) / self.std if self.normalize else rgb
-        maps = self.trunk.features(x, return_all=True)
+        with torch.autocast(device_type=rgb.device.type, dtype=torch.bfloat16, enabled=self.trunk_bf16):
+            maps = self.trunk.features(x, return_all=True)
+        if self.trunk_bf16:
+            maps = {k: v.float() for k, v in maps.items()}
         feature = self.proj(torch.flatten(F.adaptive_avg_pool2d(maps["layer4"], 1), 1))
         depth = None
         if self.depth_decoder is not None:
