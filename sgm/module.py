@@ -124,8 +124,8 @@ class SGMModule(L.LightningModule):
             gen = torch.Generator(device=self.device)
             if self._noise_state is not None:
                 gen.set_state(self._noise_state)
-            else:
-                gen.manual_seed(int(self.hparams.seed))
+            else:  # ranks draw different latents (same seed, offset by rank)
+                gen.manual_seed(int(self.hparams.seed) + 1_000_003 * int(self.global_rank))
             self._noise = gen
         return self._noise
 

@@ -1,0 +1,38 @@
+"""``sgm-eval``: Motion FID, non-collision and diversity of a checkpoint; or train the ERDs."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from sgm import CONFIG_DIR
+from sgm.cli.common import one_line_errors
+
+TASKS = ("eval", "train_erd")
+
+
+@hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="eval")
+@one_line_errors("sgm-eval")
+def main(cfg: DictConfig) -> None:
+    if cfg.task not in TASKS:
+        raise ValueError(f"task={cfg.task!r} is not one of {', '.join(TASKS)}")
+    if cfg.task == "train_erd":
+        from sgm.evaluate import train_erd
+
+        print(json.dumps(train_erd(cfg)))
+        return
+    if cfg.ckpt is None:
+        raise ValueError("ckpt is required: the checkpoint to evaluate (e.g. runs/<name>/<time>/checkpoints/final.ckpt)")
+    from sgm.evaluate import evaluate
+
+    res = evaluate(cfg)
+    print((Path(res["out"]) / "results.md").read_text())
+    print(json.dumps({"out": res["out"]}), file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
