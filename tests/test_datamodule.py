@@ -213,3 +213,15 @@ def test_collate_matches_default(root):
     assert set(a) == set(b)
     for k in a:
         assert a[k].dtype == b[k].dtype and torch.equal(a[k], b[k]), k
+
+
+def test_val_loader_is_one_fixed_shuffle(root):
+    dm = SceneMotionDataModule(root, batch_size=2, seed=0, **DM_KW)
+    dm.setup("fit")
+    loader = dm.val_dataloader()
+    first = torch.cat([b["index"] for b in loader]).tolist()
+    loader.sampler.set_epoch(5)  # Lightning calls this every epoch; validation must not change
+    again = torch.cat([b["index"] for b in loader]).tolist()
+    assert first == again and sorted(first) == list(range(len(dm.val_set)))
+    if len(first) > 3:
+        assert first != sorted(first)

@@ -57,6 +57,13 @@ class EpochShuffleSampler(Sampler[int]):
         return iter(torch.randperm(self.n, generator=g).tolist())
 
 
+class FixedShuffleSampler(EpochShuffleSampler):
+    """One seeded permutation for every epoch (validation: the same windows each time)."""
+
+    def set_epoch(self, epoch: int) -> None:
+        pass
+
+
 class EmptySplitError(ValueError):
     """A split has no sequences or no valid windows (the message says which and why)."""
 
@@ -306,8 +313,10 @@ class SceneMotionDataModule(L.LightningDataModule):
         return fresh
 
     # ---- loaders -------------------------------------------------------------------------------
-    def _loader(self, ds: Dataset, train: bool) -> DataLoader:
+    def _loader(self, ds: Dataset, train: bool, spread: bool = False) -> DataLoader:
         sampler = EpochShuffleSampler(len(ds), int(self.seed)) if train and self.seed is not None else None
+        if spread:  # one fixed shuffle: a few val batches then cover many sequences, not one
+            sampler = FixedShuffleSampler(len(ds), 12345 if self.seed is None else int(self.seed))
         return DataLoader(ds, batch_size=self.batch_size, shuffle=train and sampler is None, drop_last=train,
                           sampler=sampler, num_workers=self.num_workers, pin_memory=self.pin_memory,
                           persistent_workers=self.num_workers > 0, collate_fn=collate_windows)
@@ -323,7 +332,7 @@ class SceneMotionDataModule(L.LightningDataModule):
     def val_dataloader(self) -> DataLoader | list:
         if not self._val_built:
             self.setup("validate")
-        return [] if self.val_set is None else self._loader(self.val_set, train=False)
+        return [] if self.val_set is None else self._loader(self.val_set, train=False, spread=True)
 
     def test_dataloader(self) -> list[DataLoader]:
         """One loader per present test split, in the order of ``test_split_names``."""
