@@ -27,6 +27,7 @@ from omegaconf import DictConfig
 from tqdm.auto import tqdm
 
 from sgm.data.datamodule import WindowDataset, collate_windows
+from sgm.data.io import read_index
 from sgm.data.windows import WindowSpec, check_root
 from sgm.metrics.collision import NonCollisionRatio
 from sgm.metrics.diversity import ade_fde, apd, mean_speed_error, trajectory_std_over_time
@@ -97,6 +98,10 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     if not bundle_path.is_file():
         raise FileNotFoundError(f"no ERD feature extractors at {bundle_path}: train them first with "
                                 f"sgm-eval task=train_erd data.root={root}")
+    data_js = {e["joint_set"] for e in read_index(root)["sequences"]}
+    if data_js != {model.js.name}:
+        raise ValueError(f"ckpt={cfg.ckpt} was trained on {model.js.name} motions but data.root={root} holds "
+                         f"{', '.join(sorted(data_js))}")
     bundle = load_erd_bundle(bundle_path, joint_set=model.js.name)
     spec = WindowSpec(int(hp.window_length), 5 if cfg.data.window_step is None else int(cfg.data.window_step),
                       None if cfg.data.crop_px is None else int(cfg.data.crop_px), int(hp.crop_size))
