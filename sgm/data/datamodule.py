@@ -338,7 +338,7 @@ class SceneMotionDataModule(L.LightningDataModule):
         """One loader per present test split, in the order of ``test_split_names``."""
         if not self._tests_built:
             self.setup("test")
-        return [self._loader(ds, train=False) for ds in self.test_sets.values()]
+        return [self._loader(ds, train=False, spread=True) for ds in self.test_sets.values()]
 
     @property
     def test_split_names(self) -> list[str]:

@@ -35,7 +35,8 @@ enc 128, lstm 256, 2 layers, dec (128, 64) (``CPU_WIDTHS``, the defaults of ``tr
 forcing (input frames 0..L-2 predict frames 1..L-1, MSE in normalised units), Adam, gradient
 norm clipped at 1, Gaussian input noise whose std grows over the epochs (Fragkiadaki et al.'s
 curriculum; default linear 0.01 -> 0.2 normalised units, clean targets), bf16 autocast where
-supported (``amp="auto"``; weights, loss and features stay float32). Features
+supported (``amp="auto"``; weights, loss and features stay float32), one CPU thread by default
+(``torch_threads``). Features
 (``ERD.features``) are the final hidden state of the last LSTM layer after the clip's last
 frame, with a zero initial state, in eval mode, without gradients; an ERD accepts clips of any
 length T >= 2 (the LSTM just runs T steps), so each of the three extractors (trained on 16, 32,
@@ -55,6 +56,7 @@ atomically; the default location is ``<root>/erd/erd_bundle.pt``, beside the pro
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import hashlib
 import math
@@ -63,7 +65,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -88,6 +90,7 @@ __all__ = [
     "load_erd_bundle",
     "default_bundle_path",
     "index_hash",
+    "torch_threads",
 ]
 
 #: The paper's widths (Fragkiadaki et al.'s ERD): the defaults of the ``ERD`` class.
@@ -107,6 +110,26 @@ STD_FLOOR = 1e-3
 BUNDLE_EPOCHS = 10
 BUNDLE_MAX_FRAMES = 256_000  # training frames per extractor: max_clips = BUNDLE_MAX_FRAMES // L
 BUNDLE_BATCH_FRAMES = 2048  # frames per batch: batch_size = BUNDLE_BATCH_FRAMES // L
+
+
+@contextlib.contextmanager
+def torch_threads(n: int | None) -> Iterator[None]:
+    """Run a block with ``torch.set_num_threads(n)`` (restored afterwards); None: unchanged.
+
+    The ERDs' many small sequential LSTM steps gain little from a second thread and slow down
+    by up to 40x when another process holds one of the cores (OpenMP barriers wait for the
+    descheduled thread; measured on the 2-core machines), so training and feature extraction
+    default to one thread on the CPU.
+    """
+    old = torch.get_num_threads()
+    if n is None or int(n) == old:
+        yield
+        return
+    torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
 
 
 # ------------------------------------------------------------------------------- features
@@ -350,8 +373,8 @@ def fit_erd(clips, root: int, *, epochs: int = 10, batch_size: int = 128, lr: fl
             seed: int = 0, device: str | torch.device = "cpu", enc: int = CPU_WIDTHS["enc"],
             lstm: int = CPU_WIDTHS["lstm"], layers: int = CPU_WIDTHS["layers"],
             dec: Sequence[int] = CPU_WIDTHS["dec"], dropout: float = 0.0, grad_clip: float | None = 1.0,
-            probe_clips: int = 256, amp: bool | str = "auto", progress: bool = True, desc: str = "ERD"
-            ) -> tuple[ERD, MotionNorm, dict[str, Any]]:
+            probe_clips: int = 256, amp: bool | str = "auto", num_threads: int | None = 1,
+            progress: bool = True, desc: str = "ERD") -> tuple[ERD, MotionNorm, dict[str, Any]]:
     """Train one ERD on motion clips (N, L, J, 3) (L >= 2) by next-frame regression.
 
     ``noise_schedule``: input-noise std per epoch in normalised units: None (the default
@@ -364,12 +387,21 @@ def fit_erd(clips, root: int, *, epochs: int = 10, batch_size: int = 128, lr: fl
     ``amp``: bf16 autocast for the training forward pass (weights, the loss and the features
     stay float32); "auto" = on where bf16 is supported (``_bf16_supported``). On the 2-core Xeon
     (AVX-512, AMX) it trains the CPU-width ERD about 2.5x faster than float32 at the same loss.
+    ``num_threads``: torch CPU threads while training (see ``torch_threads``; None = as set).
     """
+    device = torch.device(device)
+    with torch_threads(num_threads if device.type == "cpu" else None):
+        return _fit_erd(clips, root, epochs=epochs, batch_size=batch_size, lr=lr, noise_schedule=noise_schedule,
+                        seed=seed, device=device, enc=enc, lstm=lstm, layers=layers, dec=dec, dropout=dropout,
+                        grad_clip=grad_clip, probe_clips=probe_clips, amp=amp, progress=progress, desc=desc)
+
+
+def _fit_erd(clips, root: int, *, epochs, batch_size, lr, noise_schedule, seed, device, enc, lstm, layers, dec,
+             dropout, grad_clip, probe_clips, amp, progress, desc) -> tuple[ERD, MotionNorm, dict[str, Any]]:
     t0 = time.perf_counter()
     x = torch.as_tensor(clips)
     if x.ndim != 4 or x.shape[-1] != 3 or x.shape[1] < 2 or x.shape[0] < 1:
         raise ValueError(f"clips must be (N, L >= 2, J, 3) with N >= 1, got shape {tuple(x.shape)}")
-    device = torch.device(device)
     frames = motion_frame_features(x.to(torch.float64), root)
     norm = MotionNorm.fit(frames)
     data = norm(frames.float()).to(device)  # (N, L, F)
@@ -436,8 +468,8 @@ def train_erd(root: str | os.PathLike, clip_len: int, *, epochs: int = 10, batch
               lr: float = 1e-3, noise_schedule=None, seed: int = 0, device: str | torch.device = "cpu",
               enc: int = CPU_WIDTHS["enc"], lstm: int = CPU_WIDTHS["lstm"], layers: int = CPU_WIDTHS["layers"],
               dec: Sequence[int] = CPU_WIDTHS["dec"], max_clips: int | None = None, progress: bool = True,
-              split: str = "train", spec=None, dropout: float = 0.0, amp: bool | str = "auto"
-              ) -> tuple[ERD, MotionNorm, dict[str, Any]]:
+              split: str = "train", spec=None, dropout: float = 0.0, amp: bool | str = "auto",
+              num_threads: int | None = 1) -> tuple[ERD, MotionNorm, dict[str, Any]]:
     """Train an ERD on real ``split`` (training) motions of processed root ``root``, cut into
     clips of ``clip_len`` frames (64 / clip_len clips from frames 1..64 of every valid window).
 
@@ -460,7 +492,7 @@ def train_erd(root: str | os.PathLike, clip_len: int, *, epochs: int = 10, batch
     model, norm, history = fit_erd(
         clips, info["root"], epochs=epochs, batch_size=batch_size, lr=lr, noise_schedule=noise_schedule,
         seed=seed, device=device, enc=enc, lstm=lstm, layers=layers, dec=dec, dropout=dropout,
-        amp=amp, progress=progress, desc="ERD")
+        amp=amp, num_threads=num_threads, progress=progress, desc="ERD")
     history["data"] = {**info, "windows_used": int(motions.shape[0]), "window": [spec.length, spec.step]}
     return model, norm, history
 
@@ -634,8 +666,8 @@ def train_erd_bundle(root: str | os.PathLike, lengths: Sequence[int] = (16, 32, 
                      enc: int = CPU_WIDTHS["enc"], lstm: int = CPU_WIDTHS["lstm"],
                      layers: int = CPU_WIDTHS["layers"], dec: Sequence[int] = CPU_WIDTHS["dec"],
                      max_clips: int | None | str = "auto", path: str | os.PathLike | None = None,
-                     save: bool = True, amp: bool | str = "auto", progress: bool = True
-                     ) -> tuple[ERDBundle, Path | None]:
+                     save: bool = True, amp: bool | str = "auto", num_threads: int | None = 1,
+                     progress: bool = True) -> tuple[ERDBundle, Path | None]:
     """Train one ERD per length in ``lengths`` on the training split of ``root`` and save the
     bundle (default ``<root>/erd/erd_bundle.pt``). Returns ``(bundle, path or None)``.
 
@@ -655,7 +687,7 @@ def train_erd_bundle(root: str | os.PathLike, lengths: Sequence[int] = (16, 32, 
         bs = max(8, BUNDLE_BATCH_FRAMES // L) if batch_size is None else int(batch_size)
         m, n, h = train_erd(root, L, epochs=epochs, batch_size=bs, lr=lr, noise_schedule=noise_schedule,
                             seed=seed + i, device=device, enc=enc, lstm=lstm, layers=layers, dec=dec,
-                            max_clips=mc, progress=progress, spec=spec, amp=amp)
+                            max_clips=mc, progress=progress, spec=spec, amp=amp, num_threads=num_threads)
         info = h.pop("data")
         models[L], norms[L] = m, n
         hist[L] = {"loss": h["loss"], "clean_loss": h["clean_loss"], "noise": h["noise"],
@@ -673,7 +705,8 @@ def train_erd_bundle(root: str | os.PathLike, lengths: Sequence[int] = (16, 32, 
         "data": {"root": str(Path(root).resolve()), "index_hash": info["index_hash"], "split": "train",
                  "num_windows": info["num_windows"], "window": info["window"]},
         "training": {"epochs": epochs, "lr": lr, "seed": seed, "noise_schedule": _plain(noise_schedule),
-                     "max_clips": _plain(max_clips), "device": str(device), "history": hist,
+                     "max_clips": _plain(max_clips), "device": str(device), "num_threads": num_threads,
+                     "history": hist,
                      "time_s": time.perf_counter() - t0},
     }
     bundle = ERDBundle(models, norms, meta)

@@ -32,7 +32,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import torch
 from torchmetrics import Metric
 
-from sgm.metrics.erd import ERDBundle, cut_clips, motion_frame_features
+from sgm.metrics.erd import ERDBundle, motion_frame_features, torch_threads
 from sgm.metrics.frechet import frechet_distance, gaussian_from_features, gaussian_from_sums
 
 __all__ = [
@@ -134,17 +134,19 @@ def _pair_features(bundle: ERDBundle, x: torch.Tensor, clip_lengths: Sequence[in
 
 @torch.no_grad()
 def extract_clip_features(bundle: ERDBundle, motions, clip_lengths: Sequence[int] = CLIP_LENGTHS,
-                          extractor_lengths: Sequence[int] | None = None) -> dict[tuple[int, int], torch.Tensor]:
+                          extractor_lengths: Sequence[int] | None = None, num_threads: int | None = 1
+                          ) -> dict[tuple[int, int], torch.Tensor]:
     """ERD features of motions (B, T, J, 3) for every (extractor, clip length) pair.
 
     Returns ``{(e, c): (B * (T // c), D_e) float32}`` (the same values as
     ``bundle.features(motions, e, c)``, computed with shared LSTM runs); clip lengths > T are
-    left out.
+    left out. ``num_threads``: torch CPU threads meanwhile (``sgm.metrics.erd.torch_threads``).
     """
     x = _check_motions(motions, bundle.num_joints)
     ext = tuple(bundle.lengths if extractor_lengths is None else (int(e) for e in extractor_lengths))
     dev = next(bundle.models[ext[0]].parameters()).device
-    return _pair_features(bundle, x.to(dev, torch.float32), _check_clip_lengths(clip_lengths), ext)
+    with torch_threads(num_threads if dev.type == "cpu" else None):
+        return _pair_features(bundle, x.to(dev, torch.float32), _check_clip_lengths(clip_lengths), ext)
 
 
 def _nan() -> torch.Tensor:
@@ -229,9 +231,12 @@ def flatten_motion_fid(result: Mapping[str, Any], prefix: str = "motion_fid") ->
 class MotionFID(Metric):
     """Motion FID over (extractor, clip length) pairs, with float64 running-sum states.
 
-    ``MotionFID(bundle, clip_lengths=(2, 4, 8, 16, 32, 64), extractor_lengths=None)``: the
-    bundle's modules are copied, frozen and kept in eval mode; they are not submodules (not in
-    ``state_dict``, not touched by ``.train()``) and follow the metric's device lazily.
+    ``MotionFID(bundle, clip_lengths=(2, 4, 8, 16, 32, 64), extractor_lengths=None,
+    num_threads=1)``: the bundle's modules are copied, frozen and kept in eval mode; they are not
+    submodules (not in ``state_dict``, not touched by ``.train()``) and follow the metric's
+    device lazily. On the CPU, ``update`` runs them with ``num_threads`` torch threads (restored
+    afterwards; None = as set): on the 2-core machines one thread was 4-5x faster while another
+    process used a core.
 
     ``update(motions, real)``: motions (B, T, J, 3), ``real=True`` for real motions, False for
     generated ones (see the module docstring for the clip cutting). ``compute()`` returns a dict:
@@ -247,7 +252,8 @@ class MotionFID(Metric):
     is_differentiable = False
 
     def __init__(self, bundle: ERDBundle, clip_lengths: Sequence[int] = CLIP_LENGTHS,
-                 extractor_lengths: Sequence[int] | None = None, **kwargs: Any) -> None:
+                 extractor_lengths: Sequence[int] | None = None, num_threads: int | None = 1,
+                 **kwargs: Any) -> None:
         super().__init__(**kwargs)
         if not isinstance(bundle, ERDBundle):
             raise TypeError(f"MotionFID needs an ERDBundle, got {type(bundle).__name__}")
@@ -261,6 +267,7 @@ class MotionFID(Metric):
         self.extractor_lengths: tuple[int, ...] = ext
         self.clip_lengths: tuple[int, ...] = _check_clip_lengths(clip_lengths)
         self.joint_set = bundle.joint_set
+        self.num_threads = num_threads
         self._dims = {e: self._bundle.feature_dim(e) for e in ext}
         for c in self.clip_lengths:  # motions too short for clip length c (a count, for the notes)
             self.add_state(f"skipped_c{c}", torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
@@ -299,7 +306,8 @@ class MotionFID(Metric):
         for c in self.clip_lengths:
             if c > T:
                 setattr(self, f"skipped_c{c}", getattr(self, f"skipped_c{c}") + x.shape[0])
-        feats = _pair_features(self._bundle, x, self.clip_lengths, self.extractor_lengths)
+        with torch_threads(self.num_threads if dev.type == "cpu" else None):
+            feats = _pair_features(self._bundle, x, self.clip_lengths, self.extractor_lengths)
         for (e, c), f in feats.items():
             f = f.double()
             s = self._state(side, "sum", e, c)
