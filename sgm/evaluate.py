@@ -118,9 +118,9 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         ds = WindowDataset(root, split, spec)
         n = min(len(ds), int(cfg.max_windows))
         idx = torch.randperm(len(ds), generator=gen)[:n].sort().values.tolist()
-        fid_fake, fid_gt = MotionFID(bundle), MotionFID(bundle)
+        fid_fake = MotionFID(bundle)
         fid_fake.update(ref, real=True)
-        fid_gt.update(ref, real=True)
+        fid_gt = fid_fake.clone()  # the reference statistics are computed once
         radii, thr = tuple(cfg.collision.radii_mm), tuple(cfg.collision.thresholds)
         nc_fake = NonCollisionRatio(radii, thr, bones=model.js.name)
         nc_gt = NonCollisionRatio(radii, thr, bones=model.js.name)

@@ -181,9 +181,8 @@ def trained(tiny_synth):
     return bundle, torch.from_numpy(train), torch.from_numpy(val)
 
 
-def _fid(bundle, real, fake):
-    m = MotionFID(bundle)
-    m.update(real, real=True)
+def _fid(reference, fake):
+    m = reference.clone()  # the real statistics are computed once
     m.update(fake, real=False)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -193,13 +192,16 @@ def _fid(bundle, real, fake):
 def test_sanity_anchors(trained):
     bundle, train, held_out = trained
     assert held_out.shape[0] > 64  # more clips than feature dimensions at every clip length
-    itself = _fid(bundle, held_out, held_out)
+    ref_held_out, ref_train = MotionFID(bundle), MotionFID(bundle)
+    ref_held_out.update(held_out, real=True)
+    ref_train.update(train, real=True)
+    itself = _fid(ref_held_out, held_out)
     assert all(abs(float(v)) < 1e-6 for v in itself["fid"].values())
-    real_real = float(_fid(bundle, train, held_out)["ave"])
+    real_real = float(_fid(ref_train, held_out)["ave"])
     g = torch.Generator().manual_seed(0)
     perm = torch.randperm(19, generator=g)
-    shuffled = float(_fid(bundle, train, held_out[:, :, perm])["ave"])
-    noisy = [float(_fid(bundle, train, held_out + s * torch.randn(held_out.shape, generator=g))["ave"])
+    shuffled = float(_fid(ref_train, held_out[:, :, perm])["ave"])
+    noisy = [float(_fid(ref_train, held_out + s * torch.randn(held_out.shape, generator=g))["ave"])
              for s in (0.1, 0.2, 0.4)]
     assert shuffled > 5 * real_real, (real_real, shuffled)
     assert 1.3 * real_real < noisy[0] < noisy[1] < noisy[2], (real_real, noisy)

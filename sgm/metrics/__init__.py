@@ -18,8 +18,31 @@ from sgm.metrics.frechet import (
     gaussian_from_sums,
     trace_sqrt_product,
 )
+from sgm.metrics.erd import (
+    CPU_WIDTHS,
+    ERD,
+    PAPER_WIDTHS,
+    ERDBundle,
+    MotionNorm,
+    default_bundle_path,
+    load_erd_bundle,
+    load_window_motions,
+    save_erd_bundle,
+    train_erd,
+    train_erd_bundle,
+)
+from sgm.metrics.motion_fid import (
+    MotionFID,
+    extract_clip_features,
+    flatten_motion_fid,
+    motion_fid,
+    motion_fid_from_features,
+)
 
 __all__ = [
+    "CPU_WIDTHS", "ERD", "PAPER_WIDTHS", "ERDBundle", "MotionNorm", "default_bundle_path", "load_erd_bundle",
+    "load_window_motions", "save_erd_bundle", "train_erd", "train_erd_bundle", "MotionFID",
+    "extract_clip_features", "flatten_motion_fid", "motion_fid", "motion_fid_from_features",
     "NonCollisionRatio",
     "cylinder_point_counts",
     "dense_reference_counts",

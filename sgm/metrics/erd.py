@@ -553,22 +553,25 @@ class ERDBundle:
         return self
 
     @torch.no_grad()
-    def clip_features(self, clips, length: int) -> torch.Tensor:
-        """Features (N, D) of clips (N, L, J, 3) from the extractor trained on ``length`` frames."""
+    def clip_features(self, clips, length: int, num_threads: int | None = 1) -> torch.Tensor:
+        """Features (N, D) of clips (N, L, J, 3) from the extractor trained on ``length`` frames
+        (``num_threads`` torch CPU threads meanwhile, see ``torch_threads``)."""
         model, norm = self.models[int(length)], self.norms[int(length)]
         dev = next(model.parameters()).device
         x = torch.as_tensor(clips).to(dev, torch.float32)
         if x.shape[1] < 1:
             raise ValueError(f"clips need at least one frame, got shape {tuple(x.shape)}")
-        return model.features(norm(motion_frame_features(x, self.root)))
+        with torch_threads(num_threads if dev.type == "cpu" else None):
+            return model.features(norm(motion_frame_features(x, self.root)))
 
     @torch.no_grad()
-    def features(self, motions, length: int, clip_len: int | None = None) -> torch.Tensor:
+    def features(self, motions, length: int, clip_len: int | None = None, num_threads: int | None = 1
+                 ) -> torch.Tensor:
         """Features (B * (T // clip_len), D) of motions (B, T, J, 3) cut into last-frame-aligned
         clips of ``clip_len`` frames (the whole motion when None), by extractor ``length``."""
         x = torch.as_tensor(motions)
         clips = x if clip_len is None else cut_clips(x, clip_len)
-        return self.clip_features(clips, length)
+        return self.clip_features(clips, length, num_threads)
 
 
 def default_bundle_path(root: str | os.PathLike) -> Path:
