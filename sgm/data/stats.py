@@ -38,7 +38,7 @@ from sgm.data.windows import (
     split_entries,
     window_motion,
 )
-from sgm.skeleton import get_joint_set
+from sgm.skeleton import JointSet, get_joint_set
 
 STATS_NAME = "stats.json"
 STATS_VERSION = 1
@@ -87,7 +87,7 @@ def npz_array_shape(path: str | os.PathLike, key: str) -> tuple[int, ...]:
     return tuple(int(s) for s in shape)
 
 
-def _load_motion_only(root: Path, split: str) -> tuple[list[Sequence], list[tuple[int, int]]]:
+def load_motion_only(root: Path, split: str) -> tuple[list[Sequence], list[tuple[int, int]]]:
     """Sequences of a split without their images, and each one's (H, W) image size."""
     entries = split_entries(read_index(root), split)
     seqs, sizes = [], []
@@ -103,6 +103,16 @@ def _load_motion_only(root: Path, split: str) -> tuple[list[Sequence], list[tupl
     return seqs, sizes
 
 
+def single_joint_set(seqs: TypingSequence[Sequence], where: str, split: str) -> JointSet:
+    """The one joint set of a split's sequences; ValueError when there are none or several."""
+    if not seqs:
+        raise ValueError(f"{where}: split {split!r} has no sequences")
+    names = sorted({s.joint_set for s in seqs})
+    if len(names) != 1:
+        raise ValueError(f"{where}: split {split!r} mixes joint sets {names}")
+    return get_joint_set(names[0])
+
+
 def compute_stats(root: str | os.PathLike | None, spec: WindowSpec = WindowSpec(),
                   sequences: TypingSequence[Sequence] | None = None, split: str = "train") -> dict[str, Any]:
     """Statistics of the ``split`` (default training) windows of the processed dataset at ``root``.
@@ -115,15 +125,10 @@ def compute_stats(root: str | os.PathLike | None, spec: WindowSpec = WindowSpec(
         if root is None:
             raise ValueError("compute_stats needs a root or sequences")
         root = check_root(root)
-        seqs, sizes = _load_motion_only(root, split)
+        seqs, sizes = load_motion_only(root, split)
     else:
         seqs, sizes = list(sequences), None
-    if not seqs:
-        raise ValueError(f"{where}: split {split!r} has no sequences to compute statistics from")
-    joint_sets = sorted({s.joint_set for s in seqs})
-    if len(joint_sets) != 1:
-        raise ValueError(f"{where}: split {split!r} mixes joint sets {joint_sets}")
-    js = get_joint_set(joint_sets[0])
+    js = single_joint_set(seqs, where, split)
     J = js.num_joints
     index, skipped = build_window_index(seqs, spec, sizes)
     if len(index) == 0:

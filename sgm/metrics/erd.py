@@ -298,19 +298,13 @@ def load_window_motions(root: str | os.PathLike, split: str = "train", spec=None
     ``joint_set``, ``root`` (root joint index), ``fps`` (None when mixed), ``num_windows``
     (all valid windows), ``index_hash``, ``split``.
     """
-    from sgm.data.stats import _load_motion_only
+    from sgm.data.stats import load_motion_only, single_joint_set
     from sgm.data.windows import WindowSpec, build_window_index, check_root, window_motion
-    from sgm.skeleton import get_joint_set
 
     spec = WindowSpec() if spec is None else spec
     root = check_root(root)
-    seqs, sizes = _load_motion_only(root, split)
-    if not seqs:
-        raise ValueError(f"{root}: split {split!r} has no sequences")
-    joint_sets = sorted({s.joint_set for s in seqs})
-    if len(joint_sets) != 1:
-        raise ValueError(f"{root}: split {split!r} mixes joint sets {joint_sets}")
-    js = get_joint_set(joint_sets[0])
+    seqs, sizes = load_motion_only(root, split)
+    js = single_joint_set(seqs, str(root), split)
     index, _ = build_window_index(seqs, spec, sizes)
     if len(index) == 0:
         raise ValueError(f"{root}: split {split!r} has no valid windows of {spec.length} frames")
