@@ -89,6 +89,28 @@ def _plain_nc(res: dict[str, Any]) -> dict[str, Any]:
             "mean": float(res["mean"]), "num_motions": int(res["num_motions"])}
 
 
+def flat_metrics(results: dict[str, Any]) -> dict[str, float]:
+    """``evaluate`` results -> flat scalar metrics ``<split>/<name>`` (the keys sweeps optimise):
+    fid_{short,mid,long,ave}, nc_{30,45,60}mm, nc_ave, apd, traj_std, ade, fde, speed_error, and
+    the ground-truth row as gt_fid_ave, gt_nc_ave. Missing values (a rank-deficient FID) are NaN."""
+    out: dict[str, float] = {}
+    for split, r in results["splits"].items():
+        g, gt = r["generated"], r["gt"]
+        for k in ("short", "mid", "long", "ave"):
+            v = g["motion_fid"][k]
+            out[f"{split}/fid_{k}"] = float("nan") if v is None else float(v)
+        for rad, v in g["non_collision"]["per_radius"].items():
+            out[f"{split}/nc_{rad}mm"] = float(v)
+        out[f"{split}/nc_ave"] = float(g["non_collision"]["mean"])
+        d = g["diversity"]
+        out.update({f"{split}/apd": d["apd"], f"{split}/traj_std": d["traj_std_mean_m"], f"{split}/ade": d["ade"],
+                    f"{split}/fde": d["fde"], f"{split}/speed_error": d["speed_error_m_s"]})
+        v = gt["motion_fid"]["ave"]
+        out[f"{split}/gt_fid_ave"] = float("nan") if v is None else float(v)
+        out[f"{split}/gt_nc_ave"] = float(gt["non_collision"]["mean"])
+    return out
+
+
 @torch.no_grad()
 def evaluate(cfg: DictConfig) -> dict[str, Any]:
     model = load_model(cfg.ckpt)

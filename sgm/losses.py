@@ -4,13 +4,15 @@ Gradient penalty (paper Sec. 4.2: "the gradient penalty is 10 and the gradient r
 target is 0.1", following CSGN). We read "gradient regression target" as Progressive GAN's
 ``wgan_target`` gamma and implement, with lambda = ``weight`` and gamma = ``target``:
 
-    scale_by_target=True  (default):  GP = lambda / gamma^2 * E_xhat[(||grad D(xhat)|| - gamma)^2]
-    scale_by_target=False:            GP = lambda           * E_xhat[(||grad D(xhat)|| - gamma)^2]
+    scale_by_target=True:                    GP = lambda / gamma^2 * E_xhat[(||grad D(xhat)|| - gamma)^2]
+    scale_by_target=False (config default):  GP = lambda           * E_xhat[(||grad D(xhat)|| - gamma)^2]
 
 with xhat = eps * real + (1 - eps) * fake, eps ~ U[0, 1] one per sample (shared by all tensors
 of a tuple input), and ||.|| the L2 norm over ALL input tensors of that sample jointly. The
-default form is the plain WGAN-GP of D / gamma (pushes D towards a gamma-Lipschitz critic with
-the penalty strength of lambda = 10 at gamma = 1); the other form is the literal reading.
+scaled form is the plain WGAN-GP of D / gamma (a gamma-Lipschitz critic with the penalty strength
+of lambda = 10 at gamma = 1); the literal form (``model.loss.gp_scale_by_target=false``, the
+configs' default) penalises 100x more weakly at gamma = 0.1 and trained markedly better here
+(README, "Evidence that it learns").
 """
 
 from __future__ import annotations

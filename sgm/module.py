@@ -92,7 +92,8 @@ class SGMModule(L.LightningModule):
             log.info("scene encoder: random initialisation (model.scene_encoder.pretrained_path unset)")
         cond = feat + 3 * J
         g = dict(latent_channels=int(m["latent_channels"]), T0=int(m["T0"]), K=int(m["K"]),
-                 sigma_min=float(m["sigma_min"]), sigma_max=float(m["sigma_max"]), T=T)
+                 sigma_min=float(m["sigma_min"]), sigma_max=float(m["sigma_max"]), T=T,
+                 upsample=str(m.get("upsample", "transpose")))
         if self.flags["separate"]:
             self.traj_gen = TrajectoryGenerator(cond, hidden=int(m["hidden"]), alpha=float(m["alpha"]), **g)
             self.pose_gen = PoseGenerator(cond, self.js, hidden=int(m["hidden"]), **g)
@@ -100,7 +101,8 @@ class SGMModule(L.LightningModule):
             self.joint_gen = JointGenerator(cond, self.js, hidden=int(m["joint_hidden"]), alpha=float(m["alpha"]), **g)
         ch = int(m["critic_hidden"])
         critics: dict[str, nn.Module] = {
-            "traj": TrajectoryCritic(feat, hidden=2 * ch, init_pose_joints=J),
+            "traj": TrajectoryCritic(feat, hidden=2 * ch, init_pose_joints=J,
+                                     vel_scale=float(m.get("traj_vel_scale", 0.1))),
             "pose": PoseCritic(self.js, feat, hidden=ch),
         }
         if self.flags["projection"]:
@@ -325,16 +327,26 @@ class SGMModule(L.LightningModule):
     def _log_samples(self, batch, fake: Tensor, real: Tensor) -> None:
         if self.trainer is None or getattr(self.trainer, "sanity_checking", False):
             return
-        from sgm.viz import sample_sheet
+        from sgm.viz import motion_gif, sample_sheet
 
         sample_dir = self.hparams.sample_dir
-        path = None if sample_dir is None else Path(sample_dir) / f"val_epoch{self.current_epoch:03d}.png"
-        img = sample_sheet(batch["rgb"].float().cpu().numpy(), batch["intrinsics"].float().cpu().numpy(),
-                           real.float().cpu().numpy(), fake.float().cpu().numpy(), self.js.name, path,
+        tag = f"val_b{self.batches_seen:06d}"
+        path = None if sample_dir is None else Path(sample_dir) / f"{tag}.png"
+        rgb, K = batch["rgb"].float().cpu().numpy(), batch["intrinsics"].float().cpu().numpy()
+        real_np, fake_np = real.float().cpu().numpy(), fake.float().cpu().numpy()
+        img = sample_sheet(rgb, K, real_np, fake_np, self.js.name, path,
                            title=f"epoch {self.current_epoch}, batch {self.batches_seen}")
+        wandb_loggers = [lg for lg in self.loggers if type(lg).__name__ == "WandbLogger"]
         for lg in self.loggers:
             if hasattr(lg, "log_image"):
                 lg.log_image("val/samples", [img], step=self.global_step)
+        if wandb_loggers and sample_dir is not None:
+            import wandb
+
+            gif = motion_gif(rgb[0], K[0], real_np[0], fake_np[0], self.js.name, Path(sample_dir) / f"{tag}.gif")
+            for lg in wandb_loggers:
+                lg.experiment.log({"val/samples_gif": wandb.Video(str(gif), format="gif"),
+                                   "trainer/global_step": self.global_step})
 
 
 def count_parameters(module: nn.Module) -> int:

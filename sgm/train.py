@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -64,6 +65,8 @@ def validate_config(cfg: DictConfig) -> None:
         raise ConfigError(f"model.context.crop_size={cc} must lie in [1, data.crop_size={d.crop_size}]")
     if m.optim.n_critic < 1:
         raise ConfigError(f"model.optim.n_critic must be >= 1, got {m.optim.n_critic}")
+    if cfg.get("max_batches") is not None and int(cfg.max_batches) < 1:
+        raise ConfigError(f"max_batches must be >= 1 (or null), got {cfg.max_batches}")
     root = Path(str(d.root))
     if not root.is_dir():
         raise ConfigError(f"data.root={root} does not exist (build it: sgm-data source=synth out={root})")
@@ -135,8 +138,25 @@ def statistics_on(module: SGMModule, loader, max_batches: int = 8, seed: int = 0
     return compare_statistics(motion_statistics(torch.cat(fakes), js, fps), motion_statistics(torch.cat(reals), js, fps))
 
 
-def train(cfg: DictConfig) -> dict[str, Any]:
-    """Validate, build data/model/trainer from ``cfg``, fit, save, and return a summary dict."""
+class StopAfterBatches(L.Callback):
+    """Stop after ``max_batches`` generator steps (the module's own counter): Lightning's
+    ``max_steps`` counts every optimizer step, n_critic + 1 per batch."""
+
+    def __init__(self, max_batches: int):
+        self.max_batches = int(max_batches)
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        if pl_module.batches_seen >= self.max_batches:
+            trainer.should_stop = True
+
+
+def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wandb: bool = True) -> dict[str, Any]:
+    """Validate, build data/model/trainer from ``cfg``, fit, save, and return a summary dict.
+
+    ``callbacks`` are added to the trainer's (the sweep driver passes its pruning and budget
+    callbacks). With ``finish_wandb=False`` the wandb run stays open (``result["wandb_run"]``)
+    so that the caller can log evaluation results into the same run and finish it.
+    """
     validate_config(cfg)
     L.seed_everything(int(cfg.seed), workers=True)
     run_dir = Path(str(cfg.run_dir))
@@ -147,7 +167,9 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     module = make_module(cfg, dm, None if fast else run_dir / "samples")
     log.info("SGM %s: %s parameters %s", cfg.ablation.name, dm.joint_set, describe(module))
     loggers = make_loggers(cfg, run_dir)
-    callbacks = []
+    callbacks = list(callbacks or [])
+    if cfg.get("max_batches"):
+        callbacks.append(StopAfterBatches(int(cfg.max_batches)))
     if not fast:
         from lightning.pytorch.callbacks import ModelCheckpoint
 
@@ -167,12 +189,17 @@ def train(cfg: DictConfig) -> dict[str, Any]:
     finally:
         result["fit_seconds"] = time.time() - t0
         result["batches_seen"] = module.batches_seen
-        if loggers:
-            for lg in loggers:
-                if type(lg).__name__ == "WandbLogger":
-                    import wandb
+        wandb_run = None
+        for lg in loggers or []:
+            if type(lg).__name__ == "WandbLogger":
+                import wandb
 
+                wandb_run = lg.experiment
+                if finish_wandb or sys.exc_info()[0] is not None:
                     wandb.finish()
+                    wandb_run = None
+    if wandb_run is not None:
+        result["wandb_run"] = wandb_run
     result["metrics"] = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.is_tensor(v) and v.numel() == 1}
     if not fast:
         final = run_dir / "checkpoints" / "final.ckpt"
@@ -182,7 +209,8 @@ def train(cfg: DictConfig) -> dict[str, Any]:
         result["stats_final"] = statistics_on(module, dm.val_dataloader(), seed=int(cfg.seed))
         result["sample_sheet"] = str(write_sample_sheet(module, dm, run_dir / "samples" / "final.png", int(cfg.seed)))
     if not fast:
-        (run_dir / "result.json").write_text(json.dumps(result, indent=1, default=str))
+        (run_dir / "result.json").write_text(
+            json.dumps({k: v for k, v in result.items() if k != "wandb_run"}, indent=1, default=str))
     return result
 
 

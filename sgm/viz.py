@@ -78,3 +78,43 @@ def sample_sheet(rgb: np.ndarray, K: np.ndarray, real: np.ndarray, fake: np.ndar
         fig.savefig(path, dpi=100)
     plt.close(fig)
     return arr
+
+
+def motion_gif(rgb: np.ndarray, K: np.ndarray, real: np.ndarray, fake: np.ndarray, joint_set: str,
+               path: str | Path, scale: int = 3, frame_step: int = 2, fps: float = 15.0) -> Path:
+    """An animated GIF of one condition: ground truth (green, left) and K samples (right), frame by frame.
+
+    rgb (3, S, S) in [0, 1]; K (3, 3); real (T, J, 3); fake (k, T, J, 3). Drawn with PIL (a
+    matplotlib figure per frame would cost ~50x more). Root paths so far are traced as lines.
+    """
+    from PIL import Image, ImageDraw
+
+    js = get_joint_set(joint_set)
+    base = (np.clip(np.transpose(rgb, (1, 2, 0)), 0, 1) * 255).astype(np.uint8)
+    S = base.shape[0]
+    base = Image.fromarray(base).resize((S * scale, S * scale), Image.NEAREST)
+    motions = [real] + list(fake)
+    cmap = _plt().cm.autumn(np.linspace(0, 0.8, max(1, len(fake))))
+    colours = [(60, 230, 80)] + [tuple(int(255 * c) for c in cmap[k][:3]) for k in range(len(fake))]
+    uvs = [project_np(m, K) for m in motions]
+    frames = []
+    for t in range(0, real.shape[0], frame_step):
+        canvas = Image.new("RGB", (2 * S * scale + scale, S * scale), (255, 255, 255))
+        canvas.paste(base, (0, 0))
+        canvas.paste(base, (S * scale + scale, 0))
+        d = ImageDraw.Draw(canvas)
+        for i, ((uv, ok), col) in enumerate(zip(uvs, colours)):
+            ox = 0 if i == 0 else S * scale + scale
+            p = uv * scale + np.array([ox, 0])
+            path_pts = [tuple(p[s, js.root]) for s in range(t + 1) if ok[s, js.root]]
+            if len(path_pts) > 1:
+                d.line(path_pts, fill=col, width=1)
+            if ok[t].all() and (i <= 1):  # skeletons of the truth and the first sample; paths for all
+                for a, b in js.bones:
+                    d.line([tuple(p[t, a]), tuple(p[t, b])], fill=col, width=2)
+        frames.append(canvas)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 * frame_step / fps / 2) * 2,
+                   loop=0)
+    return path

@@ -15,3 +15,14 @@ def tiny_synth(tmp_path_factory):
     root = tmp_path_factory.mktemp("synth") / "tiny"
     build_synth(root, preset="tiny", seed=0, workers=2, progress=False, summary=True)
     return root
+
+
+@pytest.fixture(scope="session")
+def tiny_erd(tiny_synth, tmp_path_factory):
+    """Few-second ERD feature extractors for the tiny benchmark (clip lengths 16 and 32)."""
+    from sgm.metrics.erd import train_erd_bundle
+
+    bundle = tmp_path_factory.mktemp("erd") / "erd.pt"
+    train_erd_bundle(tiny_synth, (16, 32), epochs=1, enc=16, lstm=32, dec=(16, 8), path=bundle,
+                     progress=False, max_clips=200)
+    return bundle

@@ -10,20 +10,16 @@ from hydra.core.global_hydra import GlobalHydra
 
 from sgm import CONFIG_DIR
 from sgm.evaluate import evaluate, markdown_table
-from sgm.metrics.erd import train_erd_bundle
 from sgm.train import train
 from test_module import compose_cfg
 
 
 @pytest.fixture(scope="module")
-def trained(tiny_synth, tmp_path_factory):
+def trained(tiny_synth, tiny_erd, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("evalrun")
     res = train(compose_cfg(tiny_synth, tmp, "ablation=mdpc", "debug=limit", "trainer.limit_val_batches=0",
                             "sample_sheet=false"))
-    bundle = tmp / "erd.pt"
-    train_erd_bundle(tiny_synth, (16, 32), epochs=1, enc=16, lstm=32, dec=(16, 8), path=bundle,
-                     progress=False, max_clips=200)
-    return res["checkpoint"], bundle, tmp
+    return res["checkpoint"], tiny_erd, tmp
 
 
 def eval_cfg(*overrides):

@@ -1,7 +1,7 @@
 # @package _global_
 # The README's main job: the full model (mdpc) on the default synthetic benchmark on a 2-core
 # CPU in about 15 minutes. Networks are narrower than the paper-scale defaults, the crop is
-# 64 px, one critic step per generator step, and only the ResNet trunk runs in bf16.
+# 64 px, two critic steps per generator step, and only the ResNet trunk runs in bf16.
 defaults:
   - override /ablation: mdpc
 model:
@@ -13,7 +13,7 @@ model:
   scene_encoder:
     trunk_bf16: true
   optim:
-    n_critic: 1
+    n_critic: 2
 trainer:
   max_time: "00:00:15:00"
   val_check_interval: 100

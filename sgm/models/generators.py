@@ -82,6 +82,33 @@ def _repeat(x: Tensor | None, n: int, batch: int, name: str) -> Tensor | None:
     raise ValueError(f"{name} has {x.shape[0]} rows; expected {batch} or {batch * n}")
 
 
+class TemporalUp(nn.Module):
+    """x2 along time. ``"transpose"``: a stride-2 transposed convolution (kernel 4), the paper's
+    deconvolution. ``"linear"``: linear interpolation then a kernel-3 convolution, which cannot
+    produce the alternating-frame (checkerboard) pattern a transposed conv starts with, so samples
+    start smooth. Works on (N, C, T) (``dims=1``) or (N, C, T, V) (``dims=2``, time is dim 2)."""
+
+    def __init__(self, cin: int, cout: int, mode: str = "transpose", dims: int = 1):
+        super().__init__()
+        if mode not in ("transpose", "linear"):
+            raise ValueError(f"upsample must be 'transpose' or 'linear', got {mode!r}")
+        self.mode, self.dims = mode, dims
+        if dims == 1:
+            self.conv = (nn.ConvTranspose1d(cin, cout, 4, stride=2, padding=1) if mode == "transpose"
+                         else nn.Conv1d(cin, cout, 3, padding=1))
+        else:
+            self.conv = (nn.ConvTranspose2d(cin, cout, (4, 1), stride=(2, 1), padding=(1, 0)) if mode == "transpose"
+                         else nn.Conv2d(cin, cout, (3, 1), padding=(1, 0)))
+
+    def forward(self, x: Tensor) -> Tensor:
+        if self.mode == "linear":
+            if self.dims == 1:
+                x = F.interpolate(x, scale_factor=2, mode="linear", align_corners=False)
+            else:
+                x = F.interpolate(x, scale_factor=(2, 1), mode="bilinear", align_corners=False)
+        return self.conv(x)
+
+
 class _LatentMixin(nn.Module):
     def _init_latent(self, channels: int, T0: int, sigma_min: float, sigma_max: float) -> None:
         self.latent_channels, self.T0 = channels, T0
@@ -125,6 +152,7 @@ class TrajectoryGenerator(_LatentMixin):
         sigma_max: float = 4.0,
         T: int | None = None,
         norm: str = "group",
+        upsample: str = "transpose",
     ):
         super().__init__()
         self.T = check_length(T, T0, K)
@@ -135,7 +163,7 @@ class TrajectoryGenerator(_LatentMixin):
         self.stem = nn.Sequential(nn.Conv1d(latent_channels + h, h, 3, padding=1), nn.LeakyReLU(0.2))
         self.blocks = nn.ModuleList(
             nn.Sequential(
-                nn.ConvTranspose1d(2 * h, h, 4, stride=2, padding=1), make_norm(norm, h), nn.LeakyReLU(0.2),
+                TemporalUp(2 * h, h, upsample, dims=1), make_norm(norm, h), nn.LeakyReLU(0.2),
                 nn.Conv1d(h, h, 3, padding=1), make_norm(norm, h), nn.LeakyReLU(0.2),
             )
             for _ in range(K)
@@ -167,7 +195,7 @@ class _GraphSequenceGenerator(_LatentMixin):
 
     def __init__(self, cond_dim: int, joint_set: JointSet, latent_channels: int, T0: int, K: int,
                  hidden: int, sigma_min: float, sigma_max: float, T: int | None, norm: str,
-                 traj_channels: int, use_init_pose: bool, kt: int = 3):
+                 traj_channels: int, use_init_pose: bool, kt: int = 3, upsample: str = "transpose"):
         super().__init__()
         self.T = check_length(T, T0, K)
         self.K, self.joint_set, self.use_init_pose = K, joint_set, use_init_pose
@@ -189,7 +217,7 @@ class _GraphSequenceGenerator(_LatentMixin):
         level = 0
         n_levels = len(levels)
         for k in range(K):
-            self.ups.append(nn.ConvTranspose2d(h + e + tc, h, (4, 1), stride=(2, 1), padding=(1, 0)))
+            self.ups.append(TemporalUp(h + e + tc, h, upsample, dims=2))
             if tc:
                 self.traj_embed.append(nn.Conv1d(6, tc, 3, padding=1))
             up = level + 1 < n_levels
@@ -268,9 +296,10 @@ class PoseGenerator(_GraphSequenceGenerator):
     def __init__(self, cond_dim: int, joint_set: JointSet, latent_channels: int = 32, T0: int = 4,
                  K: int = 4, hidden: int = 128, sigma_min: float = 0.5, sigma_max: float = 4.0,
                  T: int | None = None, norm: str = "group", traj_channels: int = 32,
-                 vel_scale: float = 0.1, pos_scale: float = 1.0, use_init_pose: bool = True):
+                 vel_scale: float = 0.1, pos_scale: float = 1.0, use_init_pose: bool = True,
+                 upsample: str = "transpose"):
         super().__init__(cond_dim, joint_set, latent_channels, T0, K, hidden, sigma_min, sigma_max, T,
-                         norm, traj_channels, use_init_pose)
+                         norm, traj_channels, use_init_pose, upsample=upsample)
         self.vel_scale, self.pos_scale = float(vel_scale), float(pos_scale)
 
     def forward(self, cond: Tensor, traj: Tensor, init_pose: Tensor | None = None, num_samples: int = 1,
@@ -299,9 +328,10 @@ class JointGenerator(_GraphSequenceGenerator):
 
     def __init__(self, cond_dim: int, joint_set: JointSet, latent_channels: int = 32, T0: int = 4,
                  K: int = 4, hidden: int = 160, alpha: float = 0.1, sigma_min: float = 0.5,
-                 sigma_max: float = 4.0, T: int | None = None, norm: str = "group", use_init_pose: bool = True):
+                 sigma_max: float = 4.0, T: int | None = None, norm: str = "group", use_init_pose: bool = True,
+                 upsample: str = "transpose"):
         super().__init__(cond_dim, joint_set, latent_channels, T0, K, hidden, sigma_min, sigma_max, T,
-                         norm, 0, use_init_pose)
+                         norm, 0, use_init_pose, upsample=upsample)
         self.alpha = float(alpha)
         self.traj_head = nn.Sequential(nn.Conv1d(hidden, hidden, 3, padding=1), nn.LeakyReLU(0.2),
                                        nn.Conv1d(hidden, 3, 1))

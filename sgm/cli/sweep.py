@@ -1,0 +1,102 @@
+"""``sgm-sweep sweeps/<name>.yaml [key=value ...]`` and ``sgm-report sweeps/<name>.yaml``.
+
+Keys of the sweep file (``trials=``, ``protocol=``, ``storage=``, ``dir=``, ``eval.max_windows=``)
+change the sweep; any other ``key=value`` is a train.yaml override appended to every trial
+(``data.root=...``). Extra words: ``report=true`` (only write the report), ``max_trials=N``
+(this worker runs at most N trials), ``retry_failed=true`` (queue failed grid points again).
+"""
+
+from __future__ import annotations
+
+import logging
+import shlex
+import sys
+from pathlib import Path
+
+from sgm.cli.common import one_line_errors
+
+log = logging.getLogger("sgm-sweep")
+DRIVER_KEYS = ("report", "max_trials", "retry_failed")
+
+
+def _split(argv: list[str]) -> tuple[str, list[str], dict[str, str]]:
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__.strip())
+        sys.exit(0 if argv else 2)
+    path, rest = argv[0], argv[1:]
+    driver, overrides = {}, []
+    for a in rest:
+        k = a.split("=", 1)[0]
+        if k in DRIVER_KEYS:
+            if "=" not in a:
+                raise ValueError(f"{a!r}: give {k}=<value>")
+            driver[k] = a.split("=", 1)[1]
+        else:
+            overrides.append(a)
+    return path, overrides, driver
+
+
+def _truthy(v: str | None) -> bool:
+    return str(v).lower() in ("1", "true", "yes", "on")
+
+
+@one_line_errors("sgm-sweep")
+def _main(argv: list[str], report_only: bool = False) -> None:
+    logging.basicConfig(level=logging.INFO, format="[%(asctime)s][%(name)s][%(levelname)s] - %(message)s")
+    logging.getLogger("optuna").setLevel(logging.WARNING)
+    from sgm.sweep import load_sweep
+
+    path, overrides, driver = _split(argv)
+    sweep = load_sweep(path, overrides)
+    command = "sgm-sweep " + " ".join(shlex.quote(a) for a in argv)
+    if report_only or _truthy(driver.get("report")):
+        import optuna
+
+        from sgm.sweep.report import build_report
+
+        db = sweep.storage[len("sqlite:///"):] if sweep.storage.startswith("sqlite:///") else None
+        if db is not None and not Path(db).is_file():
+            raise ValueError(f"no study database {db}: run sgm-sweep {path} first")
+        try:
+            study = optuna.load_study(study_name=sweep.name, storage=sweep.storage)
+        except KeyError:
+            raise ValueError(f"no study {sweep.name!r} in {sweep.storage}: run sgm-sweep {path} first") from None
+        rep = build_report(sweep, study, command=command.replace(" report=true", ""))
+        print(rep["markdown"])
+        print(f"sgm-sweep: report of {rep['records']} completed trials -> {rep['out']}", file=sys.stderr)
+        return
+    from sgm.sweep.driver import open_study, requeue_failed, run_sweep
+
+    if _truthy(driver.get("retry_failed")):
+        if not sweep.is_grid:
+            raise ValueError("retry_failed=true applies to grid sweeps (a search space samples new trials anyway)")
+        n = requeue_failed(open_study(sweep), sweep)
+        log.info("queued %d failed grid points again", n)
+    max_trials = int(driver["max_trials"]) if "max_trials" in driver else None
+    try:
+        study = run_sweep(sweep, max_trials=max_trials)
+    except KeyboardInterrupt:
+        print("sgm-sweep: interrupted; the study is consistent, re-run the same command to resume", file=sys.stderr)
+        sys.exit(130)
+    counts: dict[str, int] = {}
+    for t in study.get_trials(deepcopy=False):
+        counts[t.state.name] = counts.get(t.state.name, 0) + 1
+    print(f"sgm-sweep: study {sweep.name!r} ({sweep.storage}): "
+          + ", ".join(f"{v} {k.lower()}" for k, v in sorted(counts.items())), file=sys.stderr)
+    if sweep.is_grid and counts.get("WAITING", 0) == 0 and counts.get("RUNNING", 0) == 0:
+        from sgm.sweep.report import build_report
+
+        rep = build_report(sweep, study, command=command)
+        print(f"sgm-sweep: report -> {rep['out']}", file=sys.stderr)
+
+
+def main() -> None:
+    _main(sys.argv[1:])
+
+
+def report_main() -> None:
+    _main(sys.argv[1:], report_only=True)
+
+
+if __name__ == "__main__":
+    main()

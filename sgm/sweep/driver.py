@@ -1,0 +1,349 @@
+"""The sweep driver: Optuna 5 studies over the same ``train(cfg)`` and ``evaluate(cfg)`` the CLIs use.
+
+One process is one worker. Workers cooperate through the study's storage only (SQLite for one
+machine, a JournalStorage file on shared disk or a PostgreSQL URL for many): a grid's points are
+enqueued once, by the worker that creates the study (creation is atomic in the storage), and each
+worker pops waiting points (also atomic), so no point runs twice. A search space is sampled by the
+study's sampler until ``trials`` trials are finished or running.
+
+Each trial: compose ``train.yaml`` with the sweep's overrides and the trial's values, train (its
+validation ``val/stat_gap`` is reported to Optuna for pruning), evaluate the final checkpoint,
+log the evaluation into the trial's wandb run (group = sweep name) and finish it, and tell the
+study the objective. Failures (exceptions, divergence, the time budget) are recorded as FAIL with
+``fail_reason``; Ctrl-C fails the running trial as "interrupted" and puts a grid point back in the
+queue, so re-running the same command resumes the sweep.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import socket
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import lightning as L
+import optuna
+from omegaconf import DictConfig, OmegaConf
+
+from sgm.sweep.spec import Sweep, SweepError, trial_overrides
+
+log = logging.getLogger("sgm.sweep")
+
+GRID_READY = "sgm_grid_size"
+FINISHED = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
+
+
+class TrialBudgetExceeded(RuntimeError):
+    pass
+
+
+def compose(config_name: str, overrides: list[str]) -> DictConfig:
+    """A Hydra config from ``configs/`` (no Hydra runtime needed; safe to call repeatedly)."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from sgm import CONFIG_DIR
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        return hydra_compose(config_name=config_name, overrides=list(overrides))
+
+
+def make_sampler(sweep: Sweep) -> optuna.samplers.BaseSampler:
+    s = sweep.sampler
+    seed = s.get("seed")
+    if s["name"] == "random":
+        return optuna.samplers.RandomSampler(seed=seed)
+    if s["name"] == "tpe":
+        kw: dict[str, Any] = dict(seed=seed, n_startup_trials=int(s.get("n_startup_trials", 5)))
+        if sweep.constraints:
+            kw["constraints_func"] = lambda ft: ft.user_attrs.get("constraint", [1.0] * len(sweep.constraints))
+        return optuna.samplers.TPESampler(**kw)
+    # grid points arrive through the queue; the sampler only ever sees enqueued (fixed) params
+    return optuna.samplers.RandomSampler(seed=seed)
+
+
+def make_pruner(sweep: Sweep) -> optuna.pruners.BasePruner:
+    p = sweep.pruner
+    if p["name"] == "median":
+        return optuna.pruners.MedianPruner(n_startup_trials=int(p.get("n_startup_trials", 4)),
+                                           n_warmup_steps=int(p.get("n_warmup_steps", 0)))
+    return optuna.pruners.NopPruner()
+
+
+def open_study(sweep: Sweep) -> optuna.Study:
+    """Create or load the study; the creating worker enqueues the grid, the others wait for it."""
+    sweep.dir.mkdir(parents=True, exist_ok=True)
+    kw = dict(storage=sweep.storage, study_name=sweep.name, sampler=make_sampler(sweep), pruner=make_pruner(sweep))
+    try:
+        study = optuna.create_study(direction=sweep.direction, load_if_exists=False, **kw)
+        created = True
+    except optuna.exceptions.DuplicatedStudyError:
+        study = optuna.load_study(**kw)
+        created = False
+    if sweep.is_grid:
+        if created:
+            for p in sweep.grid_points():
+                study.enqueue_trial(p, user_attrs={"grid_point": True})
+            study.set_user_attr(GRID_READY, len(sweep.grid_points()))
+        else:
+            for _ in range(300):  # the creator enqueues within milliseconds; wait at most 30 s
+                if GRID_READY in study.user_attrs:
+                    break
+                time.sleep(0.1)
+            else:
+                raise SweepError(f"study {sweep.name!r} in {sweep.storage} has no grid queue (was it created "
+                                 f"by another sweep file?)")
+            if study.user_attrs[GRID_READY] != len(sweep.grid_points()):
+                raise SweepError(f"study {sweep.name!r} was created with {study.user_attrs[GRID_READY]} grid "
+                                 f"points, this sweep file has {len(sweep.grid_points())}: use another name or dir")
+    study.set_user_attr("sweep", json.loads(json.dumps(sweep.raw, default=str)))
+    return study
+
+
+def _same_point(a: dict, b: dict) -> bool:
+    return all(str(a.get(k)) == str(b.get(k)) for k in set(a) | set(b))
+
+
+def requeue_failed(study: optuna.Study, sweep: Sweep) -> int:
+    """Enqueue again every grid point whose trials all failed (run this from one worker)."""
+    trials = study.get_trials(deepcopy=False)
+    n = 0
+    for p in sweep.grid_points():
+        mine = [t for t in trials if t.user_attrs.get("grid_point") and _same_point(t.params or t.system_attrs.get(
+            "fixed_params", {}), p)]
+        if mine and all(t.state == optuna.trial.TrialState.FAIL for t in mine):
+            study.enqueue_trial(p, user_attrs={"grid_point": True})
+            n += 1
+    return n
+
+
+def suggest(trial: optuna.Trial, sweep: Sweep) -> dict[str, Any]:
+    """The trial's values for every swept key (grid points come fixed from the queue)."""
+    params: dict[str, Any] = {}
+    if sweep.is_grid:
+        for k, values in sweep.grid.items():
+            params[k] = trial.suggest_categorical(k, values)
+        return params
+    for k, d in sweep.space.items():
+        if d["type"] == "float":
+            params[k] = trial.suggest_float(k, float(d["low"]), float(d["high"]), log=bool(d.get("log")),
+                                            step=d.get("step"))
+        elif d["type"] == "int":
+            params[k] = trial.suggest_int(k, int(d["low"]), int(d["high"]), log=bool(d.get("log")),
+                                          step=int(d.get("step", 1)))
+        else:
+            params[k] = trial.suggest_categorical(k, d["choices"])
+    return params
+
+
+def trial_label(number: int, params: dict[str, Any]) -> str:
+    """A folder and wandb run name: ``t003-mdpc-seed1`` (no characters Hydra would parse)."""
+    parts = []
+    for k, v in params.items():
+        v = f"{v:.4g}" if isinstance(v, float) else str(v)
+        parts.append(v if k == "ablation" else f"{k.split('.')[-1]}{v}")
+    label = f"t{number:03d}-" + "-".join(parts)
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in label)[:80]
+
+
+def train_config(sweep: Sweep, params: dict[str, Any], run_dir: Path, label: str) -> DictConfig:
+    return compose("train", sweep.train + trial_overrides(params)
+                   + [f"run_dir={run_dir}", f"group={sweep.name}", f"name={label}"])
+
+
+def eval_config(sweep: Sweep, cfg: DictConfig, ckpt: Path, out: Path) -> DictConfig:
+    ev = [f"{k}={json.dumps(v) if isinstance(v, list) else v}" for k, v in sweep.eval.items()]
+    return compose("eval", [f"ckpt={ckpt}", f"data.root={cfg.data.root}", f"out={out}", f"seed={cfg.seed}",
+                            "progress=false"] + ev)
+
+
+def check_compose(sweep: Sweep) -> None:
+    """Compose the first trial's configs before any work so that a bad key fails in one line."""
+    from sgm.train import validate_config
+
+    if sweep.is_grid:
+        samples = [sweep.grid_points()[0]]
+    else:
+        samples = [{k: (d["choices"][0] if d["type"] == "categorical" else d["low"]) for k, d in sweep.space.items()}]
+    for p in samples:
+        try:
+            cfg = train_config(sweep, p, sweep.dir / "trials" / "check", trial_label(0, p))
+            validate_config(cfg)
+            eval_config(sweep, cfg, Path("x.ckpt"), Path("x"))
+        except SweepError:
+            raise
+        except Exception as e:  # hydra's errors are multi-line; keep the first
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise SweepError(f"{sweep.path}: trial overrides {trial_overrides(p)} do not compose: {first}") from None
+
+
+class TrialCallback(L.Callback):
+    """Reports ``val/stat_gap`` to Optuna at each validation and stops training when the trial
+    should be pruned or has used its time budget (the driver then raises, outside Lightning)."""
+
+    def __init__(self, trial: optuna.Trial, budget_s: float | None, t0: float, monitor: str = "val/stat_gap"):
+        self.trial, self.budget_s, self.t0, self.monitor = trial, budget_s, t0, monitor
+        self.pruned_at: int | None = None
+        self.over_budget = False
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        if self.budget_s is not None and time.time() - self.t0 > self.budget_s:
+            self.over_budget = True
+            trainer.should_stop = True
+
+    def on_validation_end(self, trainer, pl_module) -> None:
+        if trainer.sanity_checking or self.monitor not in trainer.callback_metrics:
+            return
+        value = float(trainer.callback_metrics[self.monitor])
+        if not math.isfinite(value):
+            return
+        step = int(pl_module.batches_seen)
+        self.trial.report(value, step)
+        if self.trial.should_prune():
+            self.pruned_at = step
+            trainer.should_stop = True
+
+
+def log_to_wandb(run, metrics: dict[str, float], results: dict[str, Any], eval_dir: Path) -> None:
+    """Evaluation into the trial's wandb run: summary metrics, the results table, the plots."""
+    import wandb
+
+    run.log({f"eval/{k}": v for k, v in metrics.items() if math.isfinite(v)})
+    for k, v in metrics.items():
+        run.summary[f"eval/{k}"] = v
+    cols = ["split", "row", "fid_short", "fid_mid", "fid_long", "fid_ave", "nc_30", "nc_45", "nc_60", "nc_ave"]
+    table = wandb.Table(columns=cols)
+    for split, r in results["splits"].items():
+        for row in (r["generated"], r["gt"]):
+            f, c = row["motion_fid"], row["non_collision"]
+            table.add_data(split, row["name"], *(f[k] for k in ("short", "mid", "long", "ave")),
+                           *(c["per_radius"].get(str(k)) for k in (30, 45, 60)), c["mean"])
+    run.log({"eval/results": table})
+    if (eval_dir / "plots.png").is_file():
+        run.log({"eval/plots": wandb.Image(str(eval_dir / "plots.png"))})
+
+
+def run_trial(trial: optuna.Trial, sweep: Sweep, on_params: Callable[[dict], None] | None = None) -> float:
+    """Train + evaluate one trial; returns the objective value (raises on failure / pruning)."""
+    from sgm.evaluate import evaluate, flat_metrics
+    from sgm.module import DivergenceError
+    from sgm.train import train
+
+    t0 = time.time()
+    params = suggest(trial, sweep)
+    if on_params is not None:
+        on_params(params)
+    label = trial_label(trial.number, params)
+    run_dir = sweep.dir / "trials" / label
+    trial.set_user_attr("run_dir", str(run_dir))
+    trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
+    cfg = train_config(sweep, params, run_dir, label)
+    trial.set_user_attr("ablation", str(cfg.ablation.name))
+    trial.set_user_attr("seed", int(cfg.seed))
+    cb = TrialCallback(trial, sweep.trial_budget_s, t0)
+    log.info("trial %d: %s -> %s", trial.number, " ".join(trial_overrides(params)), run_dir)
+    wandb_run = None
+    try:
+        result = train(cfg, callbacks=[cb], finish_wandb=False)
+        wandb_run = result.get("wandb_run")
+        trial.set_user_attr("train_seconds", round(result["fit_seconds"], 1))
+        trial.set_user_attr("batches", int(result["batches_seen"]))
+        if cb.over_budget:
+            raise TrialBudgetExceeded(f"training passed the trial budget of {sweep.trial_budget_s:.0f} s "
+                                      f"after {result['batches_seen']} batches")
+        if cb.pruned_at is not None:
+            raise optuna.TrialPruned(f"pruned at batch {cb.pruned_at} (val/stat_gap)")
+        ecfg = eval_config(sweep, cfg, Path(result["checkpoint"]), run_dir / "eval")
+        results = evaluate(ecfg)
+        metrics = flat_metrics(results)
+        trial.set_user_attr("metrics", {k: (v if math.isfinite(v) else None) for k, v in metrics.items()})
+        trial.set_user_attr("seconds", round(time.time() - t0, 1))
+        if wandb_run is not None:
+            log_to_wandb(wandb_run, metrics, results, run_dir / "eval")
+        if sweep.trial_budget_s is not None and time.time() - t0 > sweep.trial_budget_s:
+            raise TrialBudgetExceeded(f"training + evaluation took {time.time() - t0:.0f} s, over the trial budget "
+                                      f"of {sweep.trial_budget_s:.0f} s")
+        if sweep.metric not in metrics:
+            raise SweepError(f"objective.metric={sweep.metric!r} is not an evaluation metric (have: "
+                             f"{', '.join(sorted(metrics))})")
+        value = metrics[sweep.metric]
+        if not math.isfinite(value):
+            raise ValueError(f"{sweep.metric} is not finite ({value})")
+        if sweep.constraints:  # Optuna's convention: feasible when every value is <= 0
+            cons = []
+            for c in sweep.constraints:
+                v = metrics[c["metric"]]
+                cons.append((float(c["min"]) - v) if "min" in c else (v - float(c["max"])))
+            trial.set_user_attr("constraint", cons)
+        return float(value)
+    except DivergenceError as e:
+        raise RuntimeError(f"diverged: {e}") from None
+    finally:
+        if wandb_run is not None:
+            import wandb
+
+            wandb.finish()
+
+
+def _counts(study: optuna.Study) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for t in study.get_trials(deepcopy=False):
+        out[t.state.name] = out.get(t.state.name, 0) + 1
+    return out
+
+
+def run_sweep(sweep: Sweep, max_trials: int | None = None) -> optuna.Study:
+    """This worker's share of the sweep: run trials until the study is done (or ``max_trials``)."""
+    check_compose(sweep)
+    study = open_study(sweep)
+    (sweep.dir / "sweep.json").write_text(json.dumps(sweep.raw, indent=1, default=str))
+    done_here, failures = 0, 0
+    TS = optuna.trial.TrialState
+    while max_trials is None or done_here < max_trials:
+        c = _counts(study)
+        if sweep.is_grid:
+            if c.get("WAITING", 0) == 0:
+                break
+        elif sum(c.get(s, 0) for s in ("COMPLETE", "PRUNED", "RUNNING", "WAITING")) >= sweep.trials:
+            break
+        trial = study.ask()
+        current: dict[str, Any] = {}
+        if sweep.is_grid and not trial.user_attrs.get("grid_point"):
+            # another worker popped the last point between our check and our ask
+            trial.set_user_attr("fail_reason", "grid exhausted (another worker took the last point)")
+            study.tell(trial, state=TS.FAIL)
+            break
+        try:
+            value = run_trial(trial, sweep, on_params=current.update)
+        except optuna.TrialPruned as e:
+            trial.set_user_attr("prune_reason", str(e))
+            study.tell(trial, state=TS.PRUNED)
+            log.info("trial %d pruned: %s", trial.number, e)
+        except (KeyboardInterrupt, SystemExit):  # Lightning turns Ctrl-C during fit into sys.exit(1)
+            trial.set_user_attr("fail_reason", "interrupted (Ctrl-C)")
+            study.tell(trial, state=TS.FAIL)
+            if sweep.is_grid and current:
+                study.enqueue_trial(current, user_attrs={"grid_point": True})
+            log.warning("interrupted: trial %d marked failed%s; re-run the same command to resume", trial.number,
+                        " and its grid point queued again" if sweep.is_grid else "")
+            raise KeyboardInterrupt from None
+        except Exception as e:  # recorded, and the sweep goes on
+            reason = f"{type(e).__name__}: {e}".splitlines()[0][:500]
+            trial.set_user_attr("fail_reason", reason)
+            study.tell(trial, state=TS.FAIL)
+            failures += 1
+            log.error("trial %d failed: %s", trial.number, reason)
+            if failures >= sweep.max_failures:
+                log.error("%d failures in this worker: stopping (max_failures)", failures)
+                break
+        else:
+            study.tell(trial, value)
+            log.info("trial %d: %s = %.4g", trial.number, sweep.metric, value)
+        done_here += 1
+    return study

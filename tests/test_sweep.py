@@ -1,0 +1,267 @@
+"""sgm-sweep: sweep files, trials through train(cfg) + evaluate(cfg), failures, resume, two workers,
+reports, and the offline wandb runs read back."""
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import optuna
+import pytest
+import yaml
+
+from sgm.sweep import SweepError, load_sweep
+from sgm.sweep.driver import TrialCallback, run_sweep
+from sgm.sweep.report import build_report
+from sgm.wandb_offline import find_runs, read_run
+from test_module import SMALL
+
+REPO = Path(__file__).resolve().parents[1]
+TS = optuna.trial.TrialState
+
+
+def write_sweep(tmp_path, tiny_synth, tiny_erd, name="tiny", base_extra=(), **extra):
+    spec = {
+        "name": name,
+        "base": [f"data.root={tiny_synth}", *[s for s in SMALL if not s.startswith("logger=")], "logger=wandb",
+                 "max_batches=3", "trainer.val_check_interval=2", "trainer.limit_val_batches=1", "sample_sheet=false",
+                 *base_extra],
+        "grid": {"ablation": ["m", "mdpc"], "seed": [0]},
+        "objective": {"metric": "test/fid_ave", "direction": "minimize"},
+        "eval": {"splits": ["test"], "max_windows": 6, "num_samples": 2, "reference_windows": 48,
+                 "erd.path": str(tiny_erd), "erd.lengths": [16, 32]},
+        "dir": str(tmp_path / "sweep"),
+    }
+    spec.update(extra)
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    return path
+
+
+def states(study):
+    return [t.state for t in study.get_trials(deepcopy=False)]
+
+
+# ---- sweep files ---------------------------------------------------------------------------------
+
+def test_shipped_sweeps_load():
+    t1 = load_sweep(REPO / "sweeps" / "ablation_table1.yaml")
+    assert t1.is_grid and t1.trials == 12 and t1.protocol == "cpu"
+    assert [p["ablation"] for p in t1.grid_points()[::2]] == ["csgn", "m", "md", "mdp", "mdc", "mdpc"]
+    assert "max_batches=120" in t1.train and t1.storage == "sqlite:///runs/sweeps/ablation_table1/study.db"
+    gpu = load_sweep(REPO / "sweeps" / "ablation_table1.yaml", ["protocol=gpu"])
+    assert "trainer.max_epochs=150" in gpu.train and gpu.eval["max_windows"] == 1000
+    hp = load_sweep(REPO / "sweeps" / "hparams.yaml", ["trials=3", "space.model.alpha.high=0.2", "data.root=/x"])
+    assert hp.trials == 3 and hp.space["model.alpha"]["high"] == 0.2 and hp.train[-1] == "data.root=/x"
+    assert hp.constraints and hp.pruner["name"] == "median"
+
+
+@pytest.mark.parametrize("edit, needle", [
+    ({"grid": None, "space": None}, "exactly one of grid"),
+    ({"bogus": 1}, "unknown key 'bogus'"),
+    ({"trials": 5}, "trials=5 but the grid has 2 points"),
+    ({"objective": {"metric": "fid"}}, "objective.metric"),
+    ({"grid": None, "space": {"model.alpha": {"type": "float", "low": 0.1, "high": 0.01}}, "trials": 2},
+     "space.model.alpha: low=0.1 must be below high=0.01"),
+    ({"grid": None, "space": {"model.alpha": {"type": "gauss"}}, "trials": 2}, "space.model.alpha.type"),
+    ({"protocol": "tpu"}, "protocol='tpu' is not one of"),
+    ({"pruner": {"name": "hyperband"}}, "pruner.name"),
+])
+def test_bad_sweep_files_name_the_key(tmp_path, edit, needle):
+    spec = {"name": "x", "base": [], "grid": {"seed": [0, 1]}, "objective": {"metric": "test/fid_ave"}}
+    spec.update(edit)
+    spec = {k: v for k, v in spec.items() if v is not None}
+    p = tmp_path / "x.yaml"
+    p.write_text(yaml.safe_dump(spec))
+    with pytest.raises(SweepError, match=None) as e:
+        load_sweep(p)
+    assert needle in str(e.value) and str(p) in str(e.value)
+
+
+def test_cli_errors_are_one_line(tmp_path, tiny_synth, tiny_erd):
+    bad = write_sweep(tmp_path, tiny_synth, tiny_erd, grid={"ablation": ["nope"]})
+    p = subprocess.run([sys.executable, "-m", "sgm.cli.sweep", str(bad)], capture_output=True, text=True, cwd=tmp_path)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "do not compose" in p.stderr
+    assert not (tmp_path / "sweep" / "study.db").exists()  # nothing created before the check
+    p = subprocess.run([sys.executable, "-m", "sgm.cli.sweep", str(bad), "report=true"], capture_output=True,
+                       text=True, cwd=tmp_path)
+    assert p.returncode == 2 and "no study database" in p.stderr
+
+
+# ---- trials --------------------------------------------------------------------------------------
+
+def test_grid_sweep_runs_reports_and_logs_to_wandb(tmp_path, tiny_synth, tiny_erd):
+    sweep = load_sweep(write_sweep(tmp_path, tiny_synth, tiny_erd))
+    study = run_sweep(sweep)
+    assert states(study) == [TS.COMPLETE, TS.COMPLETE]
+    trials = study.get_trials()
+    assert sorted(t.params["ablation"] for t in trials) == ["m", "mdpc"]
+    for t in trials:
+        m = t.user_attrs["metrics"]
+        assert t.value == m["test/fid_ave"] and 0 <= m["test/nc_ave"] <= 1 and m["test/gt_nc_ave"] == 1.0
+        assert t.user_attrs["batches"] == 3 and Path(t.user_attrs["run_dir"], "eval", "results.json").is_file()
+    # re-running a finished grid does nothing
+    again = run_sweep(sweep)
+    assert len(again.get_trials()) == 2
+
+    rep = build_report(sweep, study)
+    md = (sweep.dir / "report" / "table.md").read_text()
+    assert "| M | x |" in md and "| M+D+P+C (full) | x | x | x | x |" in md and "GT (real test motions)" in md
+    csv_rows = (sweep.dir / "report" / "table_test.csv").read_text().splitlines()
+    assert csv_rows[0].startswith("ablation,fid_short_mean") and len(csv_rows) == 3
+    assert any(p.endswith("history.png") for p in rep["plots"])
+
+    # each trial is one offline wandb run in the sweep's group, with losses, metrics and media
+    runs = [read_run(p) for p in find_runs(sweep.dir)]
+    assert len(runs) == 2 and {r.group for r in runs} == {"tiny"}
+    for r in runs:
+        keys = r.keys
+        assert {"train/gen/total", "train/critic/traj/gp", "train/critic/pose/wdist", "val/stat_gap",
+                "eval/test/fid_ave", "eval/test/nc_ave"} <= keys
+        assert r.media() == {"val/samples": "images/separated", "val/samples_gif": "video-file",
+                             "eval/results": "table-file", "eval/plots": "image-file"}
+        assert r.config["ablation"]["name"] in ("m", "mdpc") and r.config["group"] == "tiny"
+        fid = [v for _, v in r.series("eval/test/fid_ave")]
+        trial = next(t for t in trials if t.user_attrs["run_dir"] in str(r.path))
+        assert fid == [pytest.approx(trial.value)]
+    mdpc = next(r for r in runs if r.config["ablation"]["name"] == "mdpc")
+    assert "train/critic/context/wdist" in mdpc.keys and "train/gen/berhu" in mdpc.keys
+
+
+def test_failed_trials_are_recorded_and_the_sweep_goes_on(tmp_path, tiny_synth, tiny_erd):
+    # the first point composes (checked up front); the second fails in train's validation
+    path = write_sweep(tmp_path, tiny_synth, tiny_erd, name="fails", grid={"model.alpha": [0.06, -1.0]})
+    sweep = load_sweep(path)
+    study = run_sweep(sweep)
+    got = {t.params["model.alpha"]: t for t in study.get_trials()}
+    assert got[0.06].state == TS.COMPLETE and got[-1.0].state == TS.FAIL
+    assert "model.alpha must be > 0" in got[-1.0].user_attrs["fail_reason"]
+    # retry queues the failed point again (and it fails again, with its reason)
+    from sgm.sweep.driver import open_study, requeue_failed
+
+    assert requeue_failed(open_study(sweep), sweep) == 1
+    study = run_sweep(sweep)
+    assert [t.state for t in study.get_trials()].count(TS.FAIL) == 2
+
+    # a trial over its time budget fails with that reason
+    slow = load_sweep(write_sweep(tmp_path, tiny_synth, tiny_erd, name="slow", grid={"seed": [0]},
+                                  trial_budget_s=0.01, dir=str(tmp_path / "slow")))
+    t = run_sweep(slow).get_trials()[0]
+    assert t.state == TS.FAIL and "trial budget" in t.user_attrs["fail_reason"]
+
+
+class _FakeTrial:
+    def __init__(self, prune):
+        self.prune, self.reports = prune, []
+
+    def report(self, value, step):
+        self.reports.append((step, value))
+
+    def should_prune(self):
+        return self.prune
+
+
+class _FakeTrainer:
+    def __init__(self, metrics):
+        import torch
+
+        self.callback_metrics = {k: torch.tensor(v) for k, v in metrics.items()}
+        self.sanity_checking, self.should_stop = False, False
+
+
+class _FakeModule:
+    batches_seen = 40
+
+
+@pytest.mark.parametrize("prune", [False, True])
+def test_pruning_callback_reports_and_stops(prune):
+    trial = _FakeTrial(prune)
+    cb = TrialCallback(trial, None, time.time())
+    trainer = _FakeTrainer({"val/stat_gap": 3.5})
+    cb.on_validation_end(trainer, _FakeModule())
+    assert trial.reports == [(40, 3.5)]
+    assert trainer.should_stop is prune and cb.pruned_at == (40 if prune else None)
+    budget = TrialCallback(trial, 0.0, time.time() - 1)
+    trainer = _FakeTrainer({})
+    budget.on_train_batch_end(trainer, _FakeModule(), None, None, 0)
+    assert trainer.should_stop and budget.over_budget
+
+
+def test_search_space_sweep_samples_within_bounds(tmp_path, tiny_synth, tiny_erd):
+    space = {"model.alpha": {"type": "float", "low": 0.03, "high": 0.09, "log": True},
+             "model.context.crop_size": {"type": "categorical", "choices": [4, 8]}}
+    path = write_sweep(tmp_path, tiny_synth, tiny_erd, name="space", base_extra=["ablation=mdpc"], grid=None,
+                       space=space, trials=2,
+                       sampler={"name": "random", "seed": 3},
+                       objective={"metric": "test/fid_ave", "direction": "minimize",
+                                  "constraints": [{"metric": "test/nc_ave", "min": 0.5}]})
+    study = run_sweep(load_sweep(path))
+    done = study.get_trials(states=(TS.COMPLETE,))
+    assert len(done) == 2
+    for t in done:
+        assert 0.03 <= t.params["model.alpha"] <= 0.09 and t.params["model.context.crop_size"] in (4, 8)
+        assert len(t.user_attrs["constraint"]) == 1
+    md = build_report(load_sweep(path), study)["markdown"]
+    assert "## Trials" in md and "model.alpha" in md
+
+
+# ---- several workers, Ctrl-C ---------------------------------------------------------------------
+
+def _sweep_cmd(path, *extra):
+    return [sys.executable, "-m", "sgm.cli.sweep", str(path), *extra]
+
+
+def _env():
+    return dict(os.environ, OMP_NUM_THREADS="1", WANDB_MODE="offline", WANDB_SILENT="true")
+
+
+@pytest.mark.slow
+def test_two_workers_share_one_sqlite_study(tmp_path, tiny_synth, tiny_erd):
+    path = write_sweep(tmp_path, tiny_synth, tiny_erd, name="shared",
+                       grid={"ablation": ["csgn", "m", "md"], "seed": [0, 1]})
+    procs = [subprocess.Popen(_sweep_cmd(path), cwd=tmp_path, env=_env(), stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [o[1][-2000:] for o in outs]
+    study = optuna.load_study(study_name="shared", storage=f"sqlite:///{tmp_path / 'sweep' / 'study.db'}")
+    done = study.get_trials(states=(TS.COMPLETE,))
+    points = sorted((t.params["ablation"], t.params["seed"]) for t in done)
+    assert points == sorted((a, s) for a in ("csgn", "m", "md") for s in (0, 1))  # each point exactly once
+    assert len({t.user_attrs["worker"] for t in done}) == 2  # both workers took trials
+    assert all(t.user_attrs.get("fail_reason", "").startswith("grid exhausted")
+               for t in study.get_trials(states=(TS.FAIL,)))
+
+
+@pytest.mark.slow
+def test_ctrl_c_leaves_the_study_consistent_and_rerun_resumes(tmp_path, tiny_synth, tiny_erd):
+    import signal
+
+    path = write_sweep(tmp_path, tiny_synth, tiny_erd, name="interrupt",
+                       base=[f"data.root={tiny_synth}", *[s for s in SMALL if not s.startswith("logger=")],
+                             "logger=none", "max_batches=400", "trainer.val_check_interval=200",
+                             "trainer.limit_val_batches=1", "sample_sheet=false"],
+                       grid={"seed": [0]})
+    p = subprocess.Popen(_sweep_cmd(path), cwd=tmp_path, env=_env(), stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    db = tmp_path / "sweep" / "study.db"
+    deadline = time.time() + 120
+    while time.time() < deadline:  # wait until the trial is training
+        if list((tmp_path / "sweep" / "trials").glob("*/checkpoints")) or \
+                list((tmp_path / "sweep" / "trials").glob("*")):
+            break
+        time.sleep(0.5)
+    time.sleep(8)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err[-2000:]
+    study = optuna.load_study(study_name="interrupt", storage=f"sqlite:///{db}")
+    assert states(study) == [TS.FAIL, TS.WAITING]
+    assert study.get_trials()[0].user_attrs["fail_reason"] == "interrupted (Ctrl-C)"
+    # the re-run picks the queued point up (shortened so the test stays quick)
+    p = subprocess.run(_sweep_cmd(path, "base=[data.root=" + str(tiny_synth) + "," + ",".join(
+        s for s in SMALL if not s.startswith("logger=")) + ",logger=none,max_batches=2,trainer.limit_val_batches=1"
+        + ",sample_sheet=false]"), cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    study = optuna.load_study(study_name="interrupt", storage=f"sqlite:///{db}")
+    assert states(study) == [TS.FAIL, TS.COMPLETE]
