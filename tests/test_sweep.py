@@ -239,16 +239,15 @@ def test_ctrl_c_leaves_the_study_consistent_and_rerun_resumes(tmp_path, tiny_syn
 
     path = write_sweep(tmp_path, tiny_synth, tiny_erd, name="interrupt",
                        base=[f"data.root={tiny_synth}", *[s for s in SMALL if not s.startswith("logger=")],
-                             "logger=none", "max_batches=400", "trainer.val_check_interval=200",
-                             "trainer.limit_val_batches=1", "sample_sheet=false"],
+                             "logger=none", "max_batches=2000", "trainer.max_epochs=100",
+                             "trainer.limit_val_batches=0", "sample_sheet=false"],
                        grid={"seed": [0]})
     p = subprocess.Popen(_sweep_cmd(path), cwd=tmp_path, env=_env(), stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     db = tmp_path / "sweep" / "study.db"
     deadline = time.time() + 120
     while time.time() < deadline:  # wait until the trial is training
-        if list((tmp_path / "sweep" / "trials").glob("*/checkpoints")) or \
-                list((tmp_path / "sweep" / "trials").glob("*")):
+        if list((tmp_path / "sweep" / "trials").glob("t000*")):
             break
         time.sleep(0.5)
     time.sleep(8)
@@ -260,7 +259,7 @@ def test_ctrl_c_leaves_the_study_consistent_and_rerun_resumes(tmp_path, tiny_syn
     assert study.get_trials()[0].user_attrs["fail_reason"] == "interrupted (Ctrl-C)"
     # the re-run picks the queued point up (shortened so the test stays quick)
     p = subprocess.run(_sweep_cmd(path, "base=[data.root=" + str(tiny_synth) + "," + ",".join(
-        s for s in SMALL if not s.startswith("logger=")) + ",logger=none,max_batches=2,trainer.limit_val_batches=1"
+        s for s in SMALL if not s.startswith("logger=")) + ",logger=none,max_batches=2,trainer.limit_val_batches=0"
         + ",sample_sheet=false]"), cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-2000:]
     study = optuna.load_study(study_name="interrupt", storage=f"sqlite:///{db}")

@@ -40,7 +40,6 @@ def _truthy(v: str | None) -> bool:
     return str(v).lower() in ("1", "true", "yes", "on")
 
 
-@one_line_errors("sgm-sweep")
 def _main(argv: list[str], report_only: bool = False) -> None:
     logging.basicConfig(level=logging.INFO, format="[%(asctime)s][%(name)s][%(levelname)s] - %(message)s")
     logging.getLogger("optuna").setLevel(logging.WARNING)
@@ -52,13 +51,14 @@ def _main(argv: list[str], report_only: bool = False) -> None:
     if report_only or _truthy(driver.get("report")):
         import optuna
 
+        from sgm.sweep.driver import make_storage
         from sgm.sweep.report import build_report
 
         db = sweep.storage[len("sqlite:///"):] if sweep.storage.startswith("sqlite:///") else None
         if db is not None and not Path(db).is_file():
             raise ValueError(f"no study database {db}: run sgm-sweep {path} first")
         try:
-            study = optuna.load_study(study_name=sweep.name, storage=sweep.storage)
+            study = optuna.load_study(study_name=sweep.name, storage=make_storage(sweep.storage))
         except KeyError:
             raise ValueError(f"no study {sweep.name!r} in {sweep.storage}: run sgm-sweep {path} first") from None
         rep = build_report(sweep, study, command=command.replace(" report=true", ""))
@@ -83,7 +83,8 @@ def _main(argv: list[str], report_only: bool = False) -> None:
         counts[t.state.name] = counts.get(t.state.name, 0) + 1
     print(f"sgm-sweep: study {sweep.name!r} ({sweep.storage}): "
           + ", ".join(f"{v} {k.lower()}" for k, v in sorted(counts.items())), file=sys.stderr)
-    if sweep.is_grid and counts.get("WAITING", 0) == 0 and counts.get("RUNNING", 0) == 0:
+    finished = counts.get("COMPLETE", 0) + counts.get("PRUNED", 0)
+    if counts.get("WAITING", 0) == 0 and counts.get("RUNNING", 0) == 0 and (sweep.is_grid or finished >= sweep.trials):
         from sgm.sweep.report import build_report
 
         rep = build_report(sweep, study, command=command)
@@ -91,11 +92,11 @@ def _main(argv: list[str], report_only: bool = False) -> None:
 
 
 def main() -> None:
-    _main(sys.argv[1:])
+    one_line_errors("sgm-sweep")(_main)(sys.argv[1:])
 
 
 def report_main() -> None:
-    _main(sys.argv[1:], report_only=True)
+    one_line_errors("sgm-report")(_main)(sys.argv[1:], report_only=True)
 
 
 if __name__ == "__main__":

@@ -76,10 +76,35 @@ def make_pruner(sweep: Sweep) -> optuna.pruners.BasePruner:
     return optuna.pruners.NopPruner()
 
 
+def make_storage(url: str) -> optuna.storages.BaseStorage:
+    """An Optuna storage from a URL. ``sqlite:///...`` waits up to 60 s for a lock held by another
+    worker (sqlite3's default 5 s fails under load) and retries the first schema creation, which
+    two workers starting at once can race on; ``journal:///<file>`` is a JournalStorage file (for
+    shared disks without a database server); anything else is handed to SQLAlchemy as it is."""
+    if url.startswith("journal://"):
+        from optuna.storages.journal import JournalFileBackend
+
+        path = Path(url[len("journal://"):])
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return optuna.storages.JournalStorage(JournalFileBackend(str(path)))
+    kw: dict[str, Any] = {}
+    if url.startswith("sqlite:"):
+        kw["engine_kwargs"] = {"connect_args": {"timeout": 60}}
+    for attempt in range(5):
+        try:
+            return optuna.storages.RDBStorage(url, **kw)
+        except Exception as e:  # sqlalchemy's OperationalError ("table ... already exists", "locked")
+            if attempt == 4 or "sqlite" not in url:
+                raise
+            log.debug("storage %s not ready (%s); retrying", url, e)
+            time.sleep(0.5 + attempt)
+    raise AssertionError("unreachable")
+
+
 def open_study(sweep: Sweep) -> optuna.Study:
     """Create or load the study; the creating worker enqueues the grid, the others wait for it."""
     sweep.dir.mkdir(parents=True, exist_ok=True)
-    kw = dict(storage=sweep.storage, study_name=sweep.name, sampler=make_sampler(sweep), pruner=make_pruner(sweep))
+    kw = dict(storage=make_storage(sweep.storage), study_name=sweep.name, sampler=make_sampler(sweep), pruner=make_pruner(sweep))
     try:
         study = optuna.create_study(direction=sweep.direction, load_if_exists=False, **kw)
         created = True
