@@ -17,7 +17,7 @@ protocol: cpu
 protocols:
   cpu:
     description: every row the same number of generator steps (not the same time) at the cpu_budget sizes
-    train: [max_batches=120, trainer.max_time=null, trainer.val_check_interval=60, trainer.limit_val_batches=2]
+    train: [max_batches=240, trainer.max_time=null, trainer.val_check_interval=80, trainer.limit_val_batches=2]
     eval: {splits: [test], max_windows: 200, num_samples: 3, reference_windows: 2000}
     trial_budget_s: 1500
   gpu:

@@ -49,7 +49,7 @@ def test_shipped_sweeps_load():
     t1 = load_sweep(REPO / "sweeps" / "ablation_table1.yaml")
     assert t1.is_grid and t1.trials == 12 and t1.protocol == "cpu"
     assert [p["ablation"] for p in t1.grid_points()[::2]] == ["csgn", "m", "md", "mdp", "mdc", "mdpc"]
-    assert "max_batches=120" in t1.train and t1.storage == "sqlite:///runs/sweeps/ablation_table1/study.db"
+    assert "max_batches=240" in t1.train and t1.storage == "sqlite:///runs/sweeps/ablation_table1/study.db"
     gpu = load_sweep(REPO / "sweeps" / "ablation_table1.yaml", ["protocol=gpu"])
     assert "trainer.max_epochs=150" in gpu.train and gpu.eval["max_windows"] == 1000
     hp = load_sweep(REPO / "sweeps" / "hparams.yaml", ["trials=3", "space.model.alpha.high=0.2", "data.root=/x"])
