@@ -274,3 +274,39 @@ def test_context_crop_scale_convention(z):
     phys = ContextCritic(F_DIM, image_size=S, crop_size=c, window_m=0.32, hidden=16)
     row_m = phys.crops(torch.zeros(1, 1, 3), start, K[None], depth)[0, 0, 0, 0] + z
     assert torch.allclose(row_m, 30.0 + (50.0 * 0.32 / z) / 2 * lin, atol=1e-4)
+
+
+@pytest.mark.parametrize("mode", ["transpose", "linear"])
+def test_temporal_up_doubles_time_only(mode):
+    from sgm.models.generators import TemporalUp
+
+    x1 = torch.randn(2, 5, 8)
+    assert TemporalUp(5, 7, mode, dims=1)(x1).shape == (2, 7, 16)
+    x2 = torch.randn(2, 5, 8, 3)
+    up = TemporalUp(5, 7, mode, dims=2)
+    y = up(x2)
+    assert y.shape == (2, 7, 16, 3)
+    # nodes stay independent: changing node 0 leaves nodes 1 and 2 untouched
+    x3 = x2.clone()
+    x3[..., 0] += 1.0
+    assert torch.equal(up(x3)[..., 1:], y[..., 1:])
+
+
+def test_linear_upsampling_keeps_a_constant_signal_constant():
+    # the transposed convolution's stride pattern makes a constant input alternate between
+    # even and odd frames; interpolation + convolution cannot (away from the padded ends)
+    from sgm.models.generators import TemporalUp
+
+    torch.manual_seed(0)
+    x = torch.ones(1, 4, 16)
+    lin = TemporalUp(4, 4, "linear")(x)[0, :, 2:-2]
+    tr = TemporalUp(4, 4, "transpose")(x)[0, :, 2:-2]
+    assert torch.allclose(lin, lin[:, :1].expand_as(lin), atol=1e-6)
+    assert (tr[:, 0::2] - tr[:, 1::2]).abs().max() > 1e-3
+
+
+def test_temporal_up_rejects_unknown_modes():
+    from sgm.models.generators import TemporalUp
+
+    with pytest.raises(ValueError, match="upsample must be"):
+        TemporalUp(4, 4, "cubic")

@@ -34,6 +34,15 @@ def test_fast_dev_run_every_ablation(tiny_synth, tmp_path, ablation):
     assert result["batches_seen"] == 1
 
 
+def test_transposed_upsampling_option_and_max_batches(tiny_synth, tmp_path):
+    cfg = compose_cfg(tiny_synth, tmp_path, "ablation=csgn", "model.upsample=transpose", "max_batches=3",
+                      "trainer.limit_val_batches=0", "sample_sheet=false")
+    result = train(cfg)
+    assert result["batches_seen"] == 3  # stopped by max_batches, not by the epoch's 100+ batches
+    with pytest.raises(ConfigError, match="max_batches must be >= 1"):
+        validate_config(compose_cfg(tiny_synth, tmp_path, "max_batches=0"))
+
+
 def test_critics_exist_only_when_enabled(tiny_synth, tmp_path):
     for ab, critics, depth in [("csgn", {"traj", "pose"}, False), ("md", {"traj", "pose"}, True),
                                ("mdp", {"traj", "pose", "proj"}, True), ("mdpc", {"traj", "pose", "proj", "context"}, True)]:
