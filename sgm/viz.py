@@ -81,11 +81,12 @@ def sample_sheet(rgb: np.ndarray, K: np.ndarray, real: np.ndarray, fake: np.ndar
 
 
 def motion_gif(rgb: np.ndarray, K: np.ndarray, real: np.ndarray, fake: np.ndarray, joint_set: str,
-               path: str | Path, scale: int = 3, frame_step: int = 2, fps: float = 15.0) -> Path:
+               path: str | Path, scale: int = 3, frame_step: int = 2, motion_fps: float = 30.0) -> Path:
     """An animated GIF of one condition: ground truth (green, left) and K samples (right), frame by frame.
 
     rgb (3, S, S) in [0, 1]; K (3, 3); real (T, J, 3); fake (k, T, J, 3). Drawn with PIL (a
     matplotlib figure per frame would cost ~50x more). Root paths so far are traced as lines.
+    Every ``frame_step``-th frame is drawn and the GIF plays in real time (``motion_fps``).
     """
     from PIL import Image, ImageDraw
 
@@ -115,6 +116,6 @@ def motion_gif(rgb: np.ndarray, K: np.ndarray, real: np.ndarray, fake: np.ndarra
         frames.append(canvas)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 * frame_step / fps / 2) * 2,
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=round(1000 * frame_step / motion_fps),
                    loop=0)
     return path

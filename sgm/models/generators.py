@@ -132,7 +132,7 @@ def _cond_mlp(cond_dim: int, width: int) -> nn.Sequential:
 
 
 class TrajectoryGenerator(_LatentMixin):
-    """G_traj: GP latent (B, C, T0) -> K x [ConvTranspose1d x2 length, Conv1d] -> V = alpha tanh(F).
+    """G_traj: GP latent (B, C, T0) -> K x [TemporalUp x2 length, Conv1d] -> V = alpha tanh(F).
 
     The condition is embedded once (MLP -> ``hidden``) and concatenated, broadcast over time,
     to the input of the stem and of every block (conditioning at every resolution).
@@ -186,7 +186,7 @@ class _GraphSequenceGenerator(_LatentMixin):
     """Shared body of the pose and joint generators.
 
     Latent (B, C, T0) on the coarsest graph (1 node) -> stem STGraphBlock; then K blocks, each a
-    temporal ConvTranspose (x2 length) of [features, cond embedding, (trajectory features)]
+    TemporalUp (x2 length) of [features, cond embedding, (trajectory features)]
     followed, while finer levels remain, by a GraphUpsample to the next level (1 -> 5 limbs ->
     10 parts -> J joints), and an STGraphBlock. Levels still left after K blocks are upsampled
     at the end. At the joint level the initial pose is injected (1x1 conv, added) and the output
