@@ -41,6 +41,28 @@ class TrialBudgetExceeded(RuntimeError):
     pass
 
 
+def git_revision() -> str:
+    """The checkout's commit (short), with "+uncommitted" when tracked files differ from it."""
+    import subprocess
+
+    from sgm import CONFIG_DIR
+
+    cwd = Path(CONFIG_DIR).parent
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
+                             cwd=cwd)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                               text=True, timeout=10, cwd=cwd)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    if rev.returncode != 0:
+        return "unknown"
+    return rev.stdout.strip() + ("+uncommitted" if dirty.stdout.strip() else "")
+
+
+_REVISION = git_revision()  # taken when the worker starts: the code its trials run
+
+
 def compose(config_name: str, overrides: list[str]) -> DictConfig:
     """A Hydra config from ``configs/`` (no Hydra runtime needed; safe to call repeatedly)."""
     from hydra import compose as hydra_compose
@@ -268,6 +290,7 @@ def run_trial(trial: optuna.Trial, sweep: Sweep, on_params: Callable[[dict], Non
     run_dir = sweep.dir / "trials" / label
     trial.set_user_attr("run_dir", str(run_dir))
     trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
+    trial.set_user_attr("revision", _REVISION)
     cfg = train_config(sweep, params, run_dir, label)
     trial.set_user_attr("ablation", str(cfg.ablation.name))
     trial.set_user_attr("seed", int(cfg.seed))

@@ -6,13 +6,13 @@ import csv
 import datetime as dt
 import math
 import platform
-import subprocess
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import optuna
 
+from sgm.sweep.driver import git_revision
 from sgm.sweep.spec import Sweep
 
 # Table 1's rows: the ablation option, its label and its M/D/P/C marks
@@ -132,9 +132,9 @@ def optuna_plots(study: optuna.Study, out_dir: Path) -> list[Path]:
             except (ValueError, RuntimeError, ZeroDivisionError):  # e.g. importances of a 1-valued param
                 plt.close("all")
                 continue
-        fig = (ax.flat[0] if isinstance(ax, np.ndarray) else ax).figure
-        fig.set_size_inches(max(6.0, fig.get_size_inches()[0]), max(4.0, fig.get_size_inches()[1]))
-        fig.tight_layout()
+            fig = (ax.flat[0] if isinstance(ax, np.ndarray) else ax).figure
+            fig.set_size_inches(max(6.0, fig.get_size_inches()[0]), max(4.0, fig.get_size_inches()[1]))
+            fig.tight_layout()
         path = out_dir / f"{name}.png"
         fig.savefig(path, dpi=100)
         plt.close(fig)
@@ -142,20 +142,18 @@ def optuna_plots(study: optuna.Study, out_dir: Path) -> list[Path]:
     return saved
 
 
-def _git_revision() -> str:
-    try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                               text=True, timeout=10)
-        return rev.stdout.strip() + ("+uncommitted" if dirty.stdout.strip() else "") if rev.returncode == 0 else "?"
-    except (OSError, subprocess.SubprocessError):
-        return "?"
-
-
 def _machine() -> str:
     import os
 
-    return f"{platform.node()} ({platform.machine()}, {os.cpu_count()} cores, {platform.system()})"
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{platform.node()} ({cpu}, {os.cpu_count()} cores, {platform.system()})"
 
 
 def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = None,
@@ -174,12 +172,14 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
     ends = [t.datetime_complete for t in all_trials if t.datetime_complete]
     wall = (max(ends) - min(starts)).total_seconds() if starts and ends else 0.0
     trial_s = sum(r["seconds"] or 0 for r in records)
+    revisions = sorted({t.user_attrs["revision"] for t in all_trials if "revision" in t.user_attrs})
     lines = [f"# Sweep `{sweep.name}`" + (f": {sweep.raw.get('description')}" if sweep.raw.get("description") else ""),
              "",
              f"- command: `{command or f'sgm-sweep {sweep.path}'}`",
              f"- protocol: {sweep.protocol or '-'}; train overrides: `{' '.join(sweep.train)}`",
              f"- evaluation: {', '.join(f'{k}={v}' for k, v in sweep.eval.items()) or 'eval.yaml defaults'}",
-             f"- revision: {_git_revision()}; machine: {_machine()}",
+             f"- revision of the trials: {', '.join(revisions) or 'not recorded'} (report written at "
+             f"{git_revision()}); machine: {_machine()}",
              f"- report written {dt.datetime.now().strftime('%Y-%m-%d %H:%M')}; trials: "
              + ", ".join(f"{v} {k.lower()}" for k, v in sorted(states.items())),
              f"- wall time (first trial start to last trial end): {wall / 60:.1f} min; "
