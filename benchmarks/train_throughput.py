@@ -3,7 +3,9 @@
     python benchmarks/train_throughput.py --root data/synth_default [--batches 12] [overrides ...]
 
 Both loops run the module's own ``critic_objective`` / ``generator_objective`` (identical
-maths), so the ratio measures Lightning's overhead. Timings skip warm-up batches. Prints JSON:
+maths), so the ratio measures Lightning's overhead. Timings skip warm-up batches; batches are
+loaded before timing (the loader is measured by iterate_datamodule.py); the two loops alternate
+``--rounds`` times and their medians are compared. Prints JSON:
 windows/s for each loop, their ratio, sampling motions/s, and a per-component profile of one
 training batch (encoder, generator, each critic with its gradient penalty).
 """
@@ -14,6 +16,7 @@ import argparse
 import contextlib
 import json
 import platform
+import statistics
 import subprocess
 import time
 
@@ -148,6 +151,7 @@ def main() -> None:
     ap.add_argument("--root", required=True)
     ap.add_argument("--batches", type=int, default=12)
     ap.add_argument("--warmup", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=2, help="alternate bare / Lightning this many times")
     ap.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. ablation=md data.crop_size=96")
     a = ap.parse_args()
     cfg = compose_cfg(a.root, a.overrides)
@@ -158,8 +162,12 @@ def main() -> None:
     precision = str(cfg.trainer.precision)
     n_critic = int(cfg.model.optim.n_critic)
     prof = profile(make_module(cfg, dm, None), data[0], precision)
-    bare = bare_loop(make_module(cfg, dm, None), data, precision, n_critic, a.warmup)
-    light = lightning_loop(make_module(cfg, dm, None), data, precision, n_critic, a.warmup)
+    # alternate the two loops so that a noisy neighbour hits both alike; compare medians
+    bares, lights = [], []
+    for _ in range(a.rounds):
+        bares.append(bare_loop(make_module(cfg, dm, None), data, precision, n_critic, a.warmup))
+        lights.append(lightning_loop(make_module(cfg, dm, None), data, precision, n_critic, a.warmup))
+    bare, light = statistics.median(bares), statistics.median(lights)
     samp = sampling(make_module(cfg, dm, None), data[: min(6, len(data))], precision)
     rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     print(json.dumps({
@@ -167,6 +175,7 @@ def main() -> None:
         "ablation": cfg.ablation.name, "batch_size": int(cfg.data.batch_size), "crop_size": int(cfg.data.crop_size),
         "precision": precision, "n_critic": n_critic, "batches_timed": a.batches - a.warmup,
         "bare_windows_per_s": round(bare, 2), "lightning_windows_per_s": round(light, 2),
+        "rounds": {"bare": [round(x, 2) for x in bares], "lightning": [round(x, 2) for x in lights]},
         "lightning_overhead": round(bare / light - 1.0, 4), "sampling_motions_per_s": round(samp, 1),
         "profile_s": {k: round(v, 4) for k, v in prof.items()},
     }, indent=1))
