@@ -21,7 +21,7 @@ DRIVER_KEYS = ("report", "max_trials", "retry_failed")
 
 def _split(argv: list[str]) -> tuple[str, list[str], dict[str, str]]:
     if not argv or argv[0] in ("-h", "--help"):
-        print(__doc__.strip())
+        print(__doc__.strip(), file=sys.stdout if argv else sys.stderr)
         sys.exit(0 if argv else 2)
     path, rest = argv[0], argv[1:]
     driver, overrides = {}, []
