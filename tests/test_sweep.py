@@ -111,6 +111,9 @@ def test_grid_sweep_runs_reports_and_logs_to_wandb(tmp_path, tiny_synth, tiny_er
     csv_rows = (sweep.dir / "report" / "table_test.csv").read_text().splitlines()
     assert csv_rows[0].startswith("ablation,fid_short_mean") and len(csv_rows) == 3
     assert any(p.endswith("history.png") for p in rep["plots"])
+    rep = build_report(sweep, study, out=tmp_path / "docs" / "table.md")  # a committed copy with its plots
+    assert (tmp_path / "docs" / "table" / "history.png").is_file()
+    assert "![history](table/history.png)" in (tmp_path / "docs" / "table.md").read_text()
 
     # each trial is one offline wandb run in the sweep's group, with losses, metrics and media
     runs = [read_run(p) for p in find_runs(sweep.dir)]
@@ -149,6 +152,21 @@ def test_failed_trials_are_recorded_and_the_sweep_goes_on(tmp_path, tiny_synth, 
                                   trial_budget_s=0.01, dir=str(tmp_path / "slow")))
     t = run_sweep(slow).get_trials()[0]
     assert t.state == TS.FAIL and "trial budget" in t.user_attrs["fail_reason"]
+
+
+@pytest.mark.parametrize("sampler_cls", [optuna.samplers.RandomSampler, optuna.samplers.TPESampler])
+def test_seeded_workers_do_not_repeat_each_others_draws(sampler_cls):
+    from sgm.sweep.driver import seed_for_trial
+
+    def draw(number):
+        sampler = sampler_cls(seed=0)  # a fresh worker, same seed
+        study = optuna.create_study(sampler=sampler)
+        trial = study.ask()
+        seed_for_trial(sampler, 0, number)
+        return trial.suggest_float("x", 0.0, 1.0)
+
+    assert draw(0) == draw(0)  # reproducible per trial number
+    assert len({draw(n) for n in range(5)}) == 5  # two workers' trials 0 and 1 differ
 
 
 class _FakeTrial:
@@ -234,7 +252,8 @@ def test_two_workers_share_one_sqlite_study(tmp_path, tiny_synth, tiny_erd):
 
 
 @pytest.mark.slow
-def test_ctrl_c_leaves_the_study_consistent_and_rerun_resumes(tmp_path, tiny_synth, tiny_erd):
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_leaves_the_study_consistent_and_rerun_resumes(tmp_path, tiny_synth, tiny_erd, sig):
     import signal
 
     path = write_sweep(tmp_path, tiny_synth, tiny_erd, name="interrupt",
@@ -251,12 +270,12 @@ def test_ctrl_c_leaves_the_study_consistent_and_rerun_resumes(tmp_path, tiny_syn
             break
         time.sleep(0.5)
     time.sleep(8)
-    p.send_signal(signal.SIGINT)
+    p.send_signal(getattr(signal, sig))
     _, err = p.communicate(timeout=120)
     assert p.returncode == 130, err[-2000:]
     study = optuna.load_study(study_name="interrupt", storage=f"sqlite:///{db}")
     assert states(study) == [TS.FAIL, TS.WAITING]
-    assert study.get_trials()[0].user_attrs["fail_reason"] == "interrupted (Ctrl-C)"
+    assert study.get_trials()[0].user_attrs["fail_reason"] == "interrupted (SIGINT/SIGTERM)"
     # the re-run picks the queued point up (shortened so the test stays quick)
     p = subprocess.run(_sweep_cmd(path, "base=[data.root=" + str(tiny_synth) + "," + ",".join(
         s for s in SMALL if not s.startswith("logger=")) + ",logger=none,max_batches=2,trainer.limit_val_batches=0"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import shlex
+import signal
 import sys
 from pathlib import Path
 
@@ -36,6 +37,10 @@ def _split(argv: list[str]) -> tuple[str, list[str], dict[str, str]]:
     return path, overrides, driver
 
 
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def _truthy(v: str | None) -> bool:
     return str(v).lower() in ("1", "true", "yes", "on")
 
@@ -43,6 +48,7 @@ def _truthy(v: str | None) -> bool:
 def _main(argv: list[str], report_only: bool = False) -> None:
     logging.basicConfig(level=logging.INFO, format="[%(asctime)s][%(name)s][%(levelname)s] - %(message)s")
     logging.getLogger("optuna").setLevel(logging.WARNING)
+    logging.getLogger("matplotlib").setLevel(logging.WARNING)
     from sgm.sweep import load_sweep
 
     path, overrides, driver = _split(argv)
@@ -73,6 +79,9 @@ def _main(argv: list[str], report_only: bool = False) -> None:
         n = requeue_failed(open_study(sweep), sweep)
         log.info("queued %d failed grid points again", n)
     max_trials = int(driver["max_trials"]) if "max_trials" in driver else None
+    # a scheduler's SIGTERM takes the same path as Ctrl-C: the running trial is failed as
+    # interrupted (and a grid point queued again) before the worker exits
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         study = run_sweep(sweep, max_trials=max_trials)
     except KeyboardInterrupt:

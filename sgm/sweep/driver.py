@@ -10,7 +10,7 @@ Each trial: compose ``train.yaml`` with the sweep's overrides and the trial's va
 validation ``val/stat_gap`` is reported to Optuna for pruning), evaluate the final checkpoint,
 log the evaluation into the trial's wandb run (group = sweep name) and finish it, and tell the
 study the objective. Failures (exceptions, divergence, the time budget) are recorded as FAIL with
-``fail_reason``; Ctrl-C fails the running trial as "interrupted" and puts a grid point back in the
+``fail_reason``; Ctrl-C (or SIGTERM, via the CLI) fails the running trial as "interrupted" and puts a grid point back in the
 queue, so re-running the same command resumes the sweep.
 """
 
@@ -88,6 +88,20 @@ def make_sampler(sweep: Sweep) -> optuna.samplers.BaseSampler:
         return optuna.samplers.TPESampler(**kw)
     # grid points arrive through the queue; the sampler only ever sees enqueued (fixed) params
     return optuna.samplers.RandomSampler(seed=seed)
+
+
+def seed_for_trial(sampler: optuna.samplers.BaseSampler, seed: int | None, number: int) -> None:
+    """Re-seed the sampler's random state from (seed, trial number) before a trial's values are
+    drawn. A seeded sampler in each of N workers would otherwise draw the same values N times;
+    this way a single worker is reproducible and parallel workers never repeat each other's
+    random draws. (Optuna keeps these states private; samplers without one are left alone.)"""
+    if seed is None:
+        return
+    value = (int(seed) * 1_000_003 + int(number)) % 2**32
+    for s in (sampler, getattr(sampler, "_random_sampler", None)):
+        state = getattr(s, "_rng", None)
+        if state is not None and hasattr(state, "rng"):
+            state.rng.seed(value)
 
 
 def make_pruner(sweep: Sweep) -> optuna.pruners.BasePruner:
@@ -361,6 +375,7 @@ def run_sweep(sweep: Sweep, max_trials: int | None = None) -> optuna.Study:
         elif sum(c.get(s, 0) for s in ("COMPLETE", "PRUNED", "RUNNING", "WAITING")) >= sweep.trials:
             break
         trial = study.ask()
+        seed_for_trial(study.sampler, sweep.sampler.get("seed"), trial.number)
         current: dict[str, Any] = {}
         if sweep.is_grid and not trial.user_attrs.get("grid_point"):
             # another worker popped the last point between our check and our ask
@@ -374,7 +389,7 @@ def run_sweep(sweep: Sweep, max_trials: int | None = None) -> optuna.Study:
             study.tell(trial, state=TS.PRUNED)
             log.info("trial %d pruned: %s", trial.number, e)
         except (KeyboardInterrupt, SystemExit):  # Lightning turns Ctrl-C during fit into sys.exit(1)
-            trial.set_user_attr("fail_reason", "interrupted (Ctrl-C)")
+            trial.set_user_attr("fail_reason", "interrupted (SIGINT/SIGTERM)")
             study.tell(trial, state=TS.FAIL)
             if sweep.is_grid and current:
                 study.enqueue_trial(current, user_attrs={"grid_point": True})

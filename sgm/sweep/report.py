@@ -133,7 +133,8 @@ def optuna_plots(study: optuna.Study, out_dir: Path) -> list[Path]:
                 plt.close("all")
                 continue
             fig = (ax.flat[0] if isinstance(ax, np.ndarray) else ax).figure
-            fig.set_size_inches(max(6.0, fig.get_size_inches()[0]), max(4.0, fig.get_size_inches()[1]))
+            width = 4.5 * len(done[0].params) + 1.5 if name == "slices" else 6.0
+            fig.set_size_inches(max(width, fig.get_size_inches()[0]), max(4.0, fig.get_size_inches()[1]))
             fig.tight_layout()
         path = out_dir / f"{name}.png"
         fig.savefig(path, dpi=100)
@@ -208,15 +209,22 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
                                                             for v in r["params"].values()) + f" | {r['value']:.4g} |")
         lines.append("")
     plots = optuna_plots(study, out_dir)
-    if plots:
-        lines += ["Optuna plots: " + ", ".join(f"`{p.name}`" for p in plots) + f" in `{out_dir}`.", ""]
     notes = sweep.report.get("notes")
-    if notes and Path(notes).is_file():
-        lines += [Path(notes).read_text().rstrip(), ""]
-    text = "\n".join(lines)
+    tail = [Path(notes).read_text().rstrip(), ""] if notes and Path(notes).is_file() else []
+    local = ["Optuna plots: " + ", ".join(f"`{p.name}`" for p in plots) + f" in `{out_dir}`.", ""] if plots else []
+    text = "\n".join(lines + local + tail)
     (out_dir / "table.md").write_text(text)
     target = out or sweep.report.get("out")
-    if target:
+    if target:  # the committed copy carries its plots in <out without .md>/
+        import shutil
+
+        plot_dir = Path(target).with_suffix("")
+        if plots:
+            plot_dir.mkdir(parents=True, exist_ok=True)
+            for p in plots:
+                shutil.copyfile(p, plot_dir / p.name)
+        links = ["Optuna plots: " + " ".join(f"![{p.stem}]({plot_dir.name}/{p.name})" for p in plots), ""] if plots else []
+        text = "\n".join(lines + links + tail)
         Path(target).parent.mkdir(parents=True, exist_ok=True)
         Path(target).write_text(text)
     return {"markdown": text, "tables": tables, "plots": [str(p) for p in plots], "out": str(target or out_dir / "table.md"),
