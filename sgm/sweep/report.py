@@ -44,6 +44,7 @@ def collect(study: optuna.Study) -> list[dict[str, Any]]:
     for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)):
         out.append({"number": t.number, "params": dict(t.params), "metrics": dict(t.user_attrs.get("metrics", {})),
                     "value": t.value, "seconds": t.user_attrs.get("seconds"), "run_dir": t.user_attrs.get("run_dir"),
+                    "constraint": t.user_attrs.get("constraint", []),
                     "start": t.datetime_start, "end": t.datetime_complete})
     return out
 
@@ -157,6 +158,15 @@ def _machine() -> str:
     return f"{platform.node()} ({cpu}, {os.cpu_count()} cores, {platform.system()})"
 
 
+def _best(study: optuna.Study, sweep: Sweep) -> str:
+    try:
+        t = study.best_trial  # with constraints: the best feasible trial
+    except ValueError:
+        return "; no trial met the constraints"
+    params = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in t.params.items())
+    return f"; best{' feasible' if sweep.constraints else ''} trial {t.number}: {t.value:.4g} ({params})"
+
+
 def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = None,
                  command: str | None = None) -> dict[str, Any]:
     """Write <sweep dir>/report/{table.md, table.csv, *.png} (and ``report.out`` when set)."""
@@ -186,8 +196,7 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
              f"- wall time (first trial start to last trial end): {wall / 60:.1f} min; "
              f"sum of completed trials' time: {trial_s / 60:.1f} min",
              f"- objective: {sweep.direction} `{sweep.metric}`"
-             + (f"; best trial {study.best_trial.number}: {study.best_value:.4g} with {study.best_trial.params}"
-                if records and not sweep.is_grid else ""),
+             + (_best(study, sweep) if records and not sweep.is_grid else ""),
              ""]
     failed = [t for t in all_trials if t.state == optuna.trial.TrialState.FAIL]
     if failed:
@@ -197,16 +206,25 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
     for split in splits:
         rows = group_rows(records, group_by, split)
         tables[split] = rows
-        lines += [f"## {split}: mean ± std over " + (", ".join(sorted({k for r in records for k in r['params']}
-                                                                     - set(group_by))) or "trials"), "",
-                  markdown(rows, split)]
         write_csv(rows, out_dir / f"table_{split}.csv")
+        if sweep.is_grid:  # a search space has no groups: its trials table below says more
+            over = sorted({k for r in records for k in r["params"]} - set(group_by))
+            lines += [f"## {split}: mean ± std over " + (", ".join(over) or "trials"), "", markdown(rows, split)]
     if not sweep.is_grid and records:
-        lines += ["## Trials", "", "| trial | " + " | ".join(records[0]["params"]) + f" | {sweep.metric} |",
-                  "|" + "---|" * (len(records[0]["params"]) + 2)]
+        cons = [c["metric"] for c in sweep.constraints]
+        extra = [m for m in ("test/nc_ave",) if m != sweep.metric and m not in cons] + cons
+        keys = list(records[0]["params"])
+        lines += ["## Trials" + (" (feasible: every constraint met; Optuna's best trial is the best "
+                                 "feasible one)" if cons else ""), "",
+                  "| trial | " + " | ".join(keys + [sweep.metric] + extra) + (" | feasible |" if cons else " |"),
+                  "|" + "---|" * (len(keys) + 2 + len(extra) + bool(cons))]
         for r in sorted(records, key=lambda r: r["value"], reverse=sweep.direction == "maximize"):
-            lines.append(f"| {r['number']} | " + " | ".join(f"{v:.4g}" if isinstance(v, float) else str(v)
-                                                            for v in r["params"].values()) + f" | {r['value']:.4g} |")
+            cells = [str(r["number"])] + [f"{r['params'][k]:.4g}" if isinstance(r["params"][k], float)
+                                          else str(r["params"][k]) for k in keys]
+            cells += [f"{r['value']:.4g}"] + [f"{r['metrics'].get(m, float('nan')):.3f}" for m in extra]
+            if cons:
+                cells.append("yes" if all(v <= 0 for v in r["constraint"]) else "no")
+            lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     plots = optuna_plots(study, out_dir)
     notes = sweep.report.get("notes")
