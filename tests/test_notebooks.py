@@ -13,6 +13,9 @@ NB = REPO / "notebooks"
 
 def execute(name: str, env: dict[str, str], tmp_path: Path) -> nbformat.NotebookNode:
     nb = nbformat.read(NB / f"{name}.ipynb", as_version=4)
+    # the kernel inherits our environment: a headless MPLBACKEND=Agg (CI sets one) would hide the
+    # figures, so use the inline backend Jupyter itself uses
+    env = dict(env, MPLBACKEND="module://matplotlib_inline.backend_inline")
     old = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
     try:
