@@ -140,7 +140,8 @@ def make_storage(url: str) -> optuna.storages.BaseStorage:
 def open_study(sweep: Sweep) -> optuna.Study:
     """Create or load the study; the creating worker enqueues the grid, the others wait for it."""
     sweep.dir.mkdir(parents=True, exist_ok=True)
-    kw = dict(storage=make_storage(sweep.storage), study_name=sweep.name, sampler=make_sampler(sweep), pruner=make_pruner(sweep))
+    kw = dict(storage=make_storage(sweep.storage), study_name=sweep.name, sampler=make_sampler(sweep),
+              pruner=make_pruner(sweep))
     try:
         study = optuna.create_study(direction=sweep.direction, load_if_exists=False, **kw)
         created = True
