@@ -17,7 +17,6 @@ import contextlib
 import json
 import platform
 import statistics
-import subprocess
 import time
 
 import lightning as L
@@ -26,6 +25,7 @@ from hydra import compose, initialize_config_dir
 
 from sgm import CONFIG_DIR
 from sgm.losses import gradient_penalty
+from sgm.provenance import git_revision
 from sgm.module import real_motion
 from sgm.train import make_datamodule, make_module
 
@@ -169,7 +169,7 @@ def main() -> None:
         lights.append(lightning_loop(make_module(cfg, dm, None), data, precision, n_critic, a.warmup))
     bare, light = statistics.median(bares), statistics.median(lights)
     samp = sampling(make_module(cfg, dm, None), data[: min(6, len(data))], precision)
-    rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    rev = git_revision()
     print(json.dumps({
         "revision": rev, "machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads",
         "ablation": cfg.ablation.name, "batch_size": int(cfg.data.batch_size), "crop_size": int(cfg.data.crop_size),

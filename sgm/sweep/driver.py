@@ -29,38 +29,17 @@ import lightning as L
 import optuna
 from omegaconf import DictConfig, OmegaConf
 
+from sgm.provenance import git_revision
 from sgm.sweep.spec import Sweep, SweepError, trial_overrides
 
 log = logging.getLogger("sgm.sweep")
 
 GRID_READY = "sgm_grid_size"
-FINISHED = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
 
 
 class TrialBudgetExceeded(RuntimeError):
     pass
 
-
-def git_revision() -> str:
-    """The checkout's commit (short), with "+uncommitted" when tracked files differ from it."""
-    import subprocess
-
-    from sgm import CONFIG_DIR
-
-    cwd = Path(CONFIG_DIR).parent
-    try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
-                             cwd=cwd)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                               text=True, timeout=10, cwd=cwd)
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    if rev.returncode != 0:
-        return "unknown"
-    return rev.stdout.strip() + ("+uncommitted" if dirty.stdout.strip() else "")
-
-
-_REVISION = git_revision()  # taken when the worker starts: the code its trials run
 
 
 def compose(config_name: str, overrides: list[str]) -> DictConfig:
@@ -291,10 +270,10 @@ def log_to_wandb(run, metrics: dict[str, float], results: dict[str, Any], eval_d
         run.log({"eval/plots": wandb.Image(str(eval_dir / "plots.png"))})
 
 
-def run_trial(trial: optuna.Trial, sweep: Sweep, on_params: Callable[[dict], None] | None = None) -> float:
+def run_trial(trial: optuna.Trial, sweep: Sweep, on_params: Callable[[dict], None] | None = None,
+              revision: str | None = None) -> float:
     """Train + evaluate one trial; returns the objective value (raises on failure / pruning)."""
     from sgm.evaluate import evaluate, flat_metrics
-    from sgm.module import DivergenceError
     from sgm.train import train
 
     t0 = time.time()
@@ -305,7 +284,7 @@ def run_trial(trial: optuna.Trial, sweep: Sweep, on_params: Callable[[dict], Non
     run_dir = sweep.dir / "trials" / label
     trial.set_user_attr("run_dir", str(run_dir))
     trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
-    trial.set_user_attr("revision", _REVISION)
+    trial.set_user_attr("revision", revision or git_revision())
     cfg = train_config(sweep, params, run_dir, label)
     trial.set_user_attr("ablation", str(cfg.ablation.name))
     trial.set_user_attr("seed", int(cfg.seed))
@@ -345,8 +324,6 @@ def run_trial(trial: optuna.Trial, sweep: Sweep, on_params: Callable[[dict], Non
                 cons.append((float(c["min"]) - v) if "min" in c else (v - float(c["max"])))
             trial.set_user_attr("constraint", cons)
         return float(value)
-    except DivergenceError as e:
-        raise RuntimeError(f"diverged: {e}") from None
     finally:
         if wandb_run is not None:
             import wandb
@@ -364,6 +341,7 @@ def _counts(study: optuna.Study) -> dict[str, int]:
 def run_sweep(sweep: Sweep, max_trials: int | None = None) -> optuna.Study:
     """This worker's share of the sweep: run trials until the study is done (or ``max_trials``)."""
     check_compose(sweep)
+    revision = git_revision()  # when the worker starts: the code its trials run
     study = open_study(sweep)
     (sweep.dir / "sweep.json").write_text(json.dumps(sweep.raw, indent=1, default=str))
     done_here, failures = 0, 0
@@ -384,7 +362,7 @@ def run_sweep(sweep: Sweep, max_trials: int | None = None) -> optuna.Study:
             study.tell(trial, state=TS.FAIL)
             break
         try:
-            value = run_trial(trial, sweep, on_params=current.update)
+            value = run_trial(trial, sweep, on_params=current.update, revision=revision)
         except optuna.TrialPruned as e:
             trial.set_user_attr("prune_reason", str(e))
             study.tell(trial, state=TS.PRUNED)

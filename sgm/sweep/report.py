@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import optuna
 
-from sgm.sweep.driver import git_revision
+from sgm.provenance import git_revision
 from sgm.sweep.spec import Sweep
 
 # Table 1's rows: the ablation option, its label and its M/D/P/C marks
