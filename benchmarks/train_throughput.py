@@ -47,7 +47,7 @@ def batches(dm, n):
 
 
 def bare_loop(module, data, precision: str, n_critic: int, warmup: int) -> float:
-    gen_params = [p for n, p in module.named_parameters() if not n.startswith("critics.")]
+    gen_params = [p for n, p in module.named_parameters() if not n.startswith(("critics.", "ema."))]
     opt_g = torch.optim.Adam(gen_params, lr=2e-4, betas=(0.5, 0.999))
     opt_d = torch.optim.Adam(module.critics.parameters(), lr=2e-4, betas=(0.5, 0.999))
     module.train()
@@ -77,6 +77,8 @@ def bare_loop(module, data, precision: str, n_critic: int, warmup: int) -> float
             opt_g.zero_grad(set_to_none=True)
             loss.backward()
             opt_g.step()
+            module.batches_seen += 1
+            module.update_ema()
             requires(module.critics.parameters(), True)
     return (len(data) - warmup) * data[0]["rgb"].shape[0] / (time.perf_counter() - t0)
 

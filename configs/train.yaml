@@ -17,6 +17,12 @@ max_batches: null        # stop after this many generator steps (batches); train
 ckpt_path: null          # resume from this checkpoint ("last" = <run_dir>/checkpoints/last.ckpt)
 sample_sheet: true       # after training: samples on test windows -> <run_dir>/samples/final.png
 val_samples: 3           # K motions per validation window (diversity and the image log)
+checkpoint_every: 200    # also keep checkpoints/batch_000200.ckpt ... every this many batches (null: off)
+quick_eval:              # at every validation: Motion FID, non-collision, diversity on fixed val windows
+  windows: 128           # 0: off
+  num_samples: 3
+  reference_windows: 1000  # training windows of the Motion FID reference
+  bundle_path: null      # default <data.root>/erd/erd_bundle.pt (no bundle: no val/fid_ave)
 group: null              # wandb group (sweeps set it)
 
 hydra:

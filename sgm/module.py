@@ -13,7 +13,17 @@ One training batch (manual optimisation, paper Sec. 3-4.2):
 
 Ablation flags (``ablation``): ``separate`` (M: trajectory and pose generators; otherwise one
 joint CSGN-style generator), ``depth`` (D: depth head + berHu), ``projection`` (P), ``context``
-(C, needs D). The trajectory and pose critics exist in every row.
+(C, needs D), ``motion_critic`` (CSGN's single critic over the whole skeleton sequence instead of
+the trajectory + pose pair; the ``csgn`` row). Without it the trajectory and pose critics exist
+in every row (``csgn_split`` is the one-generator row with that pair).
+
+Recipe options (``model``, each probed in docs/results/probes.md): ``noise`` (latent at every
+generator block), ``zero_out`` (zero-initialised output heads), ``pose_param`` (free | fk),
+``critic.antialias`` (blur-pooled temporal downsampling), ``critic.pose_rich`` (velocity, bone
+length and trajectory inputs to D_pose), ``ema.decay`` (an EMA copy of encoder + generators used
+for every sample drawn outside training), ``loss.diversity_weight`` / ``diversity_tau`` (a
+mode-seeking term on two samples per condition), ``loss.gp_every`` (lazy penalty) and
+``loss.context_frames`` (the context critic on a random evenly spaced subset of frames).
 
 Motion convention: T = window_length - 1 generated frames; ``traj[:, t]`` is the root of frame
 t + 1 relative to the start root (camera frame of the condition image, metres), ``velocities``
@@ -23,6 +33,7 @@ its frame-to-frame differences, ``poses`` root-relative joints; the absolute mot
 
 from __future__ import annotations
 
+import copy
 import logging
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -36,7 +47,7 @@ from sgm.losses import berhu_loss, critic_loss, generator_loss, gradient_penalty
 from sgm.metrics.diversity import apd
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
 from sgm.models import (
-    ContextCritic, JointGenerator, PoseCritic, PoseGenerator, ProjectionCritic, SceneEncoder,
+    ContextCritic, JointGenerator, MotionCritic, PoseCritic, PoseGenerator, ProjectionCritic, SceneEncoder,
     TrajectoryCritic, TrajectoryGenerator, make_condition,
 )
 from sgm.skeleton import get_joint_set
@@ -58,6 +69,18 @@ def real_motion(batch: dict[str, Tensor]) -> Motion:
     """The generated part (frames 1..T) of a batch's windows in the generator's convention."""
     traj_full = batch["traj"]  # (B, L, 3), traj_full[:, 0] = 0
     return Motion(traj_full[:, 1:] - traj_full[:, :-1], traj_full[:, 1:], batch["poses"][:, 1:])
+
+
+def diversity_loss(fake: Motion, tau: float = 1.0) -> Tensor:
+    """Mode-seeking term (DSGAN, Yang et al. 2019; MSGAN, Mao et al. 2019) on two samples per
+    condition (rows 2b, 2b + 1): -mean_b min(d_b, tau), d_b = mean over frames and joints of the
+    distance (metres) between the two root-relative-to-start motions traj + poses. Minimising it
+    pushes the samples of one condition apart, up to ``tau`` metres (beyond that the adversarial
+    terms alone decide). The GP latents differ by a similar amount for every pair, so we do not
+    divide by their distance."""
+    X = (fake.traj[:, :, None, :] + fake.poses).view(-1, 2, *fake.poses.shape[1:])
+    d = (X[:, 0] - X[:, 1]).norm(dim=-1).mean(dim=(1, 2))
+    return -d.clamp(max=float(tau)).mean()
 
 
 def absolute(motion: Motion, start_root: Tensor) -> Tensor:
@@ -93,26 +116,43 @@ class SGMModule(L.LightningModule):
         cond = feat + 3 * J
         g = dict(latent_channels=int(m["latent_channels"]), T0=int(m["T0"]), K=int(m["K"]),
                  sigma_min=float(m["sigma_min"]), sigma_max=float(m["sigma_max"]), T=T,
-                 upsample=str(m.get("upsample", "transpose")))
+                 upsample=str(m.get("upsample", "transpose")), noise=str(m.get("noise", "stem")),
+                 zero_out=bool(m.get("zero_out", False)))
+        pose_param = str(m.get("pose_param", "free"))
         if self.flags["separate"]:
             self.traj_gen = TrajectoryGenerator(cond, hidden=int(m["hidden"]), alpha=float(m["alpha"]), **g)
-            self.pose_gen = PoseGenerator(cond, self.js, hidden=int(m["hidden"]), **g)
+            self.pose_gen = PoseGenerator(cond, self.js, hidden=int(m["hidden"]), pose_param=pose_param, **g)
         else:
-            self.joint_gen = JointGenerator(cond, self.js, hidden=int(m["joint_hidden"]), alpha=float(m["alpha"]), **g)
+            self.joint_gen = JointGenerator(cond, self.js, hidden=int(m["joint_hidden"]), alpha=float(m["alpha"]),
+                                            pose_param=pose_param, **g)
         ch = int(m["critic_hidden"])
-        critics: dict[str, nn.Module] = {
-            "traj": TrajectoryCritic(feat, hidden=2 * ch, init_pose_joints=J,
-                                     vel_scale=float(m.get("traj_vel_scale", 0.1))),
-            "pose": PoseCritic(self.js, feat, hidden=ch),
-        }
+        cc = dict(m.get("critic") or {})
+        aa = bool(cc.get("antialias", False))
+        self.pose_rich = bool(cc.get("pose_rich", False))
+        vel = float(m.get("traj_vel_scale", 0.1))
+        critics: dict[str, nn.Module] = {}
+        if a.get("motion_critic", False):
+            critics["motion"] = MotionCritic(self.js, feat, hidden=int(cc.get("motion_hidden") or 2 * ch), antialias=aa,
+                                             traj_vel_scale=vel)
+        else:
+            critics["traj"] = TrajectoryCritic(feat, hidden=2 * ch, init_pose_joints=J, vel_scale=vel, antialias=aa)
+            critics["pose"] = PoseCritic(self.js, feat, hidden=int(cc.get("pose_hidden") or ch), rich=self.pose_rich,
+                                         antialias=aa, traj_vel_scale=vel)
         if self.flags["projection"]:
-            critics["proj"] = ProjectionCritic(self.js, feat, image_size=crop_size, hidden=ch)
+            critics["proj"] = ProjectionCritic(self.js, feat, image_size=crop_size, hidden=ch, antialias=aa)
         if self.flags["context"]:
             c = m["context"]
             critics["context"] = ContextCritic(feat, image_size=crop_size, crop_size=c.get("crop_size"),
                                                ref_depth=float(c.get("ref_depth", 1.0)), window_m=c.get("window_m"),
-                                               hidden=ch)
+                                               hidden=ch, antialias=aa)
         self.critics = nn.ModuleDict(critics)
+        # EMA copy of everything that generates (Karras et al. 2018): sampled outside training
+        self.ema_decay = float((m.get("ema") or {}).get("decay", 0.0))
+        self.ema: nn.ModuleDict | None = None
+        if self.ema_decay > 0:
+            self.ema = nn.ModuleDict({n: copy.deepcopy(getattr(self, n)) for n in self.generator_names})
+            self.ema.requires_grad_(False)
+        self._critic_steps = 0
         self.batches_seen = 0
         self._noise: torch.Generator | None = None
         self._noise_state: Tensor | None = None
@@ -133,39 +173,72 @@ class SGMModule(L.LightningModule):
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint["sgm_state"] = {"batches_seen": self.batches_seen, "noise": self.noise.get_state(),
-                                   "flags": self.flags, "joint_set": self.js.name}
+                                   "flags": self.flags, "joint_set": self.js.name,
+                                   "critic_steps": self._critic_steps}
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         s = checkpoint.get("sgm_state")
         if s is None:
             raise ValueError("not an SGM checkpoint: it has no 'sgm_state'")
         self.batches_seen = int(s["batches_seen"])
+        self._critic_steps = int(s.get("critic_steps", 0))
         self._noise_state, self._noise = s["noise"], None
 
     # ---- generation --------------------------------------------------------------------------------
+    @property
+    def generator_names(self) -> tuple[str, ...]:
+        """The modules that make a sample (trained by the generator optimiser; EMA-averaged)."""
+        return ("encoder", "traj_gen", "pose_gen") if self.flags["separate"] else ("encoder", "joint_gen")
+
+    def _part(self, name: str, use_ema: bool) -> nn.Module:
+        return self.ema[name] if use_ema and self.ema is not None else getattr(self, name)
+
+    @torch.no_grad()
+    def update_ema(self) -> None:
+        """ema <- d * ema + (1 - d) * live, d = min(decay, (1 + n) / (10 + n)) after n batches (a
+        short warm-up so the copy does not drag the random initialisation along); buffers copied."""
+        if self.ema is None:
+            return
+        n = self.batches_seen
+        d = min(self.ema_decay, (1.0 + n) / (10.0 + n))
+        for name in self.generator_names:
+            live, avg = getattr(self, name), self.ema[name]
+            for pa, pl in zip(avg.parameters(), live.parameters()):
+                pa.lerp_(pl.detach(), 1.0 - d)
+            for ba, bl in zip(avg.buffers(), live.buffers()):
+                ba.copy_(bl)
+
     def generate(self, feature: Tensor, init_pose: Tensor, num_samples: int = 1,
-                 generator: torch.Generator | None = None) -> Motion:
-        """Sample motions for each condition; rows are grouped per condition (repeat_interleave)."""
+                 generator: torch.Generator | None = None, use_ema: bool = False) -> Motion:
+        """Sample motions for each condition; rows are grouped per condition (repeat_interleave).
+        ``use_ema`` samples the EMA generators (when the model keeps them)."""
         generator = self.noise if generator is None else generator
         cond = make_condition(feature, init_pose)
         if self.flags["separate"]:
-            t = self.traj_gen(cond, num_samples=num_samples, generator=generator)
-            p = self.pose_gen(cond, t.traj, init_pose, num_samples=num_samples, generator=generator,
-                              velocities=t.velocities)
+            t = self._part("traj_gen", use_ema)(cond, num_samples=num_samples, generator=generator)
+            p = self._part("pose_gen", use_ema)(cond, t.traj, init_pose, num_samples=num_samples, generator=generator,
+                                                velocities=t.velocities)
             return Motion(t.velocities, t.traj, p.poses)
-        s = self.joint_gen(cond, init_pose, num_samples=num_samples, generator=generator)
+        s = self._part("joint_gen", use_ema)(cond, init_pose, num_samples=num_samples, generator=generator)
         return Motion(s.velocities, s.traj, s.poses)
 
     @torch.no_grad()
-    def sample(self, batch: dict[str, Tensor], num_samples: int = 1, seed: int | None = None) -> dict[str, Tensor]:
+    def sample(self, batch: dict[str, Tensor], num_samples: int = 1, seed: int | None = None,
+               use_ema: bool | None = None) -> dict[str, Tensor]:
         """K motions per condition of ``batch``: ``motion`` (B, K, T, J, 3) absolute camera-frame
-        joints (metres), ``traj`` (B, K, T, 3) relative to the start root, ``poses`` root-relative."""
+        joints (metres), ``traj`` (B, K, T, 3) relative to the start root, ``poses`` root-relative.
+        ``use_ema=None`` samples the EMA generators whenever the model keeps them."""
+        use_ema = self.ema is not None if use_ema is None else bool(use_ema)
         gen = None
         if seed is not None:
             gen = torch.Generator(device=self.device)
             gen.manual_seed(int(seed))
-        enc = self.encoder(batch["rgb"])
-        m = self.generate(enc.feature, batch["init_pose"], num_samples, generator=gen or self.noise)
+        encoder = self._part("encoder", use_ema)
+        was = encoder.training
+        encoder.eval()  # batch-norm running statistics, whatever mode the live model is in
+        enc = encoder(batch["rgb"])
+        encoder.train(was)
+        m = self.generate(enc.feature, batch["init_pose"], num_samples, generator=gen or self.noise, use_ema=use_ema)
         B = batch["rgb"].shape[0]
         start = batch["start_root"].repeat_interleave(num_samples, 0)
         X = absolute(m, start)
@@ -176,7 +249,20 @@ class SGMModule(L.LightningModule):
 
     # ---- critics -----------------------------------------------------------------------------------
     def _critic_inputs(self, name: str, m: Motion) -> tuple[Tensor, ...]:
-        return {"traj": (m.velocities,), "pose": (m.poses,), "proj": (m.poses, m.traj), "context": (m.traj,)}[name]
+        """What critic ``name`` reads of a motion (the tensors its gradient penalty interpolates)."""
+        if name == "pose":
+            return (m.poses, m.velocities) if self.pose_rich else (m.poses,)
+        return {"traj": (m.velocities,), "motion": (m.poses, m.velocities, m.traj), "proj": (m.poses, m.traj),
+                "context": (m.traj,)}[name]
+
+    def _context_frames(self) -> Tensor | None:
+        """Evenly spaced frames (random phase) for the context critic, or None for all T frames."""
+        k = (self.hparams.loss or {}).get("context_frames")
+        if not k or int(k) >= self.T:
+            return None
+        stride = self.T // int(k)
+        phase = int(torch.randint(stride, (1,), generator=self.noise, device=self.noise.device))
+        return torch.arange(phase, self.T, stride, device=self.device)[: int(k)]
 
     def _critic_fn(self, name: str, ctx: dict[str, Tensor]):
         D = self.critics[name]
@@ -184,21 +270,28 @@ class SGMModule(L.LightningModule):
         if name == "traj":
             return lambda v: D(v, f, init)
         if name == "pose":
-            return lambda p: D(p, init, f)
+            return lambda p, v=None: D(p, init, f, v)
+        if name == "motion":
+            return lambda p, v, t: D(p, init, f, v, t)
         if name == "proj":
             return lambda p, t: D(p, t, ctx["start_root"], ctx["intrinsics"], f, init)
-        return lambda t: D(t, ctx["start_root"], ctx["intrinsics"], ctx["depth"], f)
+        idx = ctx.get("context_frames")
+        if idx is None:
+            return lambda t: D(t, ctx["start_root"], ctx["intrinsics"], ctx["depth"], f)
+        return lambda t: D(t[:, idx], ctx["start_root"], ctx["intrinsics"], ctx["depth"], f)
 
     def critic_scores(self, m: Motion, ctx: dict[str, Tensor]) -> dict[str, Tensor]:
+        """Scores of every enabled critic for motions ``m`` (rows matching ``ctx``'s)."""
         return {n: self._critic_fn(n, ctx)(*self._critic_inputs(n, m)) for n in self.critics}
 
     # ---- training ------------------------------------------------------------------------------------
     def configure_optimizers(self):
         o = self.hparams.optim
         betas = tuple(o["betas"])
-        gen_params = [p for n, p in self.named_parameters() if not n.startswith("critics.")]
+        gen_params = [p for n, p in self.named_parameters() if not n.startswith(("critics.", "ema."))]
+        lr_c = o.get("lr_critic")
         opt_g = torch.optim.Adam(gen_params, lr=float(o["lr"]), betas=betas)
-        opt_d = torch.optim.Adam(self.critics.parameters(), lr=float(o.get("lr_critic", o["lr"])), betas=betas)
+        opt_d = torch.optim.Adam(self.critics.parameters(), lr=float(o["lr"] if lr_c is None else lr_c), betas=betas)
         return [opt_g, opt_d]
 
     def _context(self, batch, feature: Tensor, depth: Tensor | None) -> dict[str, Tensor]:
@@ -228,18 +321,25 @@ class SGMModule(L.LightningModule):
         lcfg = self.hparams.loss
         with torch.no_grad():
             fake = self.generate(ctx["feature"], batch["init_pose"])
+        ctx = dict(ctx, context_frames=self._context_frames())
+        # lazy regularisation (StyleGAN2): the penalty every k-th critic step, weighted by k
+        every = max(1, int(lcfg.get("gp_every", 1)))
+        with_gp = self._critic_steps % every == 0
+        self._critic_steps += 1
         total = torch.zeros((), device=self.device)
         for name in self.critics:
             fn = self._critic_fn(name, ctx)
             r_in, f_in = self._critic_inputs(name, real), self._critic_inputs(name, fake)
             s_real, s_fake = fn(*r_in), fn(*f_in)
-            gp = gradient_penalty(fn, tuple(x.float() for x in r_in), tuple(x.float() for x in f_in),
-                                  weight=float(lcfg["gp_weight"]), target=float(lcfg["gp_target"]),
-                                  scale_by_target=bool(lcfg["gp_scale_by_target"]), generator=self.noise)
             lc = critic_loss(s_real.float(), s_fake.float(), drift=float(lcfg["drift"]))
-            total = total + lc + gp
+            total = total + lc
+            if with_gp:
+                gp = gradient_penalty(fn, tuple(x.float() for x in r_in), tuple(x.float() for x in f_in),
+                                      weight=float(lcfg["gp_weight"]) * every, target=float(lcfg["gp_target"]),
+                                      scale_by_target=bool(lcfg["gp_scale_by_target"]), generator=self.noise)
+                total = total + gp
+                logs[f"critic/{name}/gp"] = gp.detach() / every
             logs[f"critic/{name}/wdist"] = (s_real.mean() - s_fake.mean()).detach().float()
-            logs[f"critic/{name}/gp"] = gp.detach()
             logs[f"critic/{name}/loss"] = lc.detach()
         return total
 
@@ -247,13 +347,23 @@ class SGMModule(L.LightningModule):
                             logs: dict[str, Tensor]) -> Tensor:
         """Weighted -E[D(fake)] over enabled critics (+ berHu depth loss with D)."""
         lcfg = self.hparams.loss
-        fake = self.generate(enc.feature, batch["init_pose"])
-        scores = self.critic_scores(fake, dict(ctx, feature=enc.feature))  # critics detach it themselves
+        div_w = float(lcfg.get("diversity_weight", 0.0))
+        n = 2 if div_w > 0 else 1
+        fake = self.generate(enc.feature, batch["init_pose"], num_samples=n)
+        gctx = dict(ctx, feature=enc.feature, context_frames=self._context_frames())  # critics detach f
+        if n > 1:
+            gctx = {k: (v.repeat_interleave(n, 0) if k != "context_frames" and torch.is_tensor(v) else v)
+                    for k, v in gctx.items()}
+        scores = self.critic_scores(fake, gctx)
         total = torch.zeros((), device=self.device)
         for name, s in scores.items():
             lg = generator_loss(s.float())
-            total = total + float(lcfg["weights"][name]) * lg
+            total = total + float(lcfg["weights"].get(name, 1.0)) * lg
             logs[f"gen/{name}"] = lg.detach()
+        if n > 1:
+            ld = diversity_loss(fake, tau=float(lcfg.get("diversity_tau", 1.0)))
+            total = total + div_w * ld
+            logs["gen/diversity"] = -ld.detach()
         if self.flags["depth"]:
             ld = berhu_loss(enc.depth.float(), batch["depth"], mask=batch["depth"] > 0)
             total = total + float(lcfg["berhu_weight"]) * ld
@@ -286,6 +396,7 @@ class SGMModule(L.LightningModule):
         self.untoggle_optimizer(opt_g)
 
         self.batches_seen += 1
+        self.update_ema()
         logs["critic/total"], logs["gen/total"] = c_total.detach(), g_total.detach()
         logs["batches_seen"] = torch.tensor(float(self.batches_seen))
         bs = batch["rgb"].shape[0]

@@ -23,7 +23,7 @@ from sgm.module import SGMModule, absolute, describe, real_motion
 
 log = logging.getLogger("sgm.train")
 
-ABLATION_KEYS = ("name", "separate", "depth", "projection", "context")
+ABLATION_KEYS = ("name", "separate", "depth", "projection", "context", "motion_critic")
 
 
 class ConfigError(ValueError):
@@ -44,7 +44,7 @@ def validate_config(cfg: DictConfig) -> None:
     m, a, d = cfg.model, cfg.ablation, cfg.data
     for k in ABLATION_KEYS:
         if k not in a:
-            raise ConfigError(f"ablation.{k} is missing (ablation options: csgn, m, md, mdp, mdc, mdpc)")
+            raise ConfigError(f"ablation.{k} is missing (ablation options: csgn, csgn_split, m, md, mdp, mdc, mdpc)")
     if a.context and not a.depth:
         raise ConfigError("ablation.context=true needs ablation.depth=true: the context critic reads the "
                           "encoder's estimated depth map (C without D is not a valid row)")
@@ -138,6 +138,19 @@ def statistics_on(module: SGMModule, loader, max_batches: int = 8, seed: int = 0
     return compare_statistics(motion_statistics(torch.cat(fakes), js, fps), motion_statistics(torch.cat(reals), js, fps))
 
 
+class BatchCheckpoints(L.Callback):
+    """``<dir>/batch_000200.ckpt`` ... every ``every`` generator steps (beside last / final), so
+    that any point of a run can be evaluated with sgm-eval (choose it from ``val_history``)."""
+
+    def __init__(self, dirpath: Path, every: int):
+        self.dirpath, self.every = Path(dirpath), int(every)
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        n = pl_module.batches_seen
+        if n % self.every == 0 and trainer.is_global_zero:
+            trainer.save_checkpoint(self.dirpath / f"batch_{n:06d}.ckpt")
+
+
 class StopAfterBatches(L.Callback):
     """Stop after ``max_batches`` generator steps (the module's own counter): Lightning's
     ``max_steps`` counts every optimizer step, n_critic + 1 per batch."""
@@ -170,10 +183,22 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
     callbacks = list(callbacks or [])
     if cfg.get("max_batches"):
         callbacks.append(StopAfterBatches(int(cfg.max_batches)))
+    quick = None
     if not fast:
         from lightning.pytorch.callbacks import ModelCheckpoint
 
         callbacks.append(ModelCheckpoint(dirpath=str(run_dir / "checkpoints"), save_last=True, save_top_k=0))
+        if cfg.get("checkpoint_every"):
+            callbacks.append(BatchCheckpoints(run_dir / "checkpoints", int(cfg.checkpoint_every)))
+        q = cfg.get("quick_eval")
+        if q is not None and int(q.windows) > 0 and dm.val_set is not None:
+            from sgm.metrics.erd import default_bundle_path
+            from sgm.val_metrics import QuickEval
+
+            quick = QuickEval(windows=int(q.windows), num_samples=int(q.num_samples),
+                              reference_windows=int(q.reference_windows), batch_size=int(cfg.data.batch_size),
+                              bundle_path=q.bundle_path or default_bundle_path(cfg.data.root), seed=int(cfg.seed))
+            callbacks.append(quick)
     trainer = L.Trainer(default_root_dir=str(run_dir), logger=loggers, callbacks=callbacks,
                         enable_checkpointing=not fast, **_trainer_kwargs(cfg))
     ckpt = cfg.get("ckpt_path")
@@ -201,6 +226,8 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
     if wandb_run is not None:
         result["wandb_run"] = wandb_run
     result["metrics"] = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.is_tensor(v) and v.numel() == 1}
+    if quick is not None:
+        result["val_history"] = quick.history
     if not fast:
         final = run_dir / "checkpoints" / "final.ckpt"
         trainer.save_checkpoint(final)

@@ -5,3 +5,4 @@ separate: true
 depth: false
 projection: false
 context: false
+motion_critic: false

@@ -5,3 +5,4 @@ separate: true
 depth: true
 projection: true
 context: false
+motion_critic: false

@@ -5,3 +5,4 @@ separate: true
 depth: true
 projection: true
 context: true
+motion_critic: false

@@ -9,12 +9,22 @@ T0: 4                      # latent length; T = T0 * 2^K must equal window_lengt
 K: 4
 upsample: linear           # x2 in time: linear (interpolate + conv) | transpose (kernel-4 deconvolution, which
                            # starts with frame-to-frame zigzags the critics did not remove in a CPU budget)
+noise: stem                # where the GP latent enters the generators: stem | every (every block, resampled)
+zero_out: false            # zero-initialised output heads: samples start standing still in the initial pose
+pose_param: free           # free (joint positions, the paper) | fk (bone directions; lengths of the initial pose)
+ema:
+  decay: 0.0               # > 0: an EMA copy of encoder + generators draws every sample outside training
 hidden: 128
 joint_hidden: 160          # the one-stage (CSGN) generator: about the two-stage parameter budget
 alpha: 0.06                # max |velocity| per axis, metres/frame (0.06 m x 30 fps = 1.8 m/s)
 sigma_min: 0.5             # GP kernel exp(-|t1-t2| / (2 sigma_c^2)); sigmas log-spaced over channels
 sigma_max: 4.0
 critic_hidden: 64
+critic:
+  antialias: false         # blur-pooled temporal downsampling in every critic (no stride-2 aliasing)
+  pose_rich: false         # D_pose also reads joint velocities, bone-length changes and the root velocity
+  pose_hidden: null         # D_pose width (null: critic_hidden)
+  motion_hidden: null       # the csgn row's single motion critic (null: 2 x critic_hidden, D_traj + D_pose)
 traj_vel_scale: 0.02       # D_traj reads velocities / this (metres/frame; 0.02 m/frame = 0.6 m/s -> 1)
 context:
   crop_size: null          # Hc = Wc; null = a quarter of data.crop_size
@@ -26,8 +36,13 @@ loss:
   gp_scale_by_target: false  # false: lambda * E[(|grad| - gamma)^2] (literal); true: lambda / gamma^2 * (...)
   drift: 0.001             # eps * E[D(real)^2] keeps critic outputs near 0
   berhu_weight: 1.0
-  weights: {traj: 1.0, pose: 1.0, proj: 1.0, context: 1.0}
+  weights: {traj: 1.0, pose: 1.0, proj: 1.0, context: 1.0, motion: 1.0}
+  gp_every: 1              # lazy penalty: every k-th critic step, weighted by k (StyleGAN2)
+  context_frames: null     # the context critic reads this many evenly spaced frames (random phase); null = all
+  diversity_weight: 0.0    # > 0: mode-seeking term on two samples per condition (metres; see module.diversity_loss)
+  diversity_tau: 0.5       # its clip (metres of mean joint distance between the two samples)
 optim:
-  lr: 2.0e-4
+  lr: 2.0e-4               # generators + encoder
+  lr_critic: null          # critics (null: lr)
   betas: [0.5, 0.999]
   n_critic: 2

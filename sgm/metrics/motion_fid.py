@@ -44,6 +44,7 @@ __all__ = [
     "motion_fid_from_features",
     "motion_fid",
     "flatten_motion_fid",
+    "select_motions",
 ]
 
 #: The paper's clip lengths.
@@ -228,6 +229,20 @@ def flatten_motion_fid(result: Mapping[str, Any], prefix: str = "motion_fid") ->
     return out
 
 
+def select_motions(feats: dict, motions) -> dict:
+    """The features (``MotionFID.features`` output) of a subset of its motions: ``motions`` is an
+    index (list / 1-D tensor) into the B motions, e.g. ``range(0, B * K, K)`` for the first of
+    K samples per window."""
+    B, T = int(feats["num_motions"]), int(feats["num_frames"])
+    idx = torch.as_tensor(list(motions) if not isinstance(motions, torch.Tensor) else motions, dtype=torch.long)
+    out: dict = {"num_motions": int(idx.numel()), "num_frames": T}
+    for k, f in feats.items():
+        if isinstance(k, tuple):
+            n = T // k[1]
+            out[k] = f.reshape(B, n, f.shape[-1])[idx.to(f.device)].reshape(-1, f.shape[-1])
+    return out
+
+
 class MotionFID(Metric):
     """Motion FID over (extractor, clip length) pairs, with float64 running-sum states.
 
@@ -297,18 +312,32 @@ class MotionFID(Metric):
 
     @torch.no_grad()
     def update(self, motions, real: bool) -> None:  # type: ignore[override]
+        self.update_features(self.features(motions), real)
+
+    @torch.no_grad()
+    def features(self, motions) -> dict:
+        """``{(e, c): (B * (T // c), D)}`` clip features of motions (B, T, J, 3) (clips
+        motion-major in time order), as ``update`` computes them; feed them to
+        ``update_features`` (of this metric or of a clone) to share one ERD pass."""
         x = _check_motions(motions, self._bundle.num_joints)
         dev = self.device
         self._models_to(dev)
         x = x.detach().to(dev, torch.float32)
-        side = "real" if real else "fake"
-        T = x.shape[1]
-        for c in self.clip_lengths:
-            if c > T:
-                setattr(self, f"skipped_c{c}", getattr(self, f"skipped_c{c}") + x.shape[0])
         with torch_threads(self.num_threads if dev.type == "cpu" else None):
             feats = _pair_features(self._bundle, x, self.clip_lengths, self.extractor_lengths)
-        for (e, c), f in feats.items():
+        feats["num_motions"] = x.shape[0]  # type: ignore[assignment]
+        feats["num_frames"] = x.shape[1]  # type: ignore[assignment]
+        return feats
+
+    @torch.no_grad()
+    def update_features(self, feats: dict, real: bool) -> None:
+        """Add the output of ``features`` (optionally ``select_motions``-ed) to one side."""
+        side = "real" if real else "fake"
+        B, T = int(feats["num_motions"]), int(feats["num_frames"])
+        for c in self.clip_lengths:
+            if c > T:
+                setattr(self, f"skipped_c{c}", getattr(self, f"skipped_c{c}") + B)
+        for (e, c), f in ((k, v) for k, v in feats.items() if isinstance(k, tuple)):
             f = f.double()
             s = self._state(side, "sum", e, c)
             setattr(self, s, getattr(self, s) + f.sum(dim=0))

@@ -1,6 +1,6 @@
 """Neural building blocks of SGM: scene encoder, GP latent, skeleton graph ops, generators, critics."""
 
-from sgm.models.discriminators import ContextCritic, PoseCritic, ProjectionCritic, TrajectoryCritic, project_points
+from sgm.models.discriminators import ContextCritic, MotionCritic, PoseCritic, ProjectionCritic, TrajectoryCritic, project_points
 from sgm.models.generators import (
     JointGenerator,
     JointSample,
@@ -18,7 +18,7 @@ from sgm.models.resnet import ResNet18, load_pretrained
 from sgm.models.scene_encoder import SceneEncoder, SceneEncoding
 
 __all__ = [
-    "ContextCritic", "PoseCritic", "ProjectionCritic", "TrajectoryCritic", "project_points",
+    "ContextCritic", "MotionCritic", "PoseCritic", "ProjectionCritic", "TrajectoryCritic", "project_points",
     "JointGenerator", "JointSample", "PoseGenerator", "PoseSample", "TrajectoryGenerator", "TrajectorySample",
     "make_condition", "traj_to_velocities", "velocities_to_traj",
     "GraphConv", "GraphDownsample", "GraphUpsample", "STGraphBlock", "graph_hierarchy",

@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from sgm.models.graph import GraphDownsample, STGraphBlock, graph_hierarchy
+from sgm.models.graph import BlurPool, GraphDownsample, STGraphBlock, graph_hierarchy
 from sgm.skeleton import JointSet
 
 
@@ -63,6 +63,14 @@ class _CondHead(nn.Module):
         return self.head(torch.cat([pooled, e], dim=1)).squeeze(1)
 
 
+def _down1d(hidden: int, slope: float, antialias: bool) -> list[nn.Module]:
+    """One x1/2 temporal stage of a 1-D critic: a kernel-4 stride-2 conv, or with ``antialias``
+    a kernel-3 stride-1 conv followed by a blur pool."""
+    if antialias:
+        return [nn.Conv1d(hidden, hidden, 3, padding=1), nn.LeakyReLU(slope), BlurPool()]
+    return [nn.Conv1d(hidden, hidden, 4, stride=2, padding=1), nn.LeakyReLU(slope)]
+
+
 class TrajectoryCritic(nn.Module):
     """D_traj on velocities (B, T, 3): Conv1d stem, ``num_down`` stride-2 convs, time average.
 
@@ -72,14 +80,14 @@ class TrajectoryCritic(nn.Module):
     """
 
     def __init__(self, scene_dim: int, hidden: int = 128, num_down: int = 3, init_pose_joints: int = 0,
-                 vel_scale: float = 0.1, slope: float = 0.2):
+                 vel_scale: float = 0.1, slope: float = 0.2, antialias: bool = False):
         super().__init__()
         self.vel_scale, self.use_init = float(vel_scale), init_pose_joints > 0
         e = hidden // 2
         self.cond = _CondHead(scene_dim + 3 * init_pose_joints, e, hidden, slope)
         layers: list[nn.Module] = [nn.Conv1d(3 + e, hidden, 3, padding=1), nn.LeakyReLU(slope)]
         for _ in range(num_down):
-            layers += [nn.Conv1d(hidden, hidden, 4, stride=2, padding=1), nn.LeakyReLU(slope)]
+            layers += _down1d(hidden, slope, antialias)
         self.net = nn.Sequential(*layers)
 
     def forward(self, velocities: Tensor, scene: Tensor, init_pose: Tensor | None = None) -> Tensor:
@@ -95,13 +103,13 @@ class _GraphCriticBody(nn.Module):
     """STGraphBlocks with temporal stride 2 and GraphDownsample J -> 10 -> 5 -> 1, then a
     stride-1 block on the single node; output pooled over time and nodes (B, hidden)."""
 
-    def __init__(self, joint_set: JointSet, cin: int, hidden: int, kt: int = 3):
+    def __init__(self, joint_set: JointSet, cin: int, hidden: int, kt: int = 3, antialias: bool = False):
         super().__init__()
         hier = graph_hierarchy(joint_set)
         blocks, downs = [], []
         c = cin
         for lv, S in zip(hier.levels[:-1], hier.assign):
-            blocks.append(STGraphBlock(c, hidden, lv.adjacency, kt, temporal_stride=2))
+            blocks.append(STGraphBlock(c, hidden, lv.adjacency, kt, temporal_stride=2, antialias=antialias))
             downs.append(GraphDownsample(S))
             c = hidden
         self.blocks, self.downs = nn.ModuleList(blocks), nn.ModuleList(downs)
@@ -116,21 +124,78 @@ class _GraphCriticBody(nn.Module):
 class PoseCritic(nn.Module):
     """D_pose on root-relative poses (B, T, J, 3) with the initial pose (B, J, 3).
 
-    Per joint and frame the input is [P_t, P_0] (6 channels) plus the scene embedding.
-    ``forward(poses, init_pose, scene) -> (B,)``.
+    Per joint and frame the input is [P_t, P_0] (6 channels) plus the scene embedding. With
+    ``rich`` it also reads what pose distortions show in: the joint velocity
+    (P_t - P_{t-1}) / ``vel_scale`` (P_{-1} = P_0), the change of the bone to the parent against
+    the initial pose (|bone_t| - |bone_0|) / ``bone_scale``, and the root velocity / ``traj_vel_scale``
+    broadcast over joints, which conditions p(P | R) on the trajectory (13 channels); it is then
+    called with the velocities too. ``forward(poses, init_pose, scene, velocities=None) -> (B,)``.
     """
 
-    def __init__(self, joint_set: JointSet, scene_dim: int, hidden: int = 64, slope: float = 0.2):
+    def __init__(self, joint_set: JointSet, scene_dim: int, hidden: int = 64, slope: float = 0.2,
+                 rich: bool = False, antialias: bool = False, vel_scale: float = 0.02,
+                 bone_scale: float = 0.02, traj_vel_scale: float = 0.02, init_pose_cond: bool = False):
         super().__init__()
+        self.rich, self.js = bool(rich), joint_set
+        self.vel_scale, self.bone_scale, self.traj_vel_scale = float(vel_scale), float(bone_scale), float(traj_vel_scale)
+        self.init_pose_cond = bool(init_pose_cond)
+        self.register_buffer("parents", torch.tensor([max(p, 0) for p in joint_set.parents]), persistent=False)
         e = hidden // 2
-        self.cond = _CondHead(scene_dim, e, hidden, slope)
-        self.body = _GraphCriticBody(joint_set, 6 + e, hidden)
+        self.cond = _CondHead(scene_dim + (3 * joint_set.num_joints if init_pose_cond else 0), e, hidden, slope)
+        self.body = _GraphCriticBody(joint_set, self.in_channels + e, hidden, antialias=antialias)
 
-    def forward(self, poses: Tensor, init_pose: Tensor, scene: Tensor) -> Tensor:
+    @property
+    def in_channels(self) -> int:
+        return 13 if self.rich else 6
+
+    def features(self, poses: Tensor, init_pose: Tensor, velocities: Tensor | None) -> Tensor:
+        """(B, T, J, C) per-joint input features (before the scene embedding)."""
+        T = poses.shape[1]
+        init = init_pose[:, None].expand(-1, T, -1, -1)
+        parts = [poses, init]
+        if self.rich:
+            if velocities is None:
+                raise ValueError("a rich PoseCritic needs the root velocities (B, T, 3)")
+            prev = torch.cat([init_pose[:, None], poses[:, :-1]], dim=1)
+            bone = (poses - poses[:, :, self.parents]).norm(dim=-1, keepdim=True)
+            bone0 = (init_pose - init_pose[:, self.parents]).norm(dim=-1, keepdim=True)[:, None]
+            parts += [(poses - prev) / self.vel_scale, (bone - bone0) / self.bone_scale,
+                      (velocities / self.traj_vel_scale)[:, :, None].expand(-1, -1, poses.shape[2], -1)]
+        return torch.cat(parts, dim=-1)
+
+    def forward(self, poses: Tensor, init_pose: Tensor, scene: Tensor, velocities: Tensor | None = None) -> Tensor:
         B, T, J, _ = poses.shape
-        e = self.cond.cond(scene, None)
-        x = torch.cat([poses, init_pose[:, None].expand(-1, T, -1, -1)], dim=-1).permute(0, 3, 1, 2)
+        e = self.cond.cond(scene, init_pose if self.init_pose_cond else None)
+        x = self.features(poses, init_pose, velocities).permute(0, 3, 1, 2)
         x = torch.cat([x, e[:, :, None, None].expand(-1, -1, T, J)], 1)
+        return self.cond.score(self.body(x), e)
+
+
+class MotionCritic(PoseCritic):
+    """CSGN's single critic over the whole skeleton sequence (the fair ``ablation=csgn`` row):
+    the rich pose features plus the root position traj_t / ``pos_scale`` broadcast over joints
+    (16 channels), conditioned on the scene and the initial pose.
+    ``forward(poses, init_pose, scene, velocities, traj) -> (B,)``."""
+
+    def __init__(self, joint_set: JointSet, scene_dim: int, hidden: int = 64, slope: float = 0.2,
+                 antialias: bool = False, traj_vel_scale: float = 0.02, pos_scale: float = 1.0):
+        self.pos_scale = float(pos_scale)
+        super().__init__(joint_set, scene_dim, hidden, slope, rich=True, antialias=antialias,
+                         traj_vel_scale=traj_vel_scale, init_pose_cond=True)
+
+    @property
+    def in_channels(self) -> int:
+        return 16
+
+    def forward(self, poses: Tensor, init_pose: Tensor, scene: Tensor, velocities: Tensor | None = None,
+                traj: Tensor | None = None) -> Tensor:
+        if traj is None or velocities is None:
+            raise ValueError("MotionCritic needs velocities and traj (B, T, 3)")
+        B, T, J, _ = poses.shape
+        e = self.cond.cond(scene, init_pose)
+        f = torch.cat([self.features(poses, init_pose, velocities),
+                       (traj / self.pos_scale)[:, :, None].expand(-1, -1, J, -1)], dim=-1)
+        x = torch.cat([f.permute(0, 3, 1, 2), e[:, :, None, None].expand(-1, -1, T, J)], 1)
         return self.cond.score(self.body(x), e)
 
 
@@ -146,12 +211,12 @@ class ProjectionCritic(nn.Module):
     """
 
     def __init__(self, joint_set: JointSet, scene_dim: int, image_size: int | tuple[int, int] = 128,
-                 hidden: int = 64, z_min: float = 0.05, slope: float = 0.2):
+                 hidden: int = 64, z_min: float = 0.05, slope: float = 0.2, antialias: bool = False):
         super().__init__()
         self.image_size, self.z_min = _size2(image_size), float(z_min)
         e = hidden // 2
         self.cond = _CondHead(scene_dim, e, hidden, slope)
-        self.body = _GraphCriticBody(joint_set, 6 + e, hidden)
+        self.body = _GraphCriticBody(joint_set, 6 + e, hidden, antialias=antialias)
 
     def features(self, points: Tensor, intrinsics: Tensor) -> Tensor:
         """points (B, ..., 3) -> (B, ..., 3) = (u_n, v_n, log(fy / (H z)))."""
@@ -197,7 +262,7 @@ class ContextCritic(nn.Module):
 
     def __init__(self, scene_dim: int, image_size: int | tuple[int, int] = 128, crop_size: int | None = None,
                  ref_depth: float = 1.0, window_m: float | None = None, hidden: int = 64, z_min: float = 0.1,
-                 slope: float = 0.2):
+                 slope: float = 0.2, antialias: bool = False):
         super().__init__()
         self.image_size = _size2(image_size)
         self.crop_size = int(crop_size) if crop_size is not None else max(4, self.image_size[0] // 4)
@@ -213,8 +278,7 @@ class ContextCritic(nn.Module):
         )
         self.temporal = nn.Sequential(
             nn.Conv1d(hidden + e, hidden, 3, padding=1), nn.LeakyReLU(slope),
-            nn.Conv1d(hidden, hidden, 4, stride=2, padding=1), nn.LeakyReLU(slope),
-            nn.Conv1d(hidden, hidden, 4, stride=2, padding=1), nn.LeakyReLU(slope),
+            *_down1d(hidden, slope, antialias), *_down1d(hidden, slope, antialias),
         )
 
     def crops(self, traj: Tensor, start_root: Tensor, intrinsics: Tensor, depth: Tensor) -> Tensor:

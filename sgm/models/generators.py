@@ -127,6 +127,58 @@ class _LatentMixin(nn.Module):
         return latent
 
 
+def latent_at(z: Tensor, length: int) -> Tensor:
+    """The GP latent (N, C, T0) linearly resampled to ``length`` frames (N, C, length): what the
+    blocks read when ``noise="every"`` (the same draw at every resolution, so ``latent=`` still
+    fixes a sample)."""
+    if z.shape[-1] == length:
+        return z
+    return F.interpolate(z, size=length, mode="linear", align_corners=True)
+
+
+def zero_init_(layer: nn.Module) -> nn.Module:
+    """Zero weight and bias: an output head that starts at 0 (Fixup-style), so a residual output
+    starts at its base (standing still, the rigid initial pose) instead of random offsets."""
+    nn.init.zeros_(layer.weight)
+    if layer.bias is not None:
+        nn.init.zeros_(layer.bias)
+    return layer
+
+
+def _topological_bones(joint_set: JointSet) -> list[tuple[int, int]]:
+    """(parent, child) pairs ordered so that every parent is placed before its children."""
+    order, out = [joint_set.root], []
+    for j in order:
+        for c, p in enumerate(joint_set.parents):
+            if p == j:
+                out.append((j, c))
+                order.append(c)
+    return out
+
+
+def forward_kinematics(raw: Tensor, init_pose: Tensor, joint_set: JointSet) -> Tensor:
+    """Rebuild poses from bone DIRECTIONS of ``raw`` (N, T, J, 3) and bone LENGTHS of ``init_pose``
+    (N, J, 3): child = parent + |init bone| * unit(raw_child - raw_parent), from the root (at 0) out.
+    Bone lengths are then constant by construction (``pose_param="fk"``, a departure from the paper)."""
+    bones = _topological_bones(joint_set)
+    p_idx = torch.tensor([b[0] for b in bones], device=raw.device)
+    c_idx = torch.tensor([b[1] for b in bones], device=raw.device)
+    lengths = (init_pose[:, c_idx] - init_pose[:, p_idx]).norm(dim=-1)[:, None, :, None].to(raw.dtype)
+    d = raw[:, :, c_idx] - raw[:, :, p_idx]
+    vec = lengths * d / d.norm(dim=-1, keepdim=True).clamp(min=1e-6)
+    joints: list[Tensor | None] = [None] * joint_set.num_joints
+    joints[joint_set.root] = torch.zeros_like(raw[:, :, 0])
+    for k, (p, c) in enumerate(bones):
+        joints[c] = joints[p] + vec[:, :, k]
+    return torch.stack(joints, dim=2)
+
+
+def _check_option(name: str, value: str, allowed: tuple[str, ...]) -> str:
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {value!r}")
+    return value
+
+
 def _cond_mlp(cond_dim: int, width: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(cond_dim, width), nn.LeakyReLU(0.2), nn.Linear(width, width), nn.LeakyReLU(0.2))
 
@@ -135,7 +187,9 @@ class TrajectoryGenerator(_LatentMixin):
     """G_traj: GP latent (B, C, T0) -> K x [TemporalUp x2 length, Conv1d] -> V = alpha tanh(F).
 
     The condition is embedded once (MLP -> ``hidden``) and concatenated, broadcast over time,
-    to the input of the stem and of every block (conditioning at every resolution).
+    to the input of the stem and of every block (conditioning at every resolution). With
+    ``noise="every"`` the latent, resampled to each block's length, is concatenated there too
+    (otherwise it enters the stem only). ``zero_out`` starts the output head at 0 (V = 0).
 
     ``forward(cond (B, cond_dim), num_samples=1, latent=None, generator=None) -> TrajectorySample``.
     """
@@ -153,22 +207,28 @@ class TrajectoryGenerator(_LatentMixin):
         T: int | None = None,
         norm: str = "group",
         upsample: str = "transpose",
+        noise: str = "stem",
+        zero_out: bool = False,
     ):
         super().__init__()
         self.T = check_length(T, T0, K)
         self.alpha, self.K = float(alpha), K
+        self.noise = _check_option("noise", noise, ("stem", "every"))
         self._init_latent(latent_channels, T0, sigma_min, sigma_max)
         h = hidden
+        zc = latent_channels if noise == "every" else 0
         self.cond_embed = _cond_mlp(cond_dim, h)
         self.stem = nn.Sequential(nn.Conv1d(latent_channels + h, h, 3, padding=1), nn.LeakyReLU(0.2))
         self.blocks = nn.ModuleList(
             nn.Sequential(
-                TemporalUp(2 * h, h, upsample, dims=1), make_norm(norm, h), nn.LeakyReLU(0.2),
+                TemporalUp(2 * h + zc, h, upsample, dims=1), make_norm(norm, h), nn.LeakyReLU(0.2),
                 nn.Conv1d(h, h, 3, padding=1), make_norm(norm, h), nn.LeakyReLU(0.2),
             )
             for _ in range(K)
         )
         self.out = nn.Conv1d(h, 3, 1)
+        if zero_out:
+            zero_init_(self.out)
 
     def forward(self, cond: Tensor, num_samples: int = 1, latent: Tensor | None = None,
                 generator: torch.Generator | None = None) -> TrajectorySample:
@@ -177,7 +237,10 @@ class TrajectoryGenerator(_LatentMixin):
         z = self._latent(latent, c.shape[0], generator).to(c.dtype)
         x = self.stem(torch.cat([z, c[:, :, None].expand(-1, -1, z.shape[-1])], 1))
         for blk in self.blocks:
-            x = blk(torch.cat([x, c[:, :, None].expand(-1, -1, x.shape[-1])], 1))
+            parts = [x, c[:, :, None].expand(-1, -1, x.shape[-1])]
+            if self.noise == "every":
+                parts.append(latent_at(z, x.shape[-1]))
+            x = blk(torch.cat(parts, 1))
         v = self.alpha * torch.tanh(self.out(x)).transpose(1, 2)  # (N, T, 3)
         return TrajectorySample(v, velocities_to_traj(v), z)
 
@@ -191,20 +254,32 @@ class _GraphSequenceGenerator(_LatentMixin):
     10 parts -> J joints), and an STGraphBlock. Levels still left after K blocks are upsampled
     at the end. At the joint level the initial pose is injected (1x1 conv, added) and the output
     is a residual on it when ``use_init_pose``.
+
+    Options: ``noise="every"`` concatenates the latent (resampled to each block's length,
+    broadcast over nodes) to every block's input, not only the stem's; ``zero_out`` zero-inits
+    the pose head (so samples start as the rigid initial pose); ``pose_param="fk"`` keeps only the
+    bone directions of the output and takes bone lengths from the initial pose
+    (:func:`forward_kinematics`).
     """
 
     def __init__(self, cond_dim: int, joint_set: JointSet, latent_channels: int, T0: int, K: int,
                  hidden: int, sigma_min: float, sigma_max: float, T: int | None, norm: str,
-                 traj_channels: int, use_init_pose: bool, kt: int = 3, upsample: str = "transpose"):
+                 traj_channels: int, use_init_pose: bool, kt: int = 3, upsample: str = "transpose",
+                 noise: str = "stem", zero_out: bool = False, pose_param: str = "free"):
         super().__init__()
         self.T = check_length(T, T0, K)
         self.K, self.joint_set, self.use_init_pose = K, joint_set, use_init_pose
+        self.noise = _check_option("noise", noise, ("stem", "every"))
+        self.pose_param = _check_option("pose_param", pose_param, ("free", "fk"))
+        if pose_param == "fk" and not use_init_pose:
+            raise ValueError("pose_param='fk' takes bone lengths from the initial pose: needs use_init_pose=True")
         self.root = joint_set.root
         self._init_latent(latent_channels, T0, sigma_min, sigma_max)
         hier = graph_hierarchy(joint_set)
         levels = list(reversed(hier.levels))  # coarse -> fine
         assigns = list(reversed(hier.assign))  # assigns[i]: (N_{finer}, N_{coarser}) for levels i -> i+1
         h, e, tc = hidden, hidden, traj_channels
+        zc = latent_channels if noise == "every" else 0
         self.cond_embed = _cond_mlp(cond_dim, e)
         self.traj_embed = nn.ModuleList()
         self.stem = STGraphBlock(latent_channels + e + tc, h, levels[0].adjacency, kt, norm=norm)
@@ -217,7 +292,7 @@ class _GraphSequenceGenerator(_LatentMixin):
         level = 0
         n_levels = len(levels)
         for k in range(K):
-            self.ups.append(TemporalUp(h + e + tc, h, upsample, dims=2))
+            self.ups.append(TemporalUp(h + e + tc + zc, h, upsample, dims=2))
             if tc:
                 self.traj_embed.append(nn.Conv1d(6, tc, 3, padding=1))
             up = level + 1 < n_levels
@@ -233,6 +308,8 @@ class _GraphSequenceGenerator(_LatentMixin):
             level += 1
         self.init_embed = nn.Conv2d(3, h, 1) if use_init_pose else None
         self.pose_out = nn.Conv2d(h, 3, 1)
+        if zero_out:
+            zero_init_(self.pose_out)
         self._traj_channels = tc
 
     def _traj_features(self, i: int, feats: Tensor | None, length: int) -> list[Tensor]:
@@ -255,6 +332,8 @@ class _GraphSequenceGenerator(_LatentMixin):
         def with_cond(x: Tensor, i: int) -> Tensor:
             parts = [x, c[:, :, None, None].expand(-1, -1, x.shape[2], x.shape[3])]
             parts += [t[:, :, :, None].expand(-1, -1, -1, x.shape[3]) for t in self._traj_features(i, traj_feats, x.shape[2])]
+            if i > 0 and self.noise == "every":  # the stem (i = 0) reads z itself
+                parts.append(latent_at(z, x.shape[2])[:, :, :, None].expand(-1, -1, -1, x.shape[3]))
             return torch.cat(parts, 1)
 
         J = self.joint_set.num_joints
@@ -279,6 +358,8 @@ class _GraphSequenceGenerator(_LatentMixin):
         poses = self.pose_out(x).permute(0, 2, 3, 1)  # (N, T, J, 3)
         if self.use_init_pose:
             poses = poses + init_pose[:, None].to(poses.dtype)
+        if self.pose_param == "fk":
+            return forward_kinematics(poses, init_pose.to(poses.dtype), self.joint_set), x, z
         poses = poses - poses[:, :, self.root : self.root + 1]  # root row exactly 0
         return poses, x, z
 
@@ -297,9 +378,11 @@ class PoseGenerator(_GraphSequenceGenerator):
                  K: int = 4, hidden: int = 128, sigma_min: float = 0.5, sigma_max: float = 4.0,
                  T: int | None = None, norm: str = "group", traj_channels: int = 32,
                  vel_scale: float = 0.1, pos_scale: float = 1.0, use_init_pose: bool = True,
-                 upsample: str = "transpose"):
+                 upsample: str = "transpose", noise: str = "stem", zero_out: bool = False,
+                 pose_param: str = "free"):
         super().__init__(cond_dim, joint_set, latent_channels, T0, K, hidden, sigma_min, sigma_max, T,
-                         norm, traj_channels, use_init_pose, upsample=upsample)
+                         norm, traj_channels, use_init_pose, upsample=upsample, noise=noise,
+                         zero_out=zero_out, pose_param=pose_param)
         self.vel_scale, self.pos_scale = float(vel_scale), float(pos_scale)
 
     def forward(self, cond: Tensor, traj: Tensor, init_pose: Tensor | None = None, num_samples: int = 1,
@@ -329,12 +412,16 @@ class JointGenerator(_GraphSequenceGenerator):
     def __init__(self, cond_dim: int, joint_set: JointSet, latent_channels: int = 32, T0: int = 4,
                  K: int = 4, hidden: int = 160, alpha: float = 0.1, sigma_min: float = 0.5,
                  sigma_max: float = 4.0, T: int | None = None, norm: str = "group", use_init_pose: bool = True,
-                 upsample: str = "transpose"):
+                 upsample: str = "transpose", noise: str = "stem", zero_out: bool = False,
+                 pose_param: str = "free"):
         super().__init__(cond_dim, joint_set, latent_channels, T0, K, hidden, sigma_min, sigma_max, T,
-                         norm, 0, use_init_pose, upsample=upsample)
+                         norm, 0, use_init_pose, upsample=upsample, noise=noise, zero_out=zero_out,
+                         pose_param=pose_param)
         self.alpha = float(alpha)
         self.traj_head = nn.Sequential(nn.Conv1d(hidden, hidden, 3, padding=1), nn.LeakyReLU(0.2),
                                        nn.Conv1d(hidden, 3, 1))
+        if zero_out:
+            zero_init_(self.traj_head[-1])
 
     def forward(self, cond: Tensor, init_pose: Tensor | None = None, num_samples: int = 1,
                 latent: Tensor | None = None, generator: torch.Generator | None = None) -> JointSample:

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from sgm.skeleton import JointSet
@@ -146,10 +147,32 @@ class GraphConv(nn.Module):
         return y_self + torch.einsum("bctn,nm->bctm", y_nbr, a.to(y.dtype))
 
 
+def blur_pool_time(x: Tensor) -> Tensor:
+    """Anti-aliased x1/2 along time (dim 2 of (B, C, T) or (B, C, T, N)): a [1, 2, 1] / 4 low-pass
+    then every other frame (output i centred on frame 2i, length ceil(T / 2), edges replicated).
+    A frame-to-frame alternation, which a plain stride-2 conv reads as a constant, is removed
+    before subsampling (blur pool, Zhang 2019), so critics do not alias it."""
+    squeeze = x.dim() == 3
+    if squeeze:
+        x = x[..., None]
+    xp = F.pad(x, (0, 0, 1, 1), mode="replicate")
+    y = 0.25 * xp[:, :, 0:-2:2] + 0.5 * xp[:, :, 1:-1:2] + 0.25 * xp[:, :, 2::2]
+    return y[..., 0] if squeeze else y
+
+
+class BlurPool(nn.Module):
+    """:func:`blur_pool_time` as a module (for nn.Sequential stacks)."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        return blur_pool_time(x)
+
+
 class STGraphBlock(nn.Module):
     """GraphConv -> norm -> act -> temporal conv (kernel kt, stride) -> norm -> act, residual.
 
-    (B, cin, T, N) -> (B, cout, ceil(T / temporal_stride), N).
+    (B, cin, T, N) -> (B, cout, ceil(T / temporal_stride), N). With ``antialias`` and stride 2
+    the temporal conv runs at stride 1 and both paths are blur-pooled (:func:`blur_pool_time`)
+    instead of read at even frames only.
     """
 
     def __init__(
@@ -162,24 +185,32 @@ class STGraphBlock(nn.Module):
         norm: str = "none",
         edge_weights: bool = True,
         slope: float = 0.2,
+        antialias: bool = False,
     ):
         super().__init__()
         if kt % 2 != 1:
             raise ValueError(f"temporal kernel must be odd, got {kt}")
+        if antialias and temporal_stride not in (1, 2):
+            raise ValueError(f"antialias supports temporal_stride 1 or 2, got {temporal_stride}")
+        self.blur = antialias and temporal_stride == 2
+        conv_stride = 1 if self.blur else temporal_stride
         self.gcn = GraphConv(cin, cout, adjacency, edge_weights)
         self.norm1 = make_norm(norm, cout)
-        self.tcn = nn.Conv2d(cout, cout, (kt, 1), stride=(temporal_stride, 1), padding=(kt // 2, 0))
+        self.tcn = nn.Conv2d(cout, cout, (kt, 1), stride=(conv_stride, 1), padding=(kt // 2, 0))
         self.norm2 = make_norm(norm, cout)
         self.act = nn.LeakyReLU(slope)
         if cin == cout and temporal_stride == 1:
             self.residual: nn.Module = nn.Identity()
         else:
-            self.residual = nn.Conv2d(cin, cout, 1, stride=(temporal_stride, 1))
+            self.residual = nn.Conv2d(cin, cout, 1, stride=(conv_stride, 1))
 
     def forward(self, x: Tensor) -> Tensor:
         h = self.act(self.norm1(self.gcn(x)))
         h = self.norm2(self.tcn(h))
-        return self.act(h + self.residual(x))
+        r = self.residual(x)
+        if self.blur:
+            h, r = blur_pool_time(h), blur_pool_time(r)
+        return self.act(h + r)
 
 
 class GraphUpsample(nn.Module):

@@ -17,7 +17,7 @@ from sgm.sweep.spec import Sweep
 
 # Table 1's rows: the ablation option, its label and its M/D/P/C marks
 ABLATION_ROWS = {
-    "csgn": ("CSGN", ""), "m": ("M", "M"), "md": ("M+D", "MD"), "mdp": ("M+D+P", "MDP"),
+    "csgn": ("CSGN", ""), "csgn_split": ("CSGN, split critics", ""), "m": ("M", "M"), "md": ("M+D", "MD"), "mdp": ("M+D+P", "MDP"),
     "mdc": ("M+D+C", "MDC"), "mdpc": ("M+D+P+C (full)", "MDPC"),
 }
 COLUMNS = [("fid_short", "FID short", 1), ("fid_mid", "FID mid", 1), ("fid_long", "FID long", 1),

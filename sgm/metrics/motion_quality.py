@@ -1,0 +1,160 @@
+"""What a viewer notices in a motion: sliding feet, stretching bones, jitter, a body in the floor.
+
+All functions take motions ``(N, T, J, 3)`` — absolute camera-frame joints in metres (the
+frames 1..T of a window, in the camera of its condition frame) — as torch tensors (or numpy
+arrays), the joint-set name and the frame rate, and return float64 CPU tensors with one value
+per motion, NaN where a value cannot be computed (no floor known). ``summarise`` turns them into
+plain floats (``None`` when no motion has a value).
+
+Foot skating (``foot_skating``)
+-------------------------------
+GTA19 / PROX16 have no toe or heel joints, so the feet are the two **ankle** joints. An ankle
+sits about 8 cm above the sole of a standing person (the synthetic body: ``ANKLE_HEIGHT`` =
+0.08 m x scale 0.9-1.1), so "a foot within ``contact_height_m`` = 5 cm of the floor" is an ankle
+whose height above the floor, minus ``ankle_offset_m`` = 0.08 m, is below 5 cm (ankle height
+< 0.13 m), at both frames of a step t -> t+1. It *skates* over that step when it is also the
+**supporting** foot — the lower ankle, or either when the two heights differ by less than
+``support_tie_m`` = 1 cm — and its **horizontal** speed (the displacement's component in the
+floor plane, times fps) exceeds ``speed_threshold_m_s`` = 0.25 m/s. The per-motion value is the
+share of its ``2 (T - 1)`` (foot, step) pairs that skate; the mean over motions is the share of
+all foot-steps (all motions have the same T).
+
+Why these choices: 0.25 m/s is ~20 % of a walking speed (a planted foot moves < 0.05 m/s, a
+swinging one ~2x the walking speed). Without the supporting-foot rule (``support_only=False``,
+the plain "ankle within 5 cm and faster than 0.25 m/s"), the lower half of every swing counts:
+the synthetic ground truth then scores ~0.28 (its swing foot leaves the floor at the body's
+speed), versus ~0.09 with the rule (500 test windows of ``data/synth_default``). Either way the
+GT row is not 0: compare generated values with GT, not with 0.
+
+Below the floor (``below_floor``): 1 when any joint of the motion is more than ``tol_m`` = 2 cm
+below the floor plane, else 0 (2 cm: the bound ``tests/test_synth.py`` holds the benchmark to;
+the synthetic ground truth's lowest joint is ~7 cm above the floor).
+
+Bone-length spread and jitter come from ``sgm.metrics.motion_stats.motion_statistics``
+(``bone_len_std``: std over time of each bone's length (unbiased), mean over bones, metres;
+``jitter``: mean |second difference| of root-relative joints, m/s^2).
+"""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from sgm.metrics.motion_stats import motion_statistics
+from sgm.metrics.scene_geometry import heights_above_floor
+from sgm.skeleton import get_joint_set
+
+__all__ = [
+    "ANKLE_OFFSET_M", "CONTACT_HEIGHT_M", "SKATING_SPEED_M_S", "SUPPORT_TIE_M", "BELOW_FLOOR_TOL_M", "FOOT_JOINTS",
+    "foot_joints", "foot_skating", "below_floor", "motion_quality", "summarise",
+]
+
+#: Height of the ankle joint above the sole (m): subtracted from ankle heights.
+ANKLE_OFFSET_M = 0.08
+#: A foot is in contact when its (sole) height is below this (m).
+CONTACT_HEIGHT_M = 0.05
+#: A foot in contact skates when it moves horizontally faster than this (m/s).
+SKATING_SPEED_M_S = 0.25
+#: The supporting foot: the lower ankle, or both when their heights differ by less than this (m).
+SUPPORT_TIE_M = 0.01
+#: A joint is below the floor when lower than -this (m).
+BELOW_FLOOR_TOL_M = 0.02
+FOOT_JOINTS = ("left_ankle", "right_ankle")
+
+
+def _f64(x) -> Tensor:
+    if isinstance(x, Tensor):
+        return x.detach().to(device="cpu", dtype=torch.float64)
+    return torch.as_tensor(np.asarray(x), dtype=torch.float64)
+
+
+def _check(motions, floor=None) -> tuple[Tensor, Tensor | None]:
+    m = _f64(motions)
+    if m.ndim != 4 or m.shape[-1] != 3:
+        raise ValueError(f"motions must be (N, T, J, 3), got shape {tuple(m.shape)}")
+    if floor is None:
+        return m, None
+    f = _f64(floor)
+    if f.ndim == 1:
+        f = f.expand(m.shape[0], 4)
+    if tuple(f.shape) != (m.shape[0], 4):
+        raise ValueError(f"floor must be (N, 4) planes [n, d] (or one (4,) plane), got shape {tuple(f.shape)}")
+    return m, f
+
+
+def foot_joints(joint_set: str) -> list[int]:
+    js = get_joint_set(joint_set)
+    return [js.index(n) for n in FOOT_JOINTS]
+
+
+def foot_skating(motions, joint_set: str, fps: float, floor, *, contact_height_m: float = CONTACT_HEIGHT_M,
+                 ankle_offset_m: float = ANKLE_OFFSET_M, speed_threshold_m_s: float = SKATING_SPEED_M_S,
+                 support_only: bool = True, support_tie_m: float = SUPPORT_TIE_M) -> Tensor:
+    """(N,) share of (ankle, step) pairs that skate (see the module docstring); NaN where the
+    motion's floor plane (N, 4) is NaN. ``floor`` may also be one (4,) plane for all motions.
+    ``support_only=False``: any foot in contact counts, not only the supporting (lower) one."""
+    m, f = _check(motions, floor)
+    if m.shape[1] < 2:
+        raise ValueError("foot skating needs at least 2 frames")
+    feet = m[:, :, foot_joints(joint_set)]  # (N, T, 2, 3)
+    h = heights_above_floor(feet, f) - ankle_offset_m  # (N, T, 2)
+    h = torch.maximum(h[:, 1:], h[:, :-1])  # (N, T-1, 2): in contact at both frames of the step
+    contact = h < contact_height_m
+    if support_only:
+        contact &= h <= h.flip(-1) + support_tie_m
+    v = (feet[:, 1:] - feet[:, :-1]) * fps  # (N, T-1, 2, 3)
+    n = f[:, :3][:, None, None, :]
+    vh = v - (v * n).sum(-1, keepdim=True) * n  # horizontal component (in the floor plane)
+    fast = vh.norm(dim=-1) > speed_threshold_m_s
+    share = (contact & fast).double().mean(dim=(1, 2))
+    return torch.where(torch.isfinite(f).all(dim=1), share, torch.full_like(share, float("nan")))
+
+
+def below_floor(motions, floor, tol_m: float = BELOW_FLOOR_TOL_M) -> Tensor:
+    """(N,) 1.0 where any joint of the motion is more than ``tol_m`` below the floor, else 0.0;
+    NaN where the floor is unknown."""
+    m, f = _check(motions, floor)
+    low = heights_above_floor(m, f).amin(dim=(1, 2))
+    out = (low < -tol_m).double()
+    return torch.where(torch.isfinite(f).all(dim=1), out, torch.full_like(out, float("nan")))
+
+
+def motion_quality(motions, joint_set: str, fps: float, floor=None, *, contact_height_m: float = CONTACT_HEIGHT_M,
+                   ankle_offset_m: float = ANKLE_OFFSET_M, speed_threshold_m_s: float = SKATING_SPEED_M_S,
+                   support_tie_m: float = SUPPORT_TIE_M, below_floor_tol_m: float = BELOW_FLOOR_TOL_M
+                   ) -> dict[str, Tensor]:
+    """Per-motion (N,) float64: ``skating`` (supporting foot), ``skating_any`` (any foot in
+    contact), ``below_floor`` — NaN without a floor (``floor=None`` or NaN rows) — and
+    ``bone_len_std`` (m), ``jitter`` (m/s^2) from ``motion_statistics``."""
+    m, f = _check(motions, floor)
+    st = motion_statistics(m, joint_set, fps)
+    kw = dict(contact_height_m=contact_height_m, ankle_offset_m=ankle_offset_m, speed_threshold_m_s=speed_threshold_m_s)
+    if f is None:
+        nan = torch.full((m.shape[0],), float("nan"), dtype=torch.float64)
+        sk, ska, bf = nan, nan.clone(), nan.clone()
+    else:
+        sk = foot_skating(m, joint_set, fps, f, support_only=True, support_tie_m=support_tie_m, **kw)
+        ska = foot_skating(m, joint_set, fps, f, support_only=False, **kw)
+        bf = below_floor(m, f, below_floor_tol_m)
+    return {"skating": sk, "skating_any": ska, "below_floor": bf, "bone_len_std": st["bone_len_std"],
+            "jitter": st["jitter"]}
+
+
+def summarise(per_motion: Mapping[str, Tensor]) -> dict[str, float | int | None]:
+    """Means over the motions that have a value: ``{key: float or None}`` plus ``num_motions``
+    and ``num_<key>`` (how many motions had a value) for keys that can be missing."""
+    out: dict[str, float | int | None] = {}
+    n = None
+    for k, v in per_motion.items():
+        v = _f64(v).reshape(-1)
+        n = int(v.numel()) if n is None else n
+        ok = torch.isfinite(v)
+        out[k] = float(v[ok].mean()) if bool(ok.any()) else None
+        if not bool(ok.all()):
+            out[f"num_{k}"] = int(ok.sum())
+    out["num_motions"] = 0 if n is None else n
+    return out
+
