@@ -20,6 +20,24 @@ collision:
   radii_mm: [30, 45, 60]
   thresholds: [40, 60, 80, 100]
   stride: 1              # keep every stride-th depth pixel in each direction
+quality:                 # what users see (sgm/metrics/motion_quality.py, exact_collision.py)
+  contact_height_m: 0.05   # a foot is in contact when its ankle, minus ankle_offset_m, is this close to the floor
+  ankle_offset_m: 0.08     # height of the ankle joint above the sole
+  skating_speed_m_s: 0.25  # a supporting foot in contact skates above this horizontal speed
+  support_tie_m: 0.01      # the supporting foot: the lower ankle, or both when within this of each other
+  below_floor_tol_m: 0.02  # a motion is below the floor when a joint is lower than this under it
+  bone_radius_m: 0.045     # exact collision (stored geometry only): bone capsule radius
+multimodal:              # GT APD of the real futures of similar starts (sgm/metrics/multimodal.py)
+  enabled: true
+  start_radius_m: 0.5      # start roots within this (world frame, same scene)
+  pose_threshold_m: 0.1    # and initial root-relative poses within this mean joint distance
+  exclude_overlapping: true  # leave out windows of the same sequence that overlap in time
+  same_view: false         # also require the same camera
+  max_futures: 64          # larger sets are subsampled (seeded)
+references:              # scene-agnostic rows from the real test motions (sgm/metrics/reference_rows.py)
+  rows: [straight_walk, random_yaw, standing_still]
+  fid: true
+  non_collision: true
 erd:
   path: null             # default: <data.root>/erd/erd_bundle.pt
   lengths: [16, 32, 64]

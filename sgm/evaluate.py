@@ -300,6 +300,9 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
                f"(raise reference_windows)")
         log.warning(msg)
         results["warnings"].append(msg)
+    with t_all("reference_fid"):
+        fid_base = MotionFID(bundle)
+        fid_base.update(ref, real=True)
     for split in cfg.splits:
         t = _Timer()
         ds = WindowDataset(root, split, spec)
@@ -307,11 +310,10 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         idx = torch.randperm(len(ds), generator=gen)[:n].sort().values.tolist()
         geom = WindowGeometry.from_dataset(ds, idx)
         with t("fid"):
-            fid_fake = MotionFID(bundle)
-            fid_fake.update(ref, real=True)
-            fid_gt = fid_fake.clone()  # the reference statistics are computed once
-            fid_k1 = fid_fake.clone()
-            fid_ref = {r: fid_fake.clone() for r in ref_rows} if ref_cfg["fid"] else {}
+            fid_fake = fid_base.clone()  # the reference statistics are computed once, for all splits
+            fid_gt = fid_base.clone()
+            fid_k1 = fid_base.clone()
+            fid_ref = {r: fid_base.clone() for r in ref_rows} if ref_cfg["fid"] else {}
         radii, thr = tuple(cfg.collision.radii_mm), tuple(cfg.collision.thresholds)
         nc_fake = NonCollisionRatio(radii, thr, bones=js)
         nc_gt = NonCollisionRatio(radii, thr, bones=js)
@@ -347,8 +349,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
                                                       + batch["traj"].double())[:, :, None]
                     refs = reference_motions(full, js, fps, idx[s:s + B], seed=int(cfg.seed), up=g.floor[:, :3],
                                              rows=ref_rows)
-                for r, m in refs.items():
-                    m = m.float()
+                for r, m in refs.items():  # float64: a rigid reference keeps exactly 0 jitter / bone spread
                     if r in fid_ref:
                         with t("fid"):
                             fid_ref[r].update(m, real=False)

@@ -65,15 +65,34 @@ class QuickEval(L.Callback):
             from sgm.metrics.motion_fid import MotionFID
 
             bundle = load_erd_bundle(self.bundle_path, joint_set=pl_module.js.name)
-            ref, _ = load_window_motions(ds.root, "train", ds.spec, max_windows=self.reference_windows, seed=self.seed)
             self._fid_ref = MotionFID(bundle)
-            self._fid_ref.update(torch.from_numpy(ref), real=True)
+            cache = self._cache_path(ds)
+            if cache.is_file():
+                states = torch.load(cache, weights_only=True)
+                for k, v in states.items():
+                    setattr(self._fid_ref, k, v)
+            else:
+                ref, _ = load_window_motions(ds.root, "train", ds.spec, max_windows=self.reference_windows,
+                                             seed=self.seed)
+                self._fid_ref.update(torch.from_numpy(ref), real=True)
+                tmp = cache.with_suffix(".tmp")
+                torch.save({k: getattr(self._fid_ref, k) for k in self._fid_ref._defaults}, tmp)
+                tmp.replace(cache)
         else:
             log.info("quick eval: no ERD bundle at %s, so no val/fid_ave (sgm-eval task=train_erd builds it)",
                      self.bundle_path)
         reals = torch.cat([self._real(pl_module, b) for b in self._batches])
         self._gt = {f"gt_{k}": v for k, v in self._scores(pl_module, reals, reals[:, None], self._clouds()).items()
                     if k in ("fid_ave", "nc_ave", "jitter", "bone_spread")}
+
+    def _cache_path(self, ds) -> Path:
+        """The reference statistics are a function of the bundle file, the windows and the seed:
+        cached beside the bundle so that every run on this dataset skips recomputing them."""
+        from sgm.metrics.erd import index_hash
+
+        st = self.bundle_path.stat()
+        key = f"{index_hash(ds.root)}_{st.st_size}_{int(st.st_mtime)}_{ds.spec.length}_{ds.spec.step}"
+        return self.bundle_path.parent / f"quick_ref_{key}_n{self.reference_windows}_s{self.seed}.pt"
 
     def _clouds(self) -> list[np.ndarray]:
         return [c for b in self._batches for c in b["_clouds"]]

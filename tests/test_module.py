@@ -27,7 +27,7 @@ def compose_cfg(root, tmp_path, *overrides):
     return cfg
 
 
-@pytest.mark.parametrize("ablation", ["csgn", "m", "md", "mdp", "mdc", "mdpc"])
+@pytest.mark.parametrize("ablation", ["csgn", "csgn_split", "m", "md", "mdp", "mdc", "mdpc"])
 def test_fast_dev_run_every_ablation(tiny_synth, tmp_path, ablation):
     cfg = compose_cfg(tiny_synth, tmp_path, f"ablation={ablation}", "debug=fdr", "data.batch_size=2")
     result = train(cfg)
@@ -44,14 +44,16 @@ def test_transposed_upsampling_option_and_max_batches(tiny_synth, tmp_path):
 
 
 def test_critics_exist_only_when_enabled(tiny_synth, tmp_path):
-    for ab, critics, depth in [("csgn", {"traj", "pose"}, False), ("md", {"traj", "pose"}, True),
+    for ab, critics, depth in [("csgn", {"motion"}, False), ("csgn_split", {"traj", "pose"}, False),
+                               ("md", {"traj", "pose"}, True),
                                ("mdp", {"traj", "pose", "proj"}, True), ("mdpc", {"traj", "pose", "proj", "context"}, True)]:
         cfg = compose_cfg(tiny_synth, tmp_path, f"ablation={ab}")
         dm = make_datamodule(cfg)
         m = make_module(cfg, dm, None)
         assert set(m.critics) == critics
         assert (m.encoder.depth_decoder is not None) == depth
-        assert hasattr(m, "joint_gen") == (ab == "csgn") and hasattr(m, "traj_gen") == (ab != "csgn")
+        one = ab.startswith("csgn")
+        assert hasattr(m, "joint_gen") == one and hasattr(m, "traj_gen") == (not one)
 
 
 class _Recorder(torch.optim.Adam):

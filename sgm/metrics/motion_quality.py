@@ -49,7 +49,7 @@ from sgm.skeleton import get_joint_set
 
 __all__ = [
     "ANKLE_OFFSET_M", "CONTACT_HEIGHT_M", "SKATING_SPEED_M_S", "SUPPORT_TIE_M", "BELOW_FLOOR_TOL_M", "FOOT_JOINTS",
-    "foot_joints", "foot_skating", "below_floor", "motion_quality", "summarise",
+    "foot_joints", "foot_skating", "below_floor", "motion_quality", "summarise", "quality_metrics",
 ]
 
 #: Height of the ankle joint above the sole (m): subtracted from ankle heights.
@@ -158,3 +158,28 @@ def summarise(per_motion: Mapping[str, Tensor]) -> dict[str, float | int | None]
     out["num_motions"] = 0 if n is None else n
     return out
 
+
+
+def quality_metrics(motions, joint_set: str, fps: float, geometry=None, *, radius_m: float | None = None,
+                    **kwargs) -> dict[str, float]:
+    """One call for a validation step: plain floats (means over the N motions) of ``skating``,
+    ``skating_any``, ``below_floor``, ``bone_len_std``, ``jitter`` and, with stored geometry,
+    ``exact_collision`` / ``box_collision`` / ``walls_collision``. Keys whose value needs a floor
+    or geometry that the data lacks are left out (never 0).
+
+    motions: (N, T, J, 3) camera-frame joints; geometry: a ``WindowGeometry`` with one row per
+    motion (``WindowGeometry.from_dataset(val_set, batch["index"]).repeat_interleave(K)``) or
+    None; kwargs: the thresholds of ``motion_quality``; radius_m: the capsule radius
+    (default ``exact_collision.BONE_RADIUS_M``).
+    """
+    from sgm.metrics.exact_collision import BONE_RADIUS_M, exact_collisions, summarise_collisions
+
+    per = motion_quality(motions, joint_set, fps, None if geometry is None else geometry.floor, **kwargs)
+    s = summarise(per)
+    out = {k: float(v) for k, v in s.items() if k in per and v is not None}
+    if geometry is not None:
+        c = summarise_collisions(exact_collisions(motions, joint_set, geometry,
+                                                  BONE_RADIUS_M if radius_m is None else radius_m))
+        if c is not None:
+            out.update(exact_collision=c["rate"], box_collision=c["box_rate"], walls_collision=c["walls_rate"])
+    return out
