@@ -13,7 +13,7 @@ from sgm.models.graph import STGraphBlock, blur_pool_time
 from sgm.module import Motion, diversity_loss
 from sgm.skeleton import GTA19
 from sgm.train import make_datamodule, make_module, train
-from tests.test_module import compose_cfg
+from test_module import compose_cfg
 
 COND, SMALL = 40, dict(latent_channels=8, T0=4, K=4, hidden=16)
 
@@ -99,7 +99,7 @@ def test_forward_kinematics_keeps_bone_lengths_and_directions():
 def test_fk_pose_generator_has_constant_bones():
     init = _init_pose()
     g = PoseGenerator(COND, GTA19, pose_param="fk", **SMALL)
-    p = g(torch.randn(2, COND), torch.zeros(2, 64, 3), init).poses
+    p = g(torch.randn(2, COND), torch.zeros(2, 64, 3), init).poses.detach()
     b = torch.as_tensor(GTA19.bones)
     L = (p[:, :, b[:, 1]] - p[:, :, b[:, 0]]).norm(dim=-1)
     assert float(L.std(dim=1).max()) < 1e-5
