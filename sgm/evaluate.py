@@ -93,7 +93,7 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
 
 
 QUALITY_COLUMNS = ("FID ave (N·K)", "FID ave (N)", "NC ave", "exact coll.", "below floor", "skating",
-                   "bone std (mm)", "jitter (m/s²)", "APD (m)")
+                   "bone spread (mm)", "jitter (m/s²)", "APD (m)")
 
 
 def table_rows(split_result: dict[str, Any]) -> list[dict[str, Any]]:
@@ -160,10 +160,10 @@ def flat_metrics(results: dict[str, Any]) -> dict[str, float]:
     """``evaluate`` results -> flat scalar metrics ``<split>/<name>`` (the keys sweeps optimise):
     fid_{short,mid,long,ave}, fid_k1_ave (one generated sample per window), nc_{30,45,60}mm,
     nc_ave, apd, traj_std, ade, fde, speed_error, skating, below_floor, exact_collision,
-    bone_std (m), jitter (m/s^2); the ground-truth row as gt_fid_ave, gt_nc_ave, gt_skating,
-    gt_below_floor, gt_exact_collision, gt_bone_std, gt_jitter, gt_apd_multimodal (and
+    bone_spread (m), jitter (m/s^2); the ground-truth row as gt_fid_ave, gt_nc_ave, gt_skating,
+    gt_below_floor, gt_exact_collision, gt_bone_spread, gt_jitter, gt_apd_multimodal (and
     gt_apd_multimodal_windows); the reference rows as walk_*, yaw_*, still_* (fid_ave, nc_ave,
-    skating, below_floor, exact_collision, bone_std, jitter). A rank-deficient (missing) FID is
+    skating, below_floor, exact_collision, bone_spread, jitter). A rank-deficient (missing) FID is
     NaN; values that need stored scene geometry or a floor (exact_collision, below_floor,
     skating) are left out where the data has none."""
     out: dict[str, float] = {}
@@ -174,7 +174,7 @@ def flat_metrics(results: dict[str, Any]) -> dict[str, float]:
     def quality(prefix: str, row: dict[str, Any]) -> None:
         q = row.get("quality")
         if q:
-            for key, name in (("skating", "skating"), ("below_floor", "below_floor"), ("bone_len_std", "bone_std"),
+            for key, name in (("skating", "skating"), ("below_floor", "below_floor"), ("bone_len_std", "bone_spread"),
                               ("jitter", "jitter")):
                 if q.get(key) is not None:
                     out[f"{prefix}{name}"] = float(q[key])
@@ -351,10 +351,10 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
                                              rows=ref_rows)
                 for r, m in refs.items():  # float64: a rigid reference keeps exactly 0 jitter / bone spread
                     if r in fid_ref:
-                        with t("fid"):
+                        with t("fid_references"):
                             fid_ref[r].update(m, real=False)
                     if r in nc_ref:
-                        with t("non_collision"):
+                        with t("non_collision_references"):
                             nc_ref[r].update(m, clouds)
                     acc[r].append(_quality(m, js, fps, g, q, t))
             with t("diversity"):
@@ -376,6 +376,8 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
                                                bool(mm_cfg["same_view"]), int(mm_cfg["max_futures"]), int(cfg.seed))
 
         def row_quality(key: str) -> dict[str, Any]:
+            if not acc[key]:
+                return {"quality": None, "scene_collision": None}
             per = _cat([p for p, _ in acc[key]])
             col = _cat([c for _, c in acc[key]])
             return {"quality": summarise(per), "scene_collision": summarise_collisions(col)}
@@ -436,7 +438,9 @@ def results_markdown(results: dict[str, Any]) -> str:
             notes = [f"FID ave (N·K): {c['generated_motions']} generated motions; FID ave (N): {c['gt_motions']} "
                      f"motions per row (generated: the first of the K samples of each window), both against the "
                      f"same {c['reference_windows']} reference windows ({ok}"
-                     f"{'' if c['reference_exceeds_feature_dim'] else ': rank-deficient, raise reference_windows'})."]
+                     f"{'' if c['reference_exceeds_feature_dim'] else ': rank-deficient, raise reference_windows'})"
+                     + (f"; {c['gt_motions']} motions <= {dim}: the (N) rows' covariances of the longest clips are "
+                        f"rank-deficient (raise max_windows)." if c["gt_motions"] <= dim else ".")]
             if c["windows_with_geometry"]:
                 notes.append(f"Exact collision: a bone capsule of radius {1000 * q.get('bone_radius_m', 0.045):.0f} mm "
                              f"enters a box or a wall ({c['windows_with_geometry']} of {r['windows']} windows have "
@@ -447,7 +451,7 @@ def results_markdown(results: dict[str, Any]) -> str:
                          f"Skating: share of (ankle, step) pairs where the supporting ankle is within "
                          f"{100 * q.get('contact_height_m', 0.05):.0f} cm of the floor (ankle height minus "
                          f"{100 * q.get('ankle_offset_m', 0.08):.0f} cm) and moves horizontally faster than "
-                         f"{q.get('skating_speed_m_s', 0.25):g} m/s. Bone std: std over time of each bone's length, "
+                         f"{q.get('skating_speed_m_s', 0.25):g} m/s. Bone spread: std over time of each bone's length, "
                          f"mean over bones.")
             mm = r["gt"].get("diversity", {}).get("multimodal")
             if mm is not None:

@@ -5,11 +5,12 @@ import subprocess
 import sys
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
 from sgm import CONFIG_DIR
-from sgm.evaluate import evaluate, markdown_table
+from sgm.evaluate import evaluate, flat_metrics, markdown_table, quality_table, table_rows
 from sgm.train import train
 from test_module import compose_cfg
 
@@ -54,6 +55,116 @@ def test_evaluate_writes_the_table(trained, tiny_synth, tmp_path):
     md = (out / "results.md").read_text()
     assert "| mdpc |" in md and "| GT |" in md and "FID short" in md
     assert (out / "plots.png").read_bytes()[:4] == b"\x89PNG"
+    # equal-count FID: one generated sample per window, as many clips as the GT row
+    c = r["counts"]
+    assert (c["generated_motions"], c["generated_motions_k1"], c["gt_motions"]) == (36, 12, 12)
+    assert gen["motion_fid_k1"]["n_fake"] == gt["motion_fid"]["n_fake"] != gen["motion_fid"]["n_fake"]
+    assert gen["motion_fid_k1"]["n_real"] == gen["motion_fid"]["n_real"]  # the same reference
+    assert c["reference_windows"] == 60 and c["reference_exceeds_feature_dim"]  # the tiny ERDs are 32-d
+    # what users see: the synthetic ground truth never enters furniture, walls or the floor
+    assert gt["scene_collision"]["rate"] == 0.0 and gt["scene_collision"]["num_motions"] == 12
+    assert gt["quality"]["below_floor"] == 0.0 and gt["quality"]["bone_len_std"] < 1e-6
+    assert 0 < gt["quality"]["skating"] < 0.5 and gt["quality"]["jitter"] > 0
+    assert gen["scene_collision"]["num_motions"] == 36 and gen["quality"]["num_motions"] == 36
+    # an almost untrained generator stretches bones and jitters far more than real motion
+    assert gen["quality"]["bone_len_std"] > 100 * gt["quality"]["bone_len_std"]
+    assert gen["quality"]["jitter"] > gt["quality"]["jitter"]
+    mm = gt["diversity"]["multimodal"]
+    assert mm["windows"] == 12 and 0 <= mm["windows_used"] <= 12
+    refs = r["references"]
+    assert list(refs) == ["straight_walk", "random_yaw", "standing_still"]
+    for row in refs.values():
+        assert row["motion_fid"]["n_fake"] == gt["motion_fid"]["n_fake"] and row["non_collision"]["num_motions"] == 12
+    still = refs["standing_still"]["quality"]
+    assert still["skating"] == 0.0 and still["bone_len_std"] < 1e-9 and still["jitter"] < 1e-9
+    assert refs["standing_still"]["scene_collision"]["rate"] == 0.0  # the real start pose is clear
+    # a rigid yaw keeps bone lengths and jitter of the real motion
+    assert refs["random_yaw"]["quality"]["jitter"] == pytest.approx(gt["quality"]["jitter"], rel=1e-4)  # float32 GT
+    assert saved["splits"]["test"]["references"]["random_yaw"]["quality"] == refs["random_yaw"]["quality"]
+    for label in ("| straight walk |", "| random yaw |", "| standing still |", "exact coll.", "skating",
+                  "FID ave (N)"):
+        assert label in md
+    fm = flat_metrics(res)
+    for k in ("fid_k1_ave", "skating", "below_floor", "exact_collision", "bone_spread", "jitter", "gt_skating",
+              "gt_exact_collision", "gt_below_floor", "gt_bone_spread", "gt_jitter", "gt_apd_multimodal_windows",
+              "walk_fid_ave", "walk_nc_ave", "walk_exact_collision", "yaw_exact_collision", "still_skating"):
+        assert f"test/{k}" in fm, k
+    assert fm["test/gt_exact_collision"] == 0.0 and fm["test/still_skating"] == 0.0
+    assert r["seconds"]["exact_collision"] < 5 and r["seconds"]["quality"] < 5
+
+
+def test_quality_table_layout():
+    r = {"generated": {"name": "m", "motion_fid": {"ave": 12.34}, "motion_fid_k1": {"ave": 15.0},
+                       "non_collision": {"mean": 0.9}, "diversity": {"apd": 2.5},
+                       "quality": {"skating": 0.1, "below_floor": 0.2, "bone_len_std": 0.0123, "jitter": 3.456},
+                       "scene_collision": {"rate": 0.25}},
+         "gt": {"name": "GT", "motion_fid": {"ave": 1.0}, "non_collision": {"mean": 1.0},
+                "diversity": {"multimodal": {"apd": 1.5, "windows_used": 7}},
+                "quality": {"skating": None, "below_floor": None, "bone_len_std": 0.0, "jitter": 1.0},
+                "scene_collision": None},
+         "references": {"standing_still": {"name": "standing still", "motion_fid": None, "non_collision": None,
+                                           "quality": {}, "scene_collision": None}}}
+    md = quality_table(table_rows(r)).splitlines()
+    assert md[2] == "| m | 12.3 | 15.0 | 0.900 | 0.250 | 0.200 | 0.100 | 12.30 | 3.46 | 2.500 |"
+    assert md[3] == "| GT | - | 1.0 | 1.000 | - | - | - | 0.00 | 1.00 | 1.500 (multimodal GT, 7 windows) |"
+    assert md[4] == "| standing still | - | - | - | - | - | - | - | - | - |"
+
+
+def test_select_motions_equals_direct_features(tiny_erd):
+    from sgm.metrics.erd import load_erd_bundle
+    from sgm.metrics.motion_fid import MotionFID, select_motions
+
+    m = MotionFID(load_erd_bundle(tiny_erd))
+    x = torch.randn(6, 64, 19, 3, generator=torch.Generator().manual_seed(0)).cumsum(1) * 0.01
+    f = select_motions(m.features(x), [0, 3, 5])
+    g = m.features(x[[0, 3, 5]])
+    assert f["num_motions"] == 3 and set(f) == set(g)
+    for k in g:
+        if isinstance(k, tuple):
+            torch.testing.assert_close(f[k], g[k], rtol=1e-4, atol=1e-5)
+    a, b = m.clone(), m.clone()
+    a.update_features(f, real=False)
+    b.update(x[[0, 3, 5]], real=False)
+    for k in ("fake_n_e16_c16", "fake_sum_e16_c16"):
+        torch.testing.assert_close(getattr(a, k), getattr(b, k), rtol=1e-4, atol=1e-4)
+
+
+def _strip_geometry(src, dst):
+    """A copy of a processed root without scene geometry (as a real dataset stores it)."""
+    import shutil
+    from dataclasses import replace
+
+    from sgm.data.format import load_sequence, save_sequence
+    from sgm.data.io import read_index
+
+    dst.mkdir()
+    for f in ("index.json", "stats.json"):
+        shutil.copy(src / f, dst / f)
+    for e in read_index(src)["sequences"]:
+        seq = load_sequence(src / e["file"])
+        save_sequence(replace(seq, geometry=None, camera=None), dst / e["file"])
+
+
+def test_without_stored_geometry_scene_metrics_are_null(trained, tiny_synth, tmp_path):
+    ckpt, bundle, _ = trained
+    root = tmp_path / "nogeom"
+    _strip_geometry(tiny_synth, root)
+    res = evaluate(eval_cfg(f"ckpt={ckpt}", f"data.root={root}", f"erd.path={bundle}", f"out={tmp_path / 'ev'}",
+                            "splits=[test]", "num_samples=2", "max_windows=6", "reference_windows=60",
+                            "progress=false", "collision.stride=4", "references.fid=false"))
+    r = res["splits"]["test"]
+    assert r["counts"]["windows_with_geometry"] == 0
+    for row in (r["generated"], r["gt"], *r["references"].values()):
+        assert row["scene_collision"] is None
+        assert row["quality"]["skating"] is None and row["quality"]["below_floor"] is None
+        assert row["quality"]["bone_len_std"] is not None
+    assert r["references"]["straight_walk"]["motion_fid"] is None  # references.fid=false
+    fm = flat_metrics(res)
+    assert not any(k.endswith(("exact_collision", "skating", "below_floor")) for k in fm)
+    assert "test/bone_spread" in fm and "test/gt_jitter" in fm and "test/walk_nc_ave" in fm
+    assert "test/walk_fid_ave" not in fm
+    md = (tmp_path / "ev" / "results.md").read_text()
+    assert "no stored scene geometry" in md
 
 
 def test_markdown_table_layout():

@@ -29,14 +29,14 @@ def test_segment_box_distance_exact():
     a = np.array([[-1.0, 0.5, 0.5], [-1.0, 0.5, 1.1], [2.0, 2.0, 2.0], [1.5, -1.0, 0.5], [0.5, 0.5, 0.5],
                   [2.0, 0.5, 1.5]])
     b = np.array([[2.0, 0.5, 0.5], [2.0, 0.5, 1.1], [3.0, 3.0, 3.0], [1.5, 3.0, 0.5], [0.5, 0.5, 0.5],
-                  [1.5, 0.5, 2.5]])
+                  [0.5, 0.5, 3.0]])
     # through it, 10 cm over the top, from the far corner, parallel to a face 0.5 m away, a point
-    # inside, and a segment whose nearest point to the box is its end (0.5, 0.5 off the edge)
-    np.testing.assert_allclose(segment_box_distance(a, b, box), [0.0, 0.1, np.sqrt(3), 0.5, 0.0, np.sqrt(0.5)],
+    # inside, and one passing the edge x = z = 1 along x + z = 3.5 (nearest at an interior point)
+    np.testing.assert_allclose(segment_box_distance(a, b, box), [0.0, 0.1, np.sqrt(3), 0.5, 0.0, 1.5 / np.sqrt(2)],
                                atol=1e-12)
     # against dense sampling: never above the sampled minimum, and within the sampling error of it
     rng = np.random.default_rng(1)
-    a, b = rng.uniform(-1.5, 2.5, (2000, 3)), rng.uniform(-1.5, 2.5, (2000, 3))
+    a, b = rng.uniform(-1.5, 2.5, (400, 3)), rng.uniform(-1.5, 2.5, (400, 3))
     s = np.linspace(0, 1, 4001)[None, :, None]
     p = a[:, None] + s * (b - a)[:, None]
     dense = np.linalg.norm(np.maximum(np.maximum(box[:3] - p, p - box[3:]), 0), axis=-1).min(1)

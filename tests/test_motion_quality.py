@@ -46,19 +46,24 @@ def floor_for(n, W=W2C):
 
 
 def sliding_left(T, speed, lift=0.0, steps=None, vertical=False):
-    """Left ankle sliding along +x at ``speed`` m/s (for the first ``steps`` steps), ``lift``
-    metres above its standing height; the right foot planted."""
+    """Left ankle sliding back and forth along x at exactly ``speed`` m/s every step (a triangle
+    wave of <= 10 cm amplitude, reversing on frames; for the first ``steps`` steps, then still),
+    ``lift`` metres above its standing height; the right foot planted."""
     base = standing(1)[0, LA]
-    k = np.arange(T, dtype=np.float64)
+    k = np.arange(T)
     if steps is not None:
         k = np.minimum(k, steps)
+    half = max(1, int(round(0.1 / (speed / FPS)))) if speed > 0 else 1
+    tri = np.abs((k + half) % (2 * half) - half) - half  # |tri(k+1) - tri(k)| = 1 step
     left = np.tile(base, (T, 1))
     if vertical:  # up and down by 2 cm per frame: fast, but not horizontal
         left[:, 2] += 0.02 * (k % 2)
     else:
-        left[:, 0] += speed * k / FPS
+        left[:, 0] += speed / FPS * tri
     left[:, 2] += lift
-    return standing(T, left=left)
+    w = standing(T, left=left)
+    assert np.abs(w[:, LA] - left).max() < 1e-9  # the leg reaches every target
+    return w
 
 
 def test_floor_plane_heights_match_world_z():
@@ -86,7 +91,8 @@ def test_skating_share_of_a_sliding_foot(speed, lift, steps, expected, expected_
 def test_skating_is_horizontal_and_camera_independent():
     T = 31
     # 0.6 m/s up and down on the floor: fast but vertical -> no skating
-    assert foot_skating(to_cam(sliding_left(T, 0, vertical=True))[None], "GTA19", FPS, floor_for(1)).item() == 0.0
+    up_down = to_cam(sliding_left(T, 0, vertical=True))[None]
+    assert foot_skating(up_down, "GTA19", FPS, floor_for(1), support_only=False).item() == 0.0
     # the same world motion seen from another camera: the same value
     w = sliding_left(T, 0.5)
     W2 = look_at_world2cam(np.array([5.0, 3.0, 1.5]), -120.0, 12.0)
@@ -139,7 +145,7 @@ def test_bone_length_spread_hand_computed_and_jitter_reused():
 def test_quality_metrics_with_geometry_rows():
     m = torch.stack([to_cam(sliding_left(31, 0.5)), to_cam(standing(31))])
     g = WindowGeometry.from_arrays(np.stack([W2C, W2C]), np.array([[6.0, 5.0, 3.0]] * 2),
-                                   [np.array([[2.3, 1.5, 0.0, 2.6, 2.5, 0.7]]), None])
+                                   [np.array([[1.95, 2.05, 0.0, 2.3, 2.3, 0.3]]), None])  # at the left foot of 0
     out = quality_metrics(m, "GTA19", FPS, g)
     assert out["skating"] == pytest.approx(0.25)  # (0.5 + 0) / 2
     assert out["below_floor"] == 0.0

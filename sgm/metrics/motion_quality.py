@@ -68,7 +68,7 @@ FOOT_JOINTS = ("left_ankle", "right_ankle")
 def _f64(x) -> Tensor:
     if isinstance(x, Tensor):
         return x.detach().to(device="cpu", dtype=torch.float64)
-    return torch.as_tensor(np.asarray(x), dtype=torch.float64)
+    return torch.from_numpy(np.array(x, dtype=np.float64))
 
 
 def _check(motions, floor=None) -> tuple[Tensor, Tensor | None]:

@@ -36,7 +36,7 @@ _ROW_CODE = {k: i for i, k in enumerate(REFERENCE_ROWS)}
 def _f64(x) -> Tensor:
     if isinstance(x, Tensor):
         return x.detach().to(device="cpu", dtype=torch.float64)
-    return torch.as_tensor(np.asarray(x), dtype=torch.float64)
+    return torch.from_numpy(np.array(x, dtype=np.float64))
 
 
 def estimate_up(motions, joint_set: str) -> Tensor:
@@ -96,8 +96,7 @@ def reference_motions(real_full, joint_set: str, fps: float, window_ids, seed: i
     else:
         u = _f64(up).reshape(N, 3)
         bad = ~torch.isfinite(u).all(dim=1)
-        u = torch.where(bad[:, None], est, u)
-        u = u / u.norm(dim=-1, keepdim=True)
+        u = torch.where(bad[:, None], est, u / u.norm(dim=-1, keepdim=True))
     js = get_joint_set(joint_set)
     root = x[:, :, js.root]  # (N, L, 3)
     r0 = root[:, 0]

@@ -36,7 +36,7 @@ __all__ = ["WindowGeometry", "floor_plane_from_world2cam", "heights_above_floor"
 def _f64(x) -> Tensor:
     if isinstance(x, Tensor):
         return x.detach().to(device="cpu", dtype=torch.float64)
-    return torch.as_tensor(np.asarray(x), dtype=torch.float64)
+    return torch.from_numpy(np.array(x, dtype=np.float64))
 
 
 def floor_plane_from_world2cam(world2cam) -> Tensor:
