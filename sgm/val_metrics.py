@@ -4,7 +4,8 @@
 of every validation: one motion per window for Motion FID (against a fixed reference of
 training windows, when the dataset's ERD bundle exists: ``sgm-eval task=train_erd``) and the
 non-collision ratio, K motions per window for the trajectory spread at the last frame and APD,
-and the pose statistics users see (jitter, within-motion bone-length spread). Values go to the
+and what users see (jitter, within-motion bone-length spread, foot skating, joints below the
+floor and, where the scene geometry is stored, the exact collision rate; sgm.metrics.motion_quality). Values go to the
 loggers as ``val/<name>`` and into ``history`` (one dict per validation, with the batch count),
 which ``train()`` writes to ``result.json`` so that any point of a run can be compared and the
 numbered checkpoint of the best one evaluated with ``sgm-eval``.
@@ -24,7 +25,6 @@ import torch
 from sgm.data.datamodule import collate_windows
 from sgm.metrics.collision import NonCollisionRatio
 from sgm.metrics.diversity import apd
-from sgm.metrics.motion_stats import motion_statistics
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +59,9 @@ class QuickEval(L.Callback):
             batch = collate_windows([ds[i] for i in chunk])
             batch["_clouds"] = [ds.scene_points(i, stride=1) for i in chunk]
             self._batches.append(batch)
+        from sgm.metrics.scene_geometry import WindowGeometry
+
+        self._geometry = WindowGeometry.from_dataset(ds, idx)
         self._fid_ref = None
         if self.bundle_path is not None and self.bundle_path.is_file():
             from sgm.metrics.erd import load_erd_bundle, load_window_motions
@@ -83,7 +86,8 @@ class QuickEval(L.Callback):
                      self.bundle_path)
         reals = torch.cat([self._real(pl_module, b) for b in self._batches])
         self._gt = {f"gt_{k}": v for k, v in self._scores(pl_module, reals, reals[:, None], self._clouds()).items()
-                    if k in ("fid_ave", "nc_ave", "jitter", "bone_spread")}
+                    if k in ("fid_ave", "nc_ave", "jitter", "bone_spread", "skating", "below_floor",
+                             "exact_collision")}
 
     def _cache_path(self, ds) -> Path:
         """The reference statistics are a function of the bundle file, the windows and the seed:
@@ -115,8 +119,13 @@ class QuickEval(L.Callback):
         nc = NonCollisionRatio(self.radii_mm, self.thresholds, bones=pl_module.js.name)
         nc.update(first, clouds)
         out["nc_ave"] = float(nc.compute()["mean"])
-        st = motion_statistics(first, pl_module.js.name, pl_module.fps)
-        out["jitter"], out["bone_spread"] = float(st["jitter"].mean()), float(st["bone_len_std"].mean())
+        from sgm.metrics.motion_quality import quality_metrics
+
+        q = quality_metrics(first, pl_module.js.name, pl_module.fps, self._geometry)
+        out["jitter"], out["bone_spread"] = q["jitter"], q["bone_len_std"]
+        for k in ("skating", "below_floor", "exact_collision"):  # absent where the data has no floor / geometry
+            if k in q:
+                out[k] = q[k]
         if samples.shape[1] > 1:
             root = samples[:, :, -1, pl_module.js.root]  # (N, K, 3) last-frame roots
             out["traj_std_last"] = float(root.std(dim=1, unbiased=False).norm(dim=-1).mean())
