@@ -15,12 +15,14 @@ $(VENV)/.installed: pyproject.toml
 setup: $(VENV)/.installed
 
 # Main job: build the default synthetic benchmark (with summary.json and contact_sheet.png) if it
-# is missing, train the full model (mdpc) on the CPU within the cpu_budget experiment's time, then
-# evaluate it (Motion FID, non-collision, diversity; ERD extractors are trained once per dataset).
+# is missing, train the ERD feature extractors once per dataset (before training, so that every
+# validation logs a quick Motion FID), train the full model (mdpc) on the CPU within the
+# cpu_budget experiment's time, then evaluate it (Motion FID, non-collision, diversity, what a
+# viewer sees, and the scene-agnostic reference rows).
 run: $(VENV)/.installed
 	test -f $(DATA)/index.json || $(BIN)/sgm-data source=synth preset=default out=$(DATA) seed=0
-	$(BIN)/sgm-train data.root=$(DATA) experiment=cpu_budget run_dir=$(RUN)
 	test -f $(DATA)/erd/erd_bundle.pt || $(BIN)/sgm-eval task=train_erd data.root=$(DATA)
+	$(BIN)/sgm-train data.root=$(DATA) experiment=cpu_budget run_dir=$(RUN)
 	$(BIN)/sgm-eval ckpt=$(RUN)/checkpoints/final.ckpt data.root=$(DATA) max_windows=500
 
 test: $(VENV)/.installed

@@ -159,8 +159,8 @@ REFERENCE_PREFIX = {"straight_walk": "walk_", "random_yaw": "yaw_", "standing_st
 def flat_metrics(results: dict[str, Any]) -> dict[str, float]:
     """``evaluate`` results -> flat scalar metrics ``<split>/<name>`` (the keys sweeps optimise):
     fid_{short,mid,long,ave}, fid_k1_ave (one generated sample per window), nc_{30,45,60}mm,
-    nc_ave, apd, traj_std, ade, fde, speed_error, skating, below_floor, exact_collision,
-    bone_spread (m), jitter (m/s^2); the ground-truth row as gt_fid_ave, gt_nc_ave, gt_skating,
+    nc_ave, apd, traj_std (mean over time), traj_std_last (last frame), ade, fde, speed_error,
+    skating, below_floor, exact_collision, bone_spread (m), jitter (m/s^2); the ground-truth row as gt_fid_ave, gt_nc_ave, gt_skating,
     gt_below_floor, gt_exact_collision, gt_bone_spread, gt_jitter, gt_apd_multimodal (and
     gt_apd_multimodal_windows); the reference rows as walk_*, yaw_*, still_* (fid_ave, nc_ave,
     skating, below_floor, exact_collision, bone_spread, jitter). A rank-deficient (missing) FID is
@@ -192,6 +192,8 @@ def flat_metrics(results: dict[str, Any]) -> dict[str, float]:
             out[f"{split}/nc_{rad}mm"] = float(v)
         out[f"{split}/nc_ave"] = float(g["non_collision"]["mean"])
         d = g["diversity"]
+        if d.get("traj_std_curve_m"):
+            out[f"{split}/traj_std_last"] = float(d["traj_std_curve_m"][-1])
         out.update({f"{split}/apd": d["apd"], f"{split}/traj_std": d["traj_std_mean_m"], f"{split}/ade": d["ade"],
                     f"{split}/fde": d["fde"], f"{split}/speed_error": d["speed_error_m_s"]})
         quality(f"{split}/", g)

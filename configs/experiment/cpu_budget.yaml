@@ -1,7 +1,8 @@
 # @package _global_
 # The README's main job: the full model (mdpc) on the default synthetic benchmark on a 2-core
 # CPU in about 15 minutes. Networks are narrower than the paper-scale defaults, the crop is
-# 64 px, two critic steps per generator step, and only the ResNet trunk runs in bf16.
+# 64 px, batches of 32 with one critic step per generator step (more windows per second than
+# 16 x 2 at the same quality in docs/results/probes.md), and only the ResNet trunk runs in bf16.
 defaults:
   - override /ablation: mdpc
 model:
@@ -13,7 +14,7 @@ model:
   scene_encoder:
     trunk_bf16: true
   optim:
-    n_critic: 2
+    n_critic: 1
 trainer:
   max_time: "00:00:15:00"
   val_check_interval: 100
@@ -21,5 +22,5 @@ trainer:
   limit_val_batches: 4
 data:
   root: data/synth_default
-  batch_size: 16
+  batch_size: 32
   crop_size: 64

@@ -1,4 +1,8 @@
-# Sizes of the networks; alpha and the GP sigmas follow the paper's notation.
+# Sizes of the networks; alpha and the GP sigmas follow the paper's notation. The recipe options
+# (noise, zero_out, pose_param, ema, critic.*, loss.gp_every / context_frames / diversity_*) were
+# chosen by the probes of docs/results/probes.md; the paper's plain form is noise=stem
+# zero_out=false pose_param=free ema.decay=0 loss.gp_every=1 loss.context_frames=null
+# loss.diversity_weight=0.
 feat_dim: 256
 scene_encoder:
   pretrained_path: null    # a local torchvision resnet18 ImageNet state dict (never downloaded)
@@ -9,11 +13,11 @@ T0: 4                      # latent length; T = T0 * 2^K must equal window_lengt
 K: 4
 upsample: linear           # x2 in time: linear (interpolate + conv) | transpose (kernel-4 deconvolution, which
                            # starts with frame-to-frame zigzags the critics did not remove in a CPU budget)
-noise: stem                # where the GP latent enters the generators: stem | every (every block, resampled)
-zero_out: false            # zero-initialised output heads: samples start standing still in the initial pose
-pose_param: free           # free (joint positions, the paper) | fk (bone directions; lengths of the initial pose)
+noise: every               # where the GP latent enters the generators: every block (resampled) | stem (paper)
+zero_out: true             # zero-initialised output heads: samples start standing still in the initial pose
+pose_param: fk             # fk: bone directions, lengths of the initial pose (a departure) | free: joints (paper)
 ema:
-  decay: 0.0               # > 0: an EMA copy of encoder + generators draws every sample outside training
+  decay: 0.99              # > 0: an EMA copy of encoder + generators draws every sample outside training
 hidden: 128
 joint_hidden: 160          # the one-stage (CSGN) generator: about the two-stage parameter budget
 alpha: 0.06                # max |velocity| per axis, metres/frame (0.06 m x 30 fps = 1.8 m/s)
@@ -37,9 +41,9 @@ loss:
   drift: 0.001             # eps * E[D(real)^2] keeps critic outputs near 0
   berhu_weight: 1.0
   weights: {traj: 1.0, pose: 1.0, proj: 1.0, context: 1.0, motion: 1.0}
-  gp_every: 1              # lazy penalty: every k-th critic step, weighted by k (StyleGAN2)
-  context_frames: null     # the context critic reads this many evenly spaced frames (random phase); null = all
-  diversity_weight: 0.0    # > 0: mode-seeking term on two samples per condition (metres; see module.diversity_loss)
+  gp_every: 4              # lazy penalty: every k-th critic step, weighted by k (StyleGAN2); 1 = every step
+  context_frames: 16       # the context critic reads this many evenly spaced frames (random phase); null = all
+  diversity_weight: 1.0    # > 0: mode-seeking term on two samples per condition (metres; see module.diversity_loss)
   diversity_tau: 0.5       # its clip (metres of mean joint distance between the two samples)
 optim:
   lr: 2.0e-4               # generators + encoder
