@@ -22,7 +22,7 @@ generator block), ``zero_out`` (zero-initialised output heads), ``pose_param`` (
 ``critic.antialias`` (blur-pooled temporal downsampling), ``critic.pose_rich`` (velocity, bone
 length and trajectory inputs to D_pose), ``ema.decay`` (an EMA copy of encoder + generators used
 for every sample drawn outside training), ``loss.diversity_weight`` / ``diversity_tau`` (a
-mode-seeking term on two samples per condition), ``loss.gp_every`` (lazy penalty) and
+mode-seeking term on two samples for each of half the batch's conditions), ``loss.gp_every`` (lazy penalty) and
 ``loss.context_frames`` (the context critic on a random evenly spaced subset of frames).
 
 Motion convention: T = window_length - 1 generated frames; ``traj[:, t]`` is the root of frame
@@ -348,19 +348,23 @@ class SGMModule(L.LightningModule):
         """Weighted -E[D(fake)] over enabled critics (+ berHu depth loss with D)."""
         lcfg = self.hparams.loss
         div_w = float(lcfg.get("diversity_weight", 0.0))
-        n = 2 if div_w > 0 else 1
-        fake = self.generate(enc.feature, batch["init_pose"], num_samples=n)
         gctx = dict(ctx, feature=enc.feature, context_frames=self._context_frames())  # critics detach f
-        if n > 1:
-            gctx = {k: (v.repeat_interleave(n, 0) if k != "context_frames" and torch.is_tensor(v) else v)
+        if div_w > 0:
+            # two samples for each of the first half of the conditions: as many rows (and as much
+            # time) as one sample per condition, and the pairs the mode-seeking term needs
+            h = max(1, enc.feature.shape[0] // 2)
+            gctx = {k: (v[:h].repeat_interleave(2, 0) if k != "context_frames" and torch.is_tensor(v) else v)
                     for k, v in gctx.items()}
+            fake = self.generate(enc.feature[:h], batch["init_pose"][:h], num_samples=2)
+        else:
+            fake = self.generate(enc.feature, batch["init_pose"])
         scores = self.critic_scores(fake, gctx)
         total = torch.zeros((), device=self.device)
         for name, s in scores.items():
             lg = generator_loss(s.float())
             total = total + float(lcfg["weights"].get(name, 1.0)) * lg
             logs[f"gen/{name}"] = lg.detach()
-        if n > 1:
+        if div_w > 0:
             ld = diversity_loss(fake, tau=float(lcfg.get("diversity_tau", 1.0)))
             total = total + div_w * ld
             logs["gen/diversity"] = -ld.detach()

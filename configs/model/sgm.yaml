@@ -43,7 +43,7 @@ loss:
   weights: {traj: 1.0, pose: 1.0, proj: 1.0, context: 1.0, motion: 1.0}
   gp_every: 4              # lazy penalty: every k-th critic step, weighted by k (StyleGAN2); 1 = every step
   context_frames: 16       # the context critic reads this many evenly spaced frames (random phase); null = all
-  diversity_weight: 1.0    # > 0: mode-seeking term on two samples per condition (metres; see module.diversity_loss)
+  diversity_weight: 1.0    # > 0: mode-seeking term, two samples for half the conditions (module.diversity_loss)
   diversity_tau: 0.5       # its clip (metres of mean joint distance between the two samples)
 optim:
   lr: 2.0e-4               # generators + encoder
