@@ -14,8 +14,9 @@ import json
 import math
 from pathlib import Path
 
-COLS = [("fid_ave", "val FID", 1), ("nc_ave", "NC", 3), ("jitter", "jitter m/s²", 1),
-        ("bone_spread", "bone spread m", 3), ("traj_std_last", "traj std (last) m", 2), ("apd", "APD", 2)]
+COLS = [("fid_ave", "val FID", 1), ("nc_ave", "NC", 3), ("exact_collision", "exact coll.", 2),
+        ("below_floor", "below floor", 2), ("skating", "skating", 2), ("jitter", "jitter m/s²", 1),
+        ("bone_spread", "bone spread m", 3), ("traj_std_last", "traj std (last) m", 2), ("apd", "APD", 1)]
 STATS = [("fake_speed", "speed m/s", 2), ("fake_turn_rate", "turn rad/s", 2)]
 
 
@@ -40,20 +41,22 @@ def rows(folder: Path) -> list[dict]:
 
 
 def table(items: list[dict]) -> str:
-    head = ["probe", "overrides (on experiment=cpu_budget)", "batches"] + [c[1] for c in STATS] + [c[1] for c in COLS] + ["best FID @ batch"]
+    head = ["probe", "overrides (on experiment=cpu_budget; `model.` dropped)", "batches"] + [c[1] for c in STATS] + [c[1] for c in COLS] + ["best FID @ batch"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for it in items:
         p, res, last = it["probe"], it["res"], it["last"]
         st = res.get("stats_final") or {}
-        cells = [p["name"], f"`{p['overrides']}`" if p["overrides"] else "(base)", str(res.get("batches_seen"))]
+        shown = " ".join(o.removeprefix("model.") for o in p["overrides"].split() if not o.startswith("trainer.val_check"))
+        cells = [p["name"], f"`{shown}`" if shown else "(defaults)", str(res.get("batches_seen"))]
         cells += [_f(st.get(k), nd) for k, _, nd in STATS]
         cells += [_f(last.get(k), nd) for k, _, nd in COLS]
         b, at = it["best"]
         cells.append(f"{_f(b, 1)} @ {at}" if b is not None else "-")
         lines.append("| " + " | ".join(cells) + " |")
     if items:
-        g = items[0]["last"]
-        st = items[0]["res"].get("stats_final") or {}
+        ref = max(items, key=lambda it: len(it["last"]))  # the newest probe logs the most GT keys
+        g = ref["last"]
+        st = ref["res"].get("stats_final") or {}
         lines.append("| real (val windows) | | | " + " | ".join(_f(st.get(k.replace("fake_", "real_")), nd) for k, _, nd in STATS)
                      + " | " + " | ".join(_f(g.get(f"gt_{k}"), nd) if f"gt_{k}" in g else "-" for k, _, nd in COLS) + " | |")
     return "\n".join(lines) + "\n"

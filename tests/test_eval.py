@@ -18,8 +18,11 @@ from test_module import compose_cfg
 @pytest.fixture(scope="module")
 def trained(tiny_synth, tiny_erd, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("evalrun")
+    # random output heads (not the zero-initialised default, which starts as the standing initial
+    # pose) and free joints (not FK's constant bones): an almost untrained generator that is far
+    # from the real motions
     res = train(compose_cfg(tiny_synth, tmp, "ablation=mdpc", "debug=limit", "trainer.limit_val_batches=0",
-                            "sample_sheet=false"))
+                            "sample_sheet=false", "model.zero_out=false", "model.pose_param=free"))
     return res["checkpoint"], tiny_erd, tmp
 
 

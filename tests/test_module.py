@@ -79,14 +79,16 @@ def test_critic_steps_touch_only_critics_and_generator_steps_never_critics(tiny_
 
     from sgm.module import SGMModule
 
+    # random output heads: zero-initialised ones (the default) pass no gradient beyond themselves
+    # in the first generator step, by design
     cfg = compose_cfg(tiny_synth, tmp_path, f"ablation={ablation}", "trainer.max_steps=3",
-                      "trainer.limit_val_batches=0", "model.optim.n_critic=2")
+                      "trainer.limit_val_batches=0", "model.optim.n_critic=2", "model.zero_out=false")
     dm = make_datamodule(cfg)
     dm.setup("fit")
     module = make_module(cfg, dm, None)
 
     def configure_optimizers():
-        gen = [p for n, p in module.named_parameters() if not n.startswith("critics.")]
+        gen = [p for n, p in module.named_parameters() if not n.startswith(("critics.", "ema."))]
         return [_Recorder(gen, module, "g", lr=1e-3, betas=(0.5, 0.999)),
                 _Recorder(module.critics.parameters(), module, "d", lr=1e-3, betas=(0.5, 0.999))]
 
@@ -149,7 +151,8 @@ def test_resume_equals_uninterrupted(tiny_synth, tmp_path):
 
 
 def test_sample_shapes_and_diversity(tiny_synth, tmp_path):
-    cfg = compose_cfg(tiny_synth, tmp_path, "ablation=mdpc")
+    # random output heads: the zero-initialised default starts every sample as the same standing pose
+    cfg = compose_cfg(tiny_synth, tmp_path, "ablation=mdpc", "model.zero_out=false")
     dm = make_datamodule(cfg)
     dm.setup("fit")
     m = make_module(cfg, dm, None).eval()
