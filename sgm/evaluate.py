@@ -160,8 +160,8 @@ def flat_metrics(results: dict[str, Any]) -> dict[str, float]:
     """``evaluate`` results -> flat scalar metrics ``<split>/<name>`` (the keys sweeps optimise):
     fid_{short,mid,long,ave}, fid_k1_ave (one generated sample per window), nc_{30,45,60}mm,
     nc_ave, apd, traj_std (mean over time), traj_std_last (last frame), ade, fde, speed_error,
-    skating, below_floor, exact_collision, bone_spread (m), jitter (m/s^2); the ground-truth row as gt_fid_ave, gt_nc_ave, gt_skating,
-    gt_below_floor, gt_exact_collision, gt_bone_spread, gt_jitter, gt_apd_multimodal (and
+    skating, below_floor, exact_collision, bone_spread (m), jitter (m/s^2); the ground-truth row
+    as gt_fid_ave, gt_nc_ave, gt_skating, gt_below_floor, gt_exact_collision, gt_bone_spread, gt_jitter, gt_apd_multimodal (and
     gt_apd_multimodal_windows); the reference rows as walk_*, yaw_*, still_* (fid_ave, nc_ave,
     skating, below_floor, exact_collision, bone_spread, jitter). A rank-deficient (missing) FID is
     NaN; values that need stored scene geometry or a floor (exact_collision, below_floor,

@@ -22,8 +22,9 @@ generator block), ``zero_out`` (zero-initialised output heads), ``pose_param`` (
 ``critic.antialias`` (blur-pooled temporal downsampling), ``critic.pose_rich`` (velocity, bone
 length and trajectory inputs to D_pose), ``ema.decay`` (an EMA copy of encoder + generators used
 for every sample drawn outside training), ``loss.diversity_weight`` / ``diversity_tau`` (a
-mode-seeking term on two samples for each of half the batch's conditions), ``loss.gp_every`` (lazy penalty) and
-``loss.context_frames`` (the context critic on a random evenly spaced subset of frames).
+mode-seeking term on two samples for each of half the batch's conditions), ``loss.gp_every``
+(lazy penalty) and ``loss.context_frames`` (the context critic on a random evenly spaced subset
+of frames).
 
 Motion convention: T = window_length - 1 generated frames; ``traj[:, t]`` is the root of frame
 t + 1 relative to the start root (camera frame of the condition image, metres), ``velocities``
@@ -132,8 +133,8 @@ class SGMModule(L.LightningModule):
         vel = float(m.get("traj_vel_scale", 0.1))
         critics: dict[str, nn.Module] = {}
         if a.get("motion_critic", False):
-            critics["motion"] = MotionCritic(self.js, feat, hidden=int(cc.get("motion_hidden") or 2 * ch), antialias=aa,
-                                             traj_vel_scale=vel)
+            critics["motion"] = MotionCritic(self.js, feat, hidden=int(cc.get("motion_hidden") or 2 * ch),
+                                             antialias=aa, traj_vel_scale=vel)
         else:
             critics["traj"] = TrajectoryCritic(feat, hidden=2 * ch, init_pose_joints=J, vel_scale=vel, antialias=aa)
             critics["pose"] = PoseCritic(self.js, feat, hidden=int(cc.get("pose_hidden") or ch), rich=self.pose_rich,

@@ -1,6 +1,13 @@
 """Neural building blocks of SGM: scene encoder, GP latent, skeleton graph ops, generators, critics."""
 
-from sgm.models.discriminators import ContextCritic, MotionCritic, PoseCritic, ProjectionCritic, TrajectoryCritic, project_points
+from sgm.models.discriminators import (
+    ContextCritic,
+    MotionCritic,
+    PoseCritic,
+    ProjectionCritic,
+    TrajectoryCritic,
+    project_points,
+)
 from sgm.models.generators import (
     JointGenerator,
     JointSample,
