@@ -1,8 +1,8 @@
 # Sizes of the networks; alpha and the GP sigmas follow the paper's notation. The recipe options
 # (noise, zero_out, pose_param, ema, critic.*, loss.gp_every / context_frames / diversity_*) were
 # chosen by the probes of docs/results/probes.md; the paper's plain form is noise=stem
-# zero_out=false pose_param=free ema.decay=0 loss.gp_every=1 loss.context_frames=null
-# loss.diversity_weight=0.
+# zero_out=false pose_param=free ema.decay=0 critic.antialias=false critic.pose_rich=false
+# loss.gp_every=1 loss.context_frames=null loss.diversity_weight=0.
 feat_dim: 256
 scene_encoder:
   pretrained_path: null    # a local torchvision resnet18 ImageNet state dict (never downloaded)
@@ -25,8 +25,8 @@ sigma_min: 0.5             # GP kernel exp(-|t1-t2| / (2 sigma_c^2)); sigmas log
 sigma_max: 4.0
 critic_hidden: 64
 critic:
-  antialias: false         # blur-pooled temporal downsampling in every critic (no stride-2 aliasing)
-  pose_rich: false         # D_pose also reads joint velocities, bone-length changes and the root velocity
+  antialias: true          # blur-pooled temporal downsampling in every critic (no stride-2 aliasing)
+  pose_rich: true          # D_pose also reads joint velocities, bone-length changes and the root velocity
   pose_hidden: null         # D_pose width (null: critic_hidden)
   motion_hidden: null       # the csgn row's single motion critic (null: 2 x critic_hidden, D_traj + D_pose)
 traj_vel_scale: 0.02       # D_traj reads velocities / this (metres/frame; 0.02 m/frame = 0.6 m/s -> 1)
