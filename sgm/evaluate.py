@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import logging
+import pickle
 import time
 from pathlib import Path
 from typing import Any
@@ -58,8 +59,9 @@ def load_model(ckpt: str | Path, map_location: str = "cpu") -> SGMModule:
     if not p.is_file():
         raise FileNotFoundError(f"ckpt={p} does not exist")
     try:
-        model = SGMModule.load_from_checkpoint(str(p), map_location=map_location, weights_only=False)
-    except (KeyError, RuntimeError, ValueError, TypeError) as e:
+        # weights only: a checkpoint a user was handed must not run code when it is read
+        model = SGMModule.load_from_checkpoint(str(p), map_location=map_location, weights_only=True)
+    except (KeyError, RuntimeError, ValueError, TypeError, pickle.UnpicklingError) as e:
         raise ValueError(f"ckpt={p} is not a loadable SGM checkpoint ({type(e).__name__}: {str(e).splitlines()[0]})") from None
     return model.eval()
 

@@ -210,7 +210,7 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
         result["stats_at_init"] = statistics_on(module, dm.val_dataloader(), seed=int(cfg.seed))
     t0 = time.time()
     try:
-        trainer.fit(module, datamodule=dm, ckpt_path=ckpt)
+        trainer.fit(module, datamodule=dm, ckpt_path=ckpt, weights_only=True)  # resume runs no code from the file
     finally:
         result["fit_seconds"] = time.time() - t0
         result["batches_seen"] = module.batches_seen

@@ -195,3 +195,27 @@ def test_missing_erd_bundle_is_one_line(trained, tiny_synth, tmp_path):
     p = subprocess.run([sys.executable, "-m", "sgm.cli.eval", f"ckpt={ckpt}", f"data.root={tiny_synth}",
                         f"erd.path={tmp_path}/none.pt"], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert p.returncode == 2 and "task=train_erd" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_a_malicious_checkpoint_runs_no_code(tmp_path):
+    """A pickle whose unpickling would create a file: load_model refuses it, and no file appears."""
+    import pickle
+
+    from sgm.evaluate import load_model
+
+    marker = tmp_path / "pwned"
+
+    class Evil:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    bad = tmp_path / "evil.ckpt"
+    torch.save({"state_dict": {}, "payload": Evil()}, bad)
+    with pytest.raises(ValueError, match="not a loadable SGM checkpoint"):
+        load_model(bad)
+    assert not marker.exists()
+    raw = tmp_path / "raw.ckpt"
+    raw.write_bytes(pickle.dumps(Evil()))
+    with pytest.raises(ValueError, match="not a loadable SGM checkpoint"):
+        load_model(raw)
+    assert not marker.exists()
