@@ -16,6 +16,13 @@ reference_windows: 4000  # real training windows: the Motion FID reference distr
 batch_size: 32
 seed: 0
 progress: true
+threads: 1               # torch threads of the main thread (sampling, counts); null: leave as set
+feature_thread: true     # ERD features in a second thread, beside sampling (one thread each)
+cache_reference: true    # keep the reference's feature sums beside the ERD bundle (keyed by data, bundle, settings)
+bootstrap:               # confidence intervals over test windows (sgm/metrics/bootstrap.py)
+  replicates: 0          # 0: off; sweeps use 200
+  folds: 20              # windows are dealt into this many folds; a replicate draws folds with replacement
+  level: 0.95
 collision:
   radii_mm: [30, 45, 60]
   thresholds: [40, 60, 80, 100]
@@ -40,6 +47,7 @@ references:              # scene-agnostic rows from the real test motions (sgm/m
   non_collision: true
 erd:
   path: null             # default: <data.root>/erd/erd_bundle.pt
+  amp: bf16              # features under bf16 autocast (null: float32); Motion FID within 0.1 % of float32
   lengths: [16, 32, 64]
   epochs: 10
 

@@ -23,6 +23,7 @@ quick_eval:              # at every validation: Motion FID, non-collision, diver
   num_samples: 3
   reference_windows: 1000  # training windows of the Motion FID reference
   bundle_path: null      # default <data.root>/erd/erd_bundle.pt (no bundle: no val/fid_ave)
+  amp: bf16              # ERD features under bf16 autocast (null: float32); FID within 0.1 % of float32
 group: null              # wandb group (sweeps set it)
 
 hydra:

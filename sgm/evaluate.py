@@ -29,6 +29,7 @@ import json
 import logging
 import pickle
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -42,9 +43,12 @@ from sgm.data.io import read_index
 from sgm.data.windows import WindowSpec, check_root
 from sgm.metrics.collision import NonCollisionRatio
 from sgm.metrics.diversity import ade_fde, apd, mean_speed_error, trajectory_std_over_time
-from sgm.metrics.erd import default_bundle_path, load_erd_bundle, load_window_motions, train_erd_bundle
+from sgm.metrics.erd import default_bundle_path, load_erd_bundle, train_erd_bundle
 from sgm.metrics.exact_collision import exact_collisions, summarise_collisions
-from sgm.metrics.motion_fid import MotionFID, select_motions
+from sgm.metrics.bootstrap import (FoldedFeatureSums, bootstrap_weights, fid_replicates, fold_assignment,
+                                   fold_sums, ratio_replicates)
+from sgm.metrics.bootstrap import summary as bs_summary
+from sgm.metrics.motion_fid import reference_fid, select_motions
 from sgm.metrics.motion_quality import motion_quality, summarise
 from sgm.metrics.multimodal import multimodal_gt_apd
 from sgm.metrics.reference_rows import REFERENCE_LABELS, REFERENCE_ROWS, reference_motions
@@ -230,7 +234,13 @@ def _settings(cfg: DictConfig) -> dict[str, Any]:
     unknown = [r for r in rf["rows"] if r not in REFERENCE_ROWS]
     if unknown:
         raise ValueError(f"references.rows: unknown rows {unknown}; known: {', '.join(REFERENCE_ROWS)}")
-    return {"quality": q, "multimodal": mm, "references": rf}
+    bs = dict(replicates=0, folds=20, level=0.95)
+    bs.update(dict(cfg.get("bootstrap") or {}))
+    if int(bs["replicates"]) < 0 or int(bs["folds"]) < 2 or not 0 < float(bs["level"]) < 1:
+        raise ValueError(f"bootstrap: replicates must be >= 0, folds >= 2 and 0 < level < 1, got {bs}")
+    if int(bs["replicates"]) and int(bs["folds"]) > int(cfg.max_windows):
+        raise ValueError(f"bootstrap.folds={bs['folds']} exceeds max_windows={cfg.max_windows}")
+    return {"quality": q, "multimodal": mm, "references": rf, "bootstrap": bs}
 
 
 class _Timer:
@@ -267,6 +277,19 @@ def _cat(parts: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
 
 @torch.no_grad()
 def evaluate(cfg: DictConfig) -> dict[str, Any]:
+    """Evaluate ``cfg.ckpt`` on ``cfg.splits`` (see the module docstring); writes and returns the
+    results. Runs with ``cfg.threads`` torch threads (restored afterwards)."""
+    old = torch.get_num_threads()
+    threads = cfg.get("threads")
+    if threads:
+        torch.set_num_threads(int(threads))
+    try:
+        return _evaluate(cfg)
+    finally:
+        torch.set_num_threads(old)
+
+
+def _evaluate(cfg: DictConfig) -> dict[str, Any]:
     model = load_model(cfg.ckpt)
     hp = model.hparams
     root = check_root(str(cfg.data.root))
@@ -276,150 +299,243 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
                                 f"sgm-eval task=train_erd data.root={root}")
     data_js = {e["joint_set"] for e in read_index(root)["sequences"]}
     if data_js != {model.js.name}:
-        raise ValueError(f"ckpt={cfg.ckpt} was trained on {model.js.name} motions but data.root={root} holds "
-                         f"{', '.join(sorted(data_js))}")
+        raise ValueError(f"data.root={root} holds joint set(s) {', '.join(sorted(data_js))}, the checkpoint was "
+                         f"trained on {model.js.name}")
     bundle = load_erd_bundle(bundle_path, joint_set=model.js.name)
     spec = WindowSpec(int(hp.window_length), 5 if cfg.data.window_step is None else int(cfg.data.window_step),
                       None if cfg.data.crop_px is None else int(cfg.data.crop_px), int(hp.crop_size))
     out_dir = Path(str(cfg.out)) if cfg.out else Path(str(cfg.ckpt)).resolve().parent.parent / "eval"
     out_dir.mkdir(parents=True, exist_ok=True)
     K = int(cfg.num_samples)
-    js, fps = model.js.name, float(model.fps)
     st = _settings(cfg)
-    q, ref_cfg = st["quality"], st["references"]
-    ref_rows = list(ref_cfg["rows"])
+    amp = (cfg.get("erd") or {}).get("amp")
     gen = torch.Generator().manual_seed(int(cfg.seed))
     t_all = _Timer()
-    with t_all("reference_load"):
-        ref, _ = load_window_motions(root, "train", spec, max_windows=int(cfg.reference_windows), seed=int(cfg.seed))
-    ref = torch.from_numpy(ref)
+    with t_all("reference_fid"):
+        fid_base, ref_info = reference_fid(bundle, bundle_path, root, spec, int(cfg.reference_windows), int(cfg.seed),
+                                           amp=amp, num_threads=None, cache=bool(cfg.get("cache_reference", True)),
+                                           progress=bool(cfg.progress))
+    n_ref = int(ref_info["windows"])
     name = str(cfg.name or f"{hp.ablation['name']}")
     dims = {f"erd{e}": int(bundle.feature_dim(e)) for e in bundle.lengths}
     results: dict[str, Any] = {"ckpt": str(cfg.ckpt), "data_root": str(root), "num_samples": K,
-                               "reference_windows": int(ref.shape[0]), "feature_dim": dims, "settings": st,
-                               "warnings": [], "splits": {}}
-    if int(ref.shape[0]) <= max(dims.values()):
-        msg = (f"Motion FID reference: {int(ref.shape[0])} training windows <= the ERD feature dimension "
+                               "reference_windows": n_ref, "reference_cached": bool(ref_info["cached"]),
+                               "feature_dim": dims, "settings": st, "warnings": [], "splits": {}}
+    if n_ref <= max(dims.values()):
+        msg = (f"Motion FID reference: {n_ref} training windows <= the ERD feature dimension "
                f"{max(dims.values())}: the reference covariance of the longest clips is rank-deficient "
                f"(raise reference_windows)")
         log.warning(msg)
         results["warnings"].append(msg)
-    with t_all("reference_fid"):
-        fid_base = MotionFID(bundle)
-        fid_base.update(ref, real=True)
-    for split in cfg.splits:
-        t = _Timer()
-        ds = WindowDataset(root, split, spec)
-        n = min(len(ds), int(cfg.max_windows))
-        idx = torch.randperm(len(ds), generator=gen)[:n].sort().values.tolist()
-        geom = WindowGeometry.from_dataset(ds, idx)
-        with t("fid"):
-            fid_fake = fid_base.clone()  # the reference statistics are computed once, for all splits
-            fid_gt = fid_base.clone()
-            fid_k1 = fid_base.clone()
-            fid_ref = {r: fid_base.clone() for r in ref_rows} if ref_cfg["fid"] else {}
-        radii, thr = tuple(cfg.collision.radii_mm), tuple(cfg.collision.thresholds)
-        nc_fake = NonCollisionRatio(radii, thr, bones=js)
-        nc_gt = NonCollisionRatio(radii, thr, bones=js)
-        nc_ref = {r: NonCollisionRatio(radii, thr, bones=js) for r in ref_rows} if ref_cfg["non_collision"] else {}
-        acc: dict[str, list] = {k: [] for k in ("gen", "gt", *ref_rows)}
-        std_curves, apds, ades, fdes, speed_err = [], [], [], [], []
-        bs = int(cfg.batch_size)
-        for s in tqdm(range(0, n, bs), desc=f"eval {split}", disable=not cfg.progress):
-            with t("data"):
-                items = [ds[i] for i in idx[s:s + bs]]
-                batch = collate_windows(items)
-                clouds = [ds.scene_points(i, stride=int(cfg.collision.stride)) for i in idx[s:s + bs]]
-            with t("sample"):
-                out = model.sample(batch, K, seed=int(cfg.seed) * 7919 + s)
-            fake = out["motion"]  # (B, K, T, J, 3)
-            B = fake.shape[0]
-            fake_flat = fake.flatten(0, 1)  # sample-major within a window: b * K + k
-            real = absolute(real_motion(batch), batch["start_root"])  # (B, T, J, 3)
-            g = geom[list(range(s, s + B))]
-            with t("fid"):
-                feats = fid_fake.features(fake_flat)
-                fid_fake.update_features(feats, real=False)
-                fid_k1.update_features(select_motions(feats, range(0, B * K, K)), real=False)
-                fid_gt.update(real, real=False)
-            with t("non_collision"):
-                nc_fake.update(fake_flat, [c for c in clouds for _ in range(K)])
-                nc_gt.update(real, clouds)
-            acc["gen"].append(_quality(fake_flat, js, fps, g.repeat_interleave(K), q, t))
-            acc["gt"].append(_quality(real, js, fps, g, q, t))
-            if ref_rows:
-                with t("references"):
-                    full = batch["poses"].double() + (batch["start_root"].double()[:, None]
-                                                      + batch["traj"].double())[:, :, None]
-                    refs = reference_motions(full, js, fps, idx[s:s + B], seed=int(cfg.seed), up=g.floor[:, :3],
-                                             rows=ref_rows)
-                for r, m in refs.items():  # float64: a rigid reference keeps exactly 0 jitter / bone spread
-                    if r in fid_ref:
-                        with t("fid_references"):
-                            fid_ref[r].update(m, real=False)
-                    if r in nc_ref:
-                        with t("non_collision_references"):
-                            nc_ref[r].update(m, clouds)
-                    acc[r].append(_quality(m, js, fps, g, q, t))
-            with t("diversity"):
-                for b in range(B):
-                    if K > 1:
-                        std_curves.append(trajectory_std_over_time(out["traj"][b]))
-                        apds.append(float(apd(fake[b].flatten(1))))
-                    a, f = ade_fde(fake[b], real[b])
-                    ades.append(float(a))
-                    fdes.append(float(f))
-                    speed_err.append(float(mean_speed_error(fake[b][:, :, model.js.root], real[b][:, model.js.root],
-                                                            fps)))
-        mm_cfg = st["multimodal"]
-        multimodal = None
-        if mm_cfg["enabled"]:
-            with t("multimodal"):
-                multimodal = multimodal_gt_apd(ds, idx, float(mm_cfg["start_radius_m"]),
-                                               float(mm_cfg["pose_threshold_m"]), bool(mm_cfg["exclude_overlapping"]),
-                                               bool(mm_cfg["same_view"]), int(mm_cfg["max_futures"]), int(cfg.seed))
-
-        def row_quality(key: str) -> dict[str, Any]:
-            if not acc[key]:
-                return {"quality": None, "scene_collision": None}
-            per = _cat([p for p, _ in acc[key]])
-            col = _cat([c for _, c in acc[key]])
-            return {"quality": summarise(per), "scene_collision": summarise_collisions(col)}
-
-        with t("fid"):
-            res_fake, res_k1, res_gt = fid_fake.compute(), fid_k1.compute(), fid_gt.compute()
-            res_ref = {r: m.compute() for r, m in fid_ref.items()}
-        std_curve = torch.stack(std_curves).mean(0).tolist() if std_curves else []
-        references = {}
-        for r in ref_rows:
-            references[r] = {"name": REFERENCE_LABELS[r],
-                             "motion_fid": _plain_fid(res_ref[r]) if r in res_ref else None,
-                             "non_collision": _plain_nc(nc_ref[r].compute()) if r in nc_ref else None,
-                             **row_quality(r)}
-        results["splits"][split] = {
-            "windows": n,
-            "counts": {"generated_motions": n * K, "generated_motions_k1": n, "gt_motions": n,
-                       "reference_windows": int(ref.shape[0]), "feature_dim": dims,
-                       "reference_exceeds_feature_dim": bool(int(ref.shape[0]) > max(dims.values())),
-                       "windows_with_geometry": int(geom.has_geometry.sum())},
-            "generated": {"name": name, "motion_fid": _plain_fid(res_fake), "motion_fid_k1": _plain_fid(res_k1),
-                          "non_collision": _plain_nc(nc_fake.compute()),
-                          "diversity": {"traj_std_mean_m": float(np.mean(std_curve)) if std_curve else 0.0,
-                                        "traj_std_curve_m": std_curve, "apd": float(np.mean(apds)) if apds else 0.0,
-                                        "ade": float(np.mean(ades)), "fde": float(np.mean(fdes)),
-                                        "speed_error_m_s": float(np.mean(speed_err))},
-                          **row_quality("gen")},
-            "gt": {"name": "GT", "motion_fid": _plain_fid(res_gt), "non_collision": _plain_nc(nc_gt.compute()),
-                   "diversity": {"multimodal": multimodal}, **row_quality("gt")},
-            "references": references,
-            "seconds": {k: round(v, 3) for k, v in t.s.items()},
-        }
+    # The ERD features run in a second thread, beside sampling and the collision counts of the main
+    # thread: two independent one-thread streams use both cores without the barrier stalls that a
+    # two-thread LSTM suffers when another process holds a core.
+    pool = ThreadPoolExecutor(max_workers=1) if cfg.get("feature_thread", True) else None
+    try:
+        for split in cfg.splits:
+            results["splits"][split] = _evaluate_split(cfg, model, root, spec, split, fid_base, n_ref, dims, st,
+                                                       name, gen, pool)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
     results["seconds"] = {k: round(v, 3) for k, v in t_all.s.items()}
     (out_dir / "results.json").write_text(json.dumps(results, indent=1))
     (out_dir / "results.md").write_text(results_markdown(results))
     plot_results(results, out_dir)
     results["out"] = str(out_dir)
     return results
+
+
+class _Inline:
+    """``ThreadPoolExecutor.submit`` stand-in that runs the call at once (``feature_thread=false``)."""
+
+    class _Done:
+        def __init__(self, fn, args):
+            self.value = fn(*args)
+
+        def result(self):
+            return self.value
+
+    def submit(self, fn, *args):
+        return self._Done(fn, args)
+
+
+def _evaluate_split(cfg: DictConfig, model: SGMModule, root: Path, spec: WindowSpec, split: str, fid_base,
+                    n_ref: int, dims: dict[str, int], st: dict[str, Any], name: str, gen: torch.Generator,
+                    pool: ThreadPoolExecutor | None) -> dict[str, Any]:
+    """One split of ``evaluate``: sample, count, and summarise (the ``results["splits"]`` entry)."""
+    K = int(cfg.num_samples)
+    js, fps = model.js.name, float(model.fps)
+    q, ref_cfg, bs_cfg = st["quality"], st["references"], st["bootstrap"]
+    ref_rows = list(ref_cfg["rows"])
+    t = _Timer()
+    ds = WindowDataset(root, split, spec)
+    n = min(len(ds), int(cfg.max_windows))
+    idx = torch.randperm(len(ds), generator=gen)[:n].sort().values.tolist()
+    geom = WindowGeometry.from_dataset(ds, idx)
+    R, F = int(bs_cfg["replicates"]), int(bs_cfg["folds"])
+    boot = R > 0
+    folds = fold_assignment(n, F, int(cfg.seed)) if boot else None
+    with t("fid"):
+        fid_fake = fid_base.clone()  # the reference statistics are computed once, for all splits
+        fid_gt = fid_base.clone()
+        fid_k1 = fid_base.clone()
+        fid_ref = {r: fid_base.clone() for r in ref_rows} if ref_cfg["fid"] else {}
+        folded = FoldedFeatureSums(fid_fake, F) if boot else None
+    radii, thr = tuple(cfg.collision.radii_mm), tuple(cfg.collision.thresholds)
+    nc_fold = [NonCollisionRatio(radii, thr, bones=js) for _ in range(F if boot else 1)]
+    nc_gt = NonCollisionRatio(radii, thr, bones=js)
+    nc_ref = {r: NonCollisionRatio(radii, thr, bones=js) for r in ref_rows} if ref_cfg["non_collision"] else {}
+    acc: dict[str, list] = {k: [] for k in ("gen", "gt", *ref_rows)}
+    std_curves, apds, ades, fdes, speed_err = [], [], [], [], []
+    feature_time = [0.0]
+
+    def features(fake_flat, real, refs, motion_folds, B):
+        t0 = time.perf_counter()
+        feats = fid_fake.features(fake_flat)
+        if folded is not None:
+            folded.update(feats, motion_folds)
+        else:
+            fid_fake.update_features(feats, real=False)
+        fid_k1.update_features(select_motions(feats, range(0, B * K, K)), real=False)
+        fid_gt.update(real, real=False)
+        for r, m in refs.items():
+            if r in fid_ref:
+                fid_ref[r].update(m.float(), real=False)
+        feature_time[0] += time.perf_counter() - t0
+
+    pending = []
+    runner = pool if pool is not None else _Inline()
+    bsz = int(cfg.batch_size)
+    for s in tqdm(range(0, n, bsz), desc=f"eval {split}", disable=not cfg.progress):
+        with t("data"):
+            items = [ds[i] for i in idx[s:s + bsz]]
+            batch = collate_windows(items)
+            clouds = [ds.scene_points(i, stride=int(cfg.collision.stride)) for i in idx[s:s + bsz]]
+        with t("sample"):
+            out = model.sample(batch, K, seed=int(cfg.seed) * 7919 + s, depth=False)
+        fake = out["motion"]  # (B, K, T, J, 3)
+        B = fake.shape[0]
+        fake_flat = fake.flatten(0, 1)  # sample-major within a window: b * K + k
+        real = absolute(real_motion(batch), batch["start_root"])  # (B, T, J, 3)
+        g = geom[list(range(s, s + B))]
+        refs: dict[str, torch.Tensor] = {}
+        if ref_rows:
+            with t("references"):
+                full = batch["poses"].double() + (batch["start_root"].double()[:, None]
+                                                  + batch["traj"].double())[:, :, None]
+                refs = reference_motions(full, js, fps, idx[s:s + B], seed=int(cfg.seed), up=g.floor[:, :3],
+                                         rows=ref_rows)
+        wf = folds[s:s + B] if boot else torch.zeros(B, dtype=torch.long)
+        mf = wf.repeat_interleave(K)
+        pending.append(runner.submit(features, fake_flat, real, refs, mf, B))
+        with t("non_collision"):
+            motion_clouds = [c for c in clouds for _ in range(K)]
+            for k in torch.unique(mf).tolist():
+                sel = (mf == k).nonzero().flatten().tolist()
+                nc_fold[k].update(fake_flat[sel], [motion_clouds[i] for i in sel])
+            nc_gt.update(real, clouds)
+        acc["gen"].append(_quality(fake_flat, js, fps, g.repeat_interleave(K), q, t))
+        acc["gt"].append(_quality(real, js, fps, g, q, t))
+        for r, m in refs.items():  # float64: a rigid reference keeps exactly 0 jitter / bone spread
+            if r in nc_ref:
+                with t("non_collision_references"):
+                    nc_ref[r].update(m, clouds)
+            acc[r].append(_quality(m, js, fps, g, q, t))
+        with t("diversity"):
+            for b in range(B):
+                if K > 1:
+                    std_curves.append(trajectory_std_over_time(out["traj"][b]))
+                    apds.append(float(apd(fake[b].flatten(1))))
+                a, f = ade_fde(fake[b], real[b])
+                ades.append(float(a))
+                fdes.append(float(f))
+                speed_err.append(float(mean_speed_error(fake[b][:, :, model.js.root], real[b][:, model.js.root],
+                                                        fps)))
+        if len(pending) > 4:  # bound the motions waiting for the feature thread
+            with t("wait_features"):
+                pending.pop(0).result()
+    with t("wait_features"):
+        for p in pending:
+            p.result()
+    t.s["fid_features_thread"] = feature_time[0]
+    mm_cfg = st["multimodal"]
+    multimodal = None
+    if mm_cfg["enabled"]:
+        with t("multimodal"):
+            multimodal = multimodal_gt_apd(ds, idx, float(mm_cfg["start_radius_m"]), float(mm_cfg["pose_threshold_m"]),
+                                           bool(mm_cfg["exclude_overlapping"]), bool(mm_cfg["same_view"]),
+                                           int(mm_cfg["max_futures"]), int(cfg.seed))
+
+    def row_quality(key: str) -> dict[str, Any]:
+        if not acc[key]:
+            return {"quality": None, "scene_collision": None}
+        per = _cat([p for p, _ in acc[key]])
+        col = _cat([c for _, c in acc[key]])
+        return {"quality": summarise(per), "scene_collision": summarise_collisions(col)}
+
+    nc_fake = nc_fold[0]
+    for other in nc_fold[1:]:
+        nc_fake.collision_free = nc_fake.collision_free + other.collision_free
+        nc_fake.total = nc_fake.total + other.total
+    bootstrap = None
+    with t("fid"):
+        if folded is not None:
+            folded.into(fid_fake)
+        res_fake, res_k1, res_gt = fid_fake.compute(), fid_k1.compute(), fid_gt.compute()
+        res_ref = {r: m.compute() for r, m in fid_ref.items()}
+    if boot:
+        with t("bootstrap"):
+            bootstrap = _bootstrap(fid_base, folded, nc_fold, acc["gen"], folds, K, R, F, int(cfg.seed),
+                                   float(bs_cfg["level"]), res_fake, nc_fake)
+    std_curve = torch.stack(std_curves).mean(0).tolist() if std_curves else []
+    references = {}
+    for r in ref_rows:
+        references[r] = {"name": REFERENCE_LABELS[r],
+                         "motion_fid": _plain_fid(res_ref[r]) if r in res_ref else None,
+                         "non_collision": _plain_nc(nc_ref[r].compute()) if r in nc_ref else None,
+                         **row_quality(r)}
+    return {
+        "windows": n,
+        "window_index": idx,
+        "counts": {"generated_motions": n * K, "generated_motions_k1": n, "gt_motions": n,
+                   "reference_windows": n_ref, "feature_dim": dims,
+                   "reference_exceeds_feature_dim": bool(n_ref > max(dims.values())),
+                   "windows_with_geometry": int(geom.has_geometry.sum())},
+        "generated": {"name": name, "motion_fid": _plain_fid(res_fake), "motion_fid_k1": _plain_fid(res_k1),
+                      "non_collision": _plain_nc(nc_fake.compute()),
+                      "diversity": {"traj_std_mean_m": float(np.mean(std_curve)) if std_curve else 0.0,
+                                    "traj_std_curve_m": std_curve, "apd": float(np.mean(apds)) if apds else 0.0,
+                                    "ade": float(np.mean(ades)), "fde": float(np.mean(fdes)),
+                                    "speed_error_m_s": float(np.mean(speed_err))},
+                      **row_quality("gen")},
+        "gt": {"name": "GT", "motion_fid": _plain_fid(res_gt), "non_collision": _plain_nc(nc_gt.compute()),
+               "diversity": {"multimodal": multimodal}, **row_quality("gt")},
+        "references": references,
+        "bootstrap": bootstrap,
+        "seconds": {k: round(v, 3) for k, v in t.s.items()},
+    }
+
+
+def _bootstrap(fid_base, folded, nc_fold, gen_acc, folds, K, R, F, seed, level, res_fake, nc_fake):
+    """Window-bootstrap replicates of the generated row's Motion FID (short/mid/long/ave), mean
+    non-collision ratio and exact collision rate (``sgm.metrics.bootstrap``)."""
+    w = bootstrap_weights(F, R, seed)
+    fid = fid_replicates(fid_base, folded, w)
+    out: dict[str, Any] = {"replicates": R, "folds": F, "seed": seed, "level": level,
+                           "method": "fold bootstrap over test windows (reference side fixed)"}
+    for g in ("short", "mid", "long", "ave"):
+        point = res_fake[g]
+        out[f"fid_{g}"] = bs_summary(fid[g], float("nan") if point is None else float(point), level)
+    cf = torch.stack([m.collision_free.double() for m in nc_fold])  # (F, radii, thresholds)
+    tot = torch.stack([m.total.double() for m in nc_fold])  # (F,)
+    ratio = (w @ cf.flatten(1)) / (w @ tot).clamp_min(1)[:, None]  # (R, radii * thresholds)
+    out["nc_ave"] = bs_summary(ratio.mean(1).numpy(), float(nc_fake.compute()["mean"]), level)
+    col = _cat([c for _, c in gen_acc]) if gen_acc else {}
+    if col and bool(torch.isfinite(col["any"]).any()):
+        num, den = fold_sums(col["any"], folds.repeat_interleave(K), F)
+        out["exact_collision"] = bs_summary(ratio_replicates(num, den, w), float((num.sum() / den.sum())), level)
+    return out
 
 
 def results_markdown(results: dict[str, Any]) -> str:

@@ -225,9 +225,10 @@ class SGMModule(L.LightningModule):
 
     @torch.no_grad()
     def sample(self, batch: dict[str, Tensor], num_samples: int = 1, seed: int | None = None,
-               use_ema: bool | None = None) -> dict[str, Tensor]:
+               use_ema: bool | None = None, depth: bool = True) -> dict[str, Tensor]:
         """K motions per condition of ``batch``: ``motion`` (B, K, T, J, 3) absolute camera-frame
-        joints (metres), ``traj`` (B, K, T, 3) relative to the start root, ``poses`` root-relative.
+        joints (metres), ``traj`` (B, K, T, 3) relative to the start root, ``poses`` root-relative,
+        ``depth`` the predicted depth map (None with ``depth=False``, which skips the decoder).
         ``use_ema=None`` samples the EMA generators whenever the model keeps them."""
         use_ema = self.ema is not None if use_ema is None else bool(use_ema)
         gen = None
@@ -237,7 +238,7 @@ class SGMModule(L.LightningModule):
         encoder = self._part("encoder", use_ema)
         was = encoder.training
         encoder.eval()  # batch-norm running statistics, whatever mode the live model is in
-        enc = encoder(batch["rgb"])
+        enc = encoder(batch["rgb"], depth=depth)
         encoder.train(was)
         m = self.generate(enc.feature, batch["init_pose"], num_samples, generator=gen or self.noise, use_ema=use_ema)
         B = batch["rgb"].shape[0]

@@ -197,7 +197,8 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
 
             quick = QuickEval(windows=int(q.windows), num_samples=int(q.num_samples),
                               reference_windows=int(q.reference_windows), batch_size=int(cfg.data.batch_size),
-                              bundle_path=q.bundle_path or default_bundle_path(cfg.data.root), seed=int(cfg.seed))
+                              bundle_path=q.bundle_path or default_bundle_path(cfg.data.root), seed=int(cfg.seed),
+                              amp=q.get("amp"))
             callbacks.append(quick)
     trainer = L.Trainer(default_root_dir=str(run_dir), logger=loggers, callbacks=callbacks,
                         enable_checkpointing=not fast, **_trainer_kwargs(cfg))

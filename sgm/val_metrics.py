@@ -38,7 +38,9 @@ class QuickEval(L.Callback):
 
     def __init__(self, windows: int = 128, num_samples: int = 3, reference_windows: int = 1000,
                  bundle_path: str | Path | None = None, batch_size: int = 32, seed: int = 0,
-                 radii_mm: tuple[float, ...] = (30, 45, 60), thresholds: tuple[int, ...] = (40, 60, 80, 100)):
+                 radii_mm: tuple[float, ...] = (30, 45, 60), thresholds: tuple[int, ...] = (40, 60, 80, 100),
+                 amp: str | None = None):
+        self.amp = amp
         self.windows, self.K, self.reference_windows = int(windows), int(num_samples), int(reference_windows)
         self.bundle_path = None if bundle_path is None else Path(bundle_path)
         self.batch_size, self.seed = int(batch_size), int(seed)
@@ -64,23 +66,12 @@ class QuickEval(L.Callback):
         self._geometry = WindowGeometry.from_dataset(ds, idx)
         self._fid_ref = None
         if self.bundle_path is not None and self.bundle_path.is_file():
-            from sgm.metrics.erd import load_erd_bundle, load_window_motions
-            from sgm.metrics.motion_fid import MotionFID
+            from sgm.metrics.erd import load_erd_bundle
+            from sgm.metrics.motion_fid import reference_fid
 
             bundle = load_erd_bundle(self.bundle_path, joint_set=pl_module.js.name)
-            self._fid_ref = MotionFID(bundle)
-            cache = self._cache_path(ds)
-            if cache.is_file():
-                states = torch.load(cache, weights_only=True)
-                for k, v in states.items():
-                    setattr(self._fid_ref, k, v)
-            else:
-                ref, _ = load_window_motions(ds.root, "train", ds.spec, max_windows=self.reference_windows,
-                                             seed=self.seed)
-                self._fid_ref.update(torch.from_numpy(ref), real=True)
-                tmp = cache.with_suffix(".tmp")
-                torch.save({k: getattr(self._fid_ref, k) for k in self._fid_ref._defaults}, tmp)
-                tmp.replace(cache)
+            self._fid_ref, _ = reference_fid(bundle, self.bundle_path, ds.root, ds.spec, self.reference_windows,
+                                             self.seed, amp=self.amp)
         else:
             log.info("quick eval: no ERD bundle at %s, so no val/fid_ave (sgm-eval task=train_erd builds it)",
                      self.bundle_path)
@@ -88,15 +79,6 @@ class QuickEval(L.Callback):
         self._gt = {f"gt_{k}": v for k, v in self._scores(pl_module, reals, reals[:, None], self._clouds()).items()
                     if k in ("fid_ave", "nc_ave", "jitter", "bone_spread", "skating", "below_floor",
                              "exact_collision")}
-
-    def _cache_path(self, ds) -> Path:
-        """The reference statistics are a function of the bundle file, the windows and the seed:
-        cached beside the bundle so that every run on this dataset skips recomputing them."""
-        from sgm.metrics.erd import index_hash
-
-        st = self.bundle_path.stat()
-        key = f"{index_hash(ds.root)}_{st.st_size}_{int(st.st_mtime)}_{ds.spec.length}_{ds.spec.step}"
-        return self.bundle_path.parent / f"quick_ref_{key}_n{self.reference_windows}_s{self.seed}.pt"
 
     def _clouds(self) -> list[np.ndarray]:
         return [c for b in self._batches for c in b["_clouds"]]

@@ -47,9 +47,12 @@ def states(study):
 
 def test_shipped_sweeps_load():
     t1 = load_sweep(REPO / "sweeps" / "ablation_table1.yaml")
-    assert t1.is_grid and t1.trials == 12 and t1.protocol == "cpu"
-    assert [p["ablation"] for p in t1.grid_points()[::2]] == ["csgn", "m", "md", "mdp", "mdc", "mdpc"]
-    assert "max_batches=240" in t1.train and t1.storage == "sqlite:///runs/sweeps/ablation_table1/study.db"
+    assert t1.is_grid and t1.trials == 18 and t1.protocol == "cpu"
+    assert [p["ablation"] for p in t1.grid_points()[::3]] == ["csgn", "m", "md", "mdp", "mdc", "mdpc"]
+    assert "max_batches=250" in t1.train and t1.storage == "sqlite:///runs/sweeps/ablation_table1/study.db"
+    assert t1.eval["bootstrap.replicates"] == 200
+    et = load_sweep(REPO / "sweeps" / "ablation_table1.yaml", ["protocol=equal_time"])
+    assert "max_batches=null" in et.train and any(o.startswith("trainer.max_time=") for o in et.train)
     gpu = load_sweep(REPO / "sweeps" / "ablation_table1.yaml", ["protocol=gpu"])
     assert "trainer.max_epochs=150" in gpu.train and gpu.eval["max_windows"] == 1000
     hp = load_sweep(REPO / "sweeps" / "hparams.yaml", ["trials=3", "space.model.alpha.high=0.2", "data.root=/x"])

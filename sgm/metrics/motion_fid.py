@@ -25,8 +25,10 @@ covariance estimate is singular (the distance stays finite but is biased; report
 
 from __future__ import annotations
 
-import math
+import os
+import time
 import warnings
+from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 import torch
@@ -45,6 +47,9 @@ __all__ = [
     "motion_fid",
     "flatten_motion_fid",
     "select_motions",
+    "reference_fid",
+    "reference_cache_path",
+    "AMP_MODES",
 ]
 
 #: The paper's clip lengths.
@@ -133,21 +138,43 @@ def _pair_features(bundle: ERDBundle, x: torch.Tensor, clip_lengths: Sequence[in
     return out
 
 
+#: ``amp`` values of the feature extraction: None (float32) or "bf16" (LSTM and linear layers under
+#: bf16 autocast, features returned in float32; half the time on CPUs with AVX512-BF16 or AMX, and
+#: Motion FID within 0.1 % of float32 on the default benchmark, tests/test_eval_speed.py).
+AMP_MODES = (None, "bf16")
+
+
+def _check_amp(amp: str | None) -> str | None:
+    amp = None if amp in (None, "none", "fp32", "float32", False) else str(amp)
+    if amp not in AMP_MODES:
+        raise ValueError(f"amp must be one of none, bf16; got {amp!r}")
+    return amp
+
+
+def _features_amp(bundle: ERDBundle, x: torch.Tensor, clip_lengths: Sequence[int], extractors: Sequence[int],
+                  amp: str | None) -> dict[tuple[int, int], torch.Tensor]:
+    with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=amp == "bf16"):
+        feats = _pair_features(bundle, x, clip_lengths, extractors)
+    return {k: v.float() for k, v in feats.items()}
+
+
 @torch.no_grad()
 def extract_clip_features(bundle: ERDBundle, motions, clip_lengths: Sequence[int] = CLIP_LENGTHS,
-                          extractor_lengths: Sequence[int] | None = None, num_threads: int | None = 1
-                          ) -> dict[tuple[int, int], torch.Tensor]:
+                          extractor_lengths: Sequence[int] | None = None, num_threads: int | None = 1,
+                          amp: str | None = None) -> dict[tuple[int, int], torch.Tensor]:
     """ERD features of motions (B, T, J, 3) for every (extractor, clip length) pair.
 
     Returns ``{(e, c): (B * (T // c), D_e) float32}`` (the same values as
     ``bundle.features(motions, e, c)``, computed with shared LSTM runs); clip lengths > T are
-    left out. ``num_threads``: torch CPU threads meanwhile (``sgm.metrics.erd.torch_threads``).
+    left out. ``num_threads``: torch CPU threads meanwhile (``sgm.metrics.erd.torch_threads``);
+    ``amp``: None or "bf16" (``AMP_MODES``).
     """
     x = _check_motions(motions, bundle.num_joints)
     ext = tuple(bundle.lengths if extractor_lengths is None else (int(e) for e in extractor_lengths))
     dev = next(bundle.models[ext[0]].parameters()).device
     with torch_threads(num_threads if dev.type == "cpu" else None):
-        return _pair_features(bundle, x.to(dev, torch.float32), _check_clip_lengths(clip_lengths), ext)
+        return _features_amp(bundle, x.to(dev, torch.float32), _check_clip_lengths(clip_lengths), ext,
+                             _check_amp(amp))
 
 
 def _nan() -> torch.Tensor:
@@ -247,11 +274,13 @@ class MotionFID(Metric):
     """Motion FID over (extractor, clip length) pairs, with float64 running-sum states.
 
     ``MotionFID(bundle, clip_lengths=(2, 4, 8, 16, 32, 64), extractor_lengths=None,
-    num_threads=1)``: the bundle's modules are copied, frozen and kept in eval mode; they are not
-    submodules (not in ``state_dict``, not touched by ``.train()``) and follow the metric's
-    device lazily. On the CPU, ``update`` runs them with ``num_threads`` torch threads (restored
-    afterwards; None = as set): on the 2-core machines one thread was 4-5x faster while another
-    process used a core.
+    num_threads=1, amp=None)``: the bundle's modules are copied, frozen and kept in eval mode; they
+    are not submodules (not in ``state_dict``, not touched by ``.train()``) and follow the metric's
+    device lazily. On the CPU, ``update`` and ``compute`` run with ``num_threads`` torch threads
+    (restored afterwards; None = as set): on the 2-core machines one thread was 4-5x faster while
+    another process used a core (two threads of one ``eigh`` or LSTM wait on each other at every
+    step when a neighbour holds a core). ``amp="bf16"`` runs the extractors under bf16 autocast
+    (``AMP_MODES``).
 
     ``update(motions, real)``: motions (B, T, J, 3), ``real=True`` for real motions, False for
     generated ones (see the module docstring for the clip cutting). ``compute()`` returns a dict:
@@ -268,8 +297,9 @@ class MotionFID(Metric):
 
     def __init__(self, bundle: ERDBundle, clip_lengths: Sequence[int] = CLIP_LENGTHS,
                  extractor_lengths: Sequence[int] | None = None, num_threads: int | None = 1,
-                 **kwargs: Any) -> None:
+                 amp: str | None = None, **kwargs: Any) -> None:
         super().__init__(**kwargs)
+        self.amp = _check_amp(amp)
         if not isinstance(bundle, ERDBundle):
             raise TypeError(f"MotionFID needs an ERDBundle, got {type(bundle).__name__}")
         ext = bundle.lengths if extractor_lengths is None else tuple(sorted({int(e) for e in extractor_lengths}))
@@ -324,7 +354,7 @@ class MotionFID(Metric):
         self._models_to(dev)
         x = x.detach().to(dev, torch.float32)
         with torch_threads(self.num_threads if dev.type == "cpu" else None):
-            feats = _pair_features(self._bundle, x, self.clip_lengths, self.extractor_lengths)
+            feats = _features_amp(self._bundle, x, self.clip_lengths, self.extractor_lengths, self.amp)
         feats["num_motions"] = x.shape[0]  # type: ignore[assignment]
         feats["num_frames"] = x.shape[1]  # type: ignore[assignment]
         return feats
@@ -347,6 +377,10 @@ class MotionFID(Metric):
             setattr(self, s, getattr(self, s) + f.shape[0])
 
     def compute(self) -> dict[str, Any]:
+        with torch_threads(self.num_threads if self.device.type == "cpu" else None):
+            return self._compute()
+
+    def _compute(self) -> dict[str, Any]:
         notes = [f"clip{c}: skipped for {int(getattr(self, f'skipped_c{c}'))} motion(s) shorter than {c} frames"
                  for c in self.clip_lengths if int(getattr(self, f"skipped_c{c}"))]
         fids, counts = {}, {}
@@ -364,3 +398,66 @@ class MotionFID(Metric):
                                              getattr(self, self._state("fake", "sumsq", e, c)), nf)
                 fids[(e, c)] = frechet_distance(mu1, s1, mu2, s2)
         return _summarise(fids, counts, self._dims, self.extractor_lengths, self.clip_lengths, notes)
+
+
+def reference_cache_path(bundle_path: str | Path, root: str | Path, spec, windows: int, seed: int,
+                         amp: str | None = None) -> Path:
+    """Where ``reference_fid`` keeps the statistics of a reference: beside the bundle, named by
+    the data's index hash, the bundle file (size, mtime), the window spec, the count, the seed and
+    the feature precision, so that a changed bundle, dataset or setting never reads stale sums."""
+    from sgm.metrics.erd import index_hash
+
+    bp = Path(bundle_path)
+    st = bp.stat()
+    key = f"{index_hash(root)}_{st.st_size}_{int(st.st_mtime)}_{spec.length}_{spec.step}"
+    return bp.parent / f"fid_ref_{key}_n{int(windows)}_s{int(seed)}_{_check_amp(amp) or 'fp32'}.pt"
+
+
+def reference_fid(bundle: ERDBundle, bundle_path: str | Path, root: str | Path, spec, windows: int, seed: int = 0,
+                  *, amp: str | None = None, num_threads: int | None = 1, cache: bool = True,
+                  progress: bool = False) -> tuple[MotionFID, dict[str, Any]]:
+    """A ``MotionFID`` whose real side holds ``windows`` seeded training windows of ``root``.
+
+    The real-side sums depend only on the bundle, the data, the windows and the precision, so
+    they are cached (``reference_cache_path``; weights-only reads, atomic writes) and every later
+    evaluation or validation on the same data skips the ERD pass over the reference. Returns the
+    metric and an info dict: ``windows`` (the count used), ``cached`` (read from the cache),
+    ``path``, ``seconds``.
+    """
+    from sgm.metrics.erd import load_window_motions
+
+    t0 = time.perf_counter()
+    fid = MotionFID(bundle, num_threads=num_threads, amp=amp)
+    path = reference_cache_path(bundle_path, root, spec, windows, seed, amp) if cache else None
+    if path is not None and path.is_file():
+        try:
+            states = torch.load(path, map_location="cpu", weights_only=True)
+            if isinstance(states, dict) and set(states) == set(fid._defaults):
+                for k, v in states.items():
+                    setattr(fid, k, v.to(fid.device))
+                fid._update_count += 1  # states set directly: compute() has data
+                c = fid.clip_lengths[-1]
+                n = int(getattr(fid, MotionFID._state("real", "n", fid.extractor_lengths[0], c)))
+                return fid, {"windows": n // max(1, (spec.length - 1) // c), "cached": True, "path": str(path),
+                             "seconds": time.perf_counter() - t0}
+        except Exception:  # an unreadable cache is rebuilt, never trusted
+            pass
+        fid = MotionFID(bundle, num_threads=num_threads, amp=amp)
+    ref, _ = load_window_motions(root, "train", spec, max_windows=int(windows), seed=int(seed))
+    x = torch.from_numpy(ref)
+    step = 512
+    it = range(0, x.shape[0], step)
+    if progress:
+        from tqdm.auto import tqdm
+        it = tqdm(it, desc="Motion FID reference", leave=False)
+    for s in it:
+        fid.update(x[s:s + step], real=True)
+    if path is not None:
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            torch.save({k: getattr(fid, k).cpu() for k in fid._defaults}, tmp)
+            tmp.replace(path)
+        finally:
+            tmp.unlink(missing_ok=True)
+    return fid, {"windows": int(x.shape[0]), "cached": False, "path": None if path is None else str(path),
+                 "seconds": time.perf_counter() - t0}

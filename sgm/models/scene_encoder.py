@@ -109,7 +109,8 @@ class SceneEncoder(nn.Module):
         self.proj = nn.Linear(512, feat_dim)
         self.depth_decoder = DepthDecoder(feat_dim, decoder_width, depth_init) if depth_head else None
 
-    def forward(self, rgb: Tensor) -> SceneEncoding:
+    def forward(self, rgb: Tensor, depth: bool = True) -> SceneEncoding:
+        """``depth=False`` skips the depth decoder (sampling for evaluation needs only the feature)."""
         if rgb.dim() != 4 or rgb.shape[1] != 3:
             raise ValueError(f"expected rgb of shape (B, 3, H, W), got {tuple(rgb.shape)}")
         x = (rgb - self.mean) / self.std if self.normalize else rgb
@@ -118,7 +119,7 @@ class SceneEncoder(nn.Module):
         if self.trunk_bf16:
             maps = {k: v.float() for k, v in maps.items()}
         feature = self.proj(torch.flatten(F.adaptive_avg_pool2d(maps["layer4"], 1), 1))
-        depth = None
-        if self.depth_decoder is not None:
-            depth = self.depth_decoder(maps, feature, tuple(rgb.shape[-2:]))
-        return SceneEncoding(feature, depth)
+        pred = None
+        if depth and self.depth_decoder is not None:
+            pred = self.depth_decoder(maps, feature, tuple(rgb.shape[-2:]))
+        return SceneEncoding(feature, pred)
