@@ -385,7 +385,8 @@ def _evaluate_split(cfg: DictConfig, model: SGMModule, root: Path, spec: WindowS
     radii, thr = tuple(cfg.collision.radii_mm), tuple(cfg.collision.thresholds)
     nc_fold = [NonCollisionRatio(radii, thr, bones=js) for _ in range(F if boot else 1)]
     nc_gt = NonCollisionRatio(radii, thr, bones=js)
-    nc_ref = {r: NonCollisionRatio(radii, thr, bones=js) for r in ref_rows} if ref_cfg["non_collision"] else {}
+    nc_ref = ({r: [NonCollisionRatio(radii, thr, bones=js) for _ in range(F if boot else 1)] for r in ref_rows}
+              if ref_cfg["non_collision"] else {})
     acc: dict[str, list] = {k: [] for k in ("gen", "gt", *ref_rows)}
     std_curves, apds, ades, fdes, speed_err = [], [], [], [], []
     feature_time = [0.0]
@@ -440,7 +441,9 @@ def _evaluate_split(cfg: DictConfig, model: SGMModule, root: Path, spec: WindowS
         for r, m in refs.items():  # float64: a rigid reference keeps exactly 0 jitter / bone spread
             if r in nc_ref:
                 with t("non_collision_references"):
-                    nc_ref[r].update(m, clouds)
+                    for k in torch.unique(wf).tolist():
+                        sel = (wf == k).nonzero().flatten().tolist()
+                        nc_ref[r][k].update(m[sel], [clouds[i] for i in sel])
             acc[r].append(_quality(m, js, fps, g, q, t))
         with t("diversity"):
             for b in range(B):
@@ -474,10 +477,8 @@ def _evaluate_split(cfg: DictConfig, model: SGMModule, root: Path, spec: WindowS
         col = _cat([c for _, c in acc[key]])
         return {"quality": summarise(per), "scene_collision": summarise_collisions(col)}
 
-    nc_fake = nc_fold[0]
-    for other in nc_fold[1:]:
-        nc_fake.collision_free = nc_fake.collision_free + other.collision_free
-        nc_fake.total = nc_fake.total + other.total
+    nc_fake = _merge_nc(nc_fold)
+    nc_ref_all = {r: _merge_nc(v) for r, v in nc_ref.items()}
     bootstrap = None
     with t("fid"):
         if folded is not None:
@@ -488,12 +489,23 @@ def _evaluate_split(cfg: DictConfig, model: SGMModule, root: Path, spec: WindowS
         with t("bootstrap"):
             bootstrap = _bootstrap(fid_base, folded, nc_fold, acc["gen"], folds, K, R, F, int(cfg.seed),
                                    float(bs_cfg["level"]), res_fake, nc_fake)
+            w = bootstrap_weights(F, R, int(cfg.seed))
+            for r in ref_rows:  # the same draws: differences to a reference row are paired
+                ref_bs: dict[str, Any] = {}
+                if r in nc_ref:
+                    ref_bs["nc_ave"] = _nc_replicates(nc_ref[r], w, nc_ref_all[r], float(bs_cfg["level"]))
+                col = _cat([c for _, c in acc[r]]) if acc[r] else {}
+                if col and bool(torch.isfinite(col["any"]).any()):
+                    num, den = fold_sums(col["any"], folds, F)
+                    ref_bs["exact_collision"] = bs_summary(ratio_replicates(num, den, w), float(num.sum() / den.sum()),
+                                                           float(bs_cfg["level"]))
+                bootstrap.setdefault("references", {})[r] = ref_bs
     std_curve = torch.stack(std_curves).mean(0).tolist() if std_curves else []
     references = {}
     for r in ref_rows:
         references[r] = {"name": REFERENCE_LABELS[r],
                          "motion_fid": _plain_fid(res_ref[r]) if r in res_ref else None,
-                         "non_collision": _plain_nc(nc_ref[r].compute()) if r in nc_ref else None,
+                         "non_collision": _plain_nc(nc_ref_all[r].compute()) if r in nc_ref else None,
                          **row_quality(r)}
     return {
         "windows": n,
@@ -517,6 +529,24 @@ def _evaluate_split(cfg: DictConfig, model: SGMModule, root: Path, spec: WindowS
     }
 
 
+def _merge_nc(parts: list[NonCollisionRatio]) -> NonCollisionRatio:
+    """One ``NonCollisionRatio`` holding the counts of all per-fold ones (a new object)."""
+    out = parts[0].clone()
+    for other in parts[1:]:
+        out.collision_free = out.collision_free + other.collision_free
+        out.total = out.total + other.total
+    return out
+
+
+def _nc_replicates(folds: list[NonCollisionRatio], w: torch.Tensor, merged: NonCollisionRatio,
+                   level: float) -> dict[str, Any]:
+    """Bootstrap summary of the mean non-collision ratio from per-fold counts (weights ``w``)."""
+    cf = torch.stack([m.collision_free.double() for m in folds])  # (F, radii, thresholds)
+    tot = torch.stack([m.total.double() for m in folds])  # (F,)
+    ratio = (w @ cf.flatten(1)) / (w @ tot).clamp_min(1)[:, None]  # (R, radii * thresholds)
+    return bs_summary(ratio.mean(1).numpy(), float(merged.compute()["mean"]), level)
+
+
 def _bootstrap(fid_base, folded, nc_fold, gen_acc, folds, K, R, F, seed, level, res_fake, nc_fake):
     """Window-bootstrap replicates of the generated row's Motion FID (short/mid/long/ave), mean
     non-collision ratio and exact collision rate (``sgm.metrics.bootstrap``)."""
@@ -527,10 +557,7 @@ def _bootstrap(fid_base, folded, nc_fold, gen_acc, folds, K, R, F, seed, level, 
     for g in ("short", "mid", "long", "ave"):
         point = res_fake[g]
         out[f"fid_{g}"] = bs_summary(fid[g], float("nan") if point is None else float(point), level)
-    cf = torch.stack([m.collision_free.double() for m in nc_fold])  # (F, radii, thresholds)
-    tot = torch.stack([m.total.double() for m in nc_fold])  # (F,)
-    ratio = (w @ cf.flatten(1)) / (w @ tot).clamp_min(1)[:, None]  # (R, radii * thresholds)
-    out["nc_ave"] = bs_summary(ratio.mean(1).numpy(), float(nc_fake.compute()["mean"]), level)
+    out["nc_ave"] = _nc_replicates(nc_fold, w, nc_fake, level)
     col = _cat([c for _, c in gen_acc]) if gen_acc else {}
     if col and bool(torch.isfinite(col["any"]).any()):
         num, den = fold_sums(col["any"], folds.repeat_interleave(K), F)

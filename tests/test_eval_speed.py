@@ -137,6 +137,10 @@ def test_evaluate_fast_paths_agree_and_the_interval_holds_the_point(trained, tin
         assert s["value"] == pytest.approx(point, rel=1e-6), key
         assert len(s["replicates"]) == 40 and s["lo"] <= s["hi"]
     assert bs["fid_ave"]["lo"] < bs["fid_ave"]["hi"]  # windows differ, so the interval has width
+    for r, row in bs["references"].items():  # reference rows: same draws, so differences are paired
+        assert row["nc_ave"]["value"] == pytest.approx(a["references"][r]["non_collision"]["mean"], rel=1e-9), r
+        assert len(row["nc_ave"]["replicates"]) == 40
+    assert bs["references"]["standing_still"]["exact_collision"]["replicates"] == [0.0] * 40
     # the same seed deals the same folds and draws: a second run gives the same interval
     again = evaluate(eval_cfg(*common, f"out={tmp_path / 'c'}", "erd.amp=null", "bootstrap.replicates=40",
                               "bootstrap.folds=4"))
