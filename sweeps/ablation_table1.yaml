@@ -37,3 +37,21 @@ report:
   group_by: [ablation]
   out: docs/results/synth_table1.md
   notes: docs/results/synth_table1_notes.md
+  # The paper's claims (Table 1 on GTA-IM): row a against row b, the paper's two numbers (null: not
+  # reported). The verdict reads the interval of the paired difference (sgm/sweep/stats.py).
+  claims:
+    - {name: "M: separate trajectory and pose generators", a: m, b: csgn, metric: fid_ave, paper: [33.1, 118.6]}
+    - {name: "M: separate trajectory and pose generators", a: m, b: csgn, metric: nc_ave, paper: [0.891, null]}
+    - {name: "D: depth supervision", a: md, b: m, metric: fid_ave, paper: [32.1, 33.1]}
+    - {name: "D: depth supervision", a: md, b: m, metric: nc_ave, paper: [0.902, 0.891]}
+    - {name: "P: projection critic", a: mdp, b: md, metric: fid_ave, paper: [30.8, 32.1]}
+    - {name: "P: projection critic", a: mdp, b: md, metric: nc_ave, paper: [0.923, 0.902]}
+    - {name: "C: context critic", a: mdc, b: md, metric: fid_ave, paper: [28.7, 32.1]}
+    - {name: "C: context critic", a: mdc, b: md, metric: nc_ave, paper: [0.938, 0.902]}
+    - {name: "P+C: both scene critics", a: mdpc, b: md, metric: fid_ave, paper: [27.6, 32.1]}
+    - {name: "P+C: both scene critics", a: mdpc, b: md, metric: nc_ave, paper: [0.943, 0.902]}
+    - {name: "P+C: both scene critics (exact geometry)", a: mdpc, b: md, metric: exact_collision, paper: null}
+    - {name: "full model vs CSGN", a: mdpc, b: csgn, metric: fid_ave, paper: [27.6, 118.6]}
+    - {name: "full model vs CSGN", a: mdpc, b: csgn, metric: nc_ave, paper: [0.943, null]}
+  # rows whose non-collision and exact collision are set against the scene-agnostic reference rows
+  scene_aware: [md, mdp, mdc, mdpc]

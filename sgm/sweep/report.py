@@ -14,6 +14,8 @@ import optuna
 
 from sgm.provenance import git_revision
 from sgm.sweep.spec import Sweep
+from sgm.sweep.stats import METRICS, SCENE_AGNOSTIC, Unit, claimed_direction, load_unit, paired_interval, \
+    row_interval, verdict
 
 # Table 1's rows: the ablation option, its label and its M/D/P/C marks
 ABLATION_ROWS = {
@@ -97,6 +99,124 @@ def markdown(rows: list[dict[str, Any]], split: str) -> str:
                                                                                   "", "", "", _fmt(gt_n[0], 0, 1, 3), ""]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+#: Reference rows of every evaluation, in table order, with their labels.
+REFERENCE_ROWS = {"gt": "GT (real test motions)", "straight_walk": "straight walk (scene-agnostic)",
+                  "random_yaw": "random yaw (scene-agnostic)", "standing_still": "standing still (scene-agnostic)"}
+
+
+def _digits(metric: str) -> int:
+    return 1 if metric.startswith("fid") else 3
+
+
+def _ci(m: float, lo: float, hi: float, nd: int) -> str:
+    if not math.isfinite(m):
+        return "-"
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return f"{m:.{nd}f}"
+    return f"{m:.{nd}f} [{lo:.{nd}f}, {hi:.{nd}f}]"
+
+
+def units_by_group(records: list[dict[str, Any]], group_by: list[str], split: str) -> dict[str, list[Unit]]:
+    """``{row key (the first group_by value): [Unit per trial with bootstrap data]}``."""
+    out: dict[str, list[Unit]] = {}
+    for r in records:
+        key = ",".join(str(r["params"].get(k)) for k in group_by)
+        u = load_unit(r["run_dir"], split, int(r["params"].get("seed", 0))) if r.get("run_dir") else None
+        if u is not None:
+            out.setdefault(key, []).append(u)
+    return out
+
+
+def interval_section(records: list[dict[str, Any]], group_by: list[str], split: str, sweep: Sweep,
+                     level: float = 0.95) -> list[str]:
+    """The table with 95 % intervals, the reference rows, the paper's claims and the scene-awareness
+    checks (``sgm.sweep.stats``); empty when no trial stored window-bootstrap replicates."""
+    units = units_by_group(records, group_by, split)
+    if not units:
+        return []
+    order = [k for k in ABLATION_ROWS if k in units] + sorted(k for k in units if k not in ABLATION_ROWS)
+    marks = any(k in ABLATION_ROWS for k in order)
+    head = (["Method"] + (["M", "D", "P", "C"] if marks else []) + ["FID short", "FID mid", "FID long",
+            "FID ave [95% CI] ↓", "NC ave [95% CI] ↑", "exact collision [95% CI] ↓", "seeds"])
+    pct = round(100 * level)
+    lines = [f"## {split}: mean over seeds with {pct} % intervals (two-stage bootstrap: seeds, then test-window "
+             "folds; `sgm/sweep/stats.py`)", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for k in order:
+        label, mk = ABLATION_ROWS.get(k, (k, ""))
+        cells = [label] + ([("x" if f in mk else "") for f in "MDPC"] if marks else [])
+        for m in ("fid_short", "fid_mid", "fid_long"):
+            cells.append(_ci(row_interval(units[k], m, level)[0], float("nan"), float("nan"), 1))
+        for m in ("fid_ave", "nc_ave", "exact_collision"):
+            cells.append(_ci(*row_interval(units[k], m, level), _digits(m)))
+        cells.append(str(len(units[k])))
+        lines.append("| " + " | ".join(cells) + " |")
+    # the reference rows depend on the windows only (the seed): one value per seed, averaged
+    per_seed: dict[int, Unit] = {}
+    for us in units.values():
+        for u in us:
+            per_seed.setdefault(u.seed, u)
+    for name, label in REFERENCE_ROWS.items():
+        vals = {m: [u.ref_points.get(name, {}).get(m, float("nan")) for u in per_seed.values()]
+                for m in ("fid_ave", "nc_ave", "exact_collision")}
+        if all(not np.isfinite(v).any() for v in map(np.asarray, vals.values())):
+            continue
+        ci = {}
+        for m in ("nc_ave", "exact_collision"):  # reference rows carry replicates for these
+            ref_units = [u for u in per_seed.values() if m in u.refs.get(name, {})]
+            if ref_units:
+                pts = [Unit(u.seed, u.windows, u.setup, u.refs[name], {}, {}) for u in ref_units]
+                ci[m] = row_interval(pts, m, level)
+        cells = [label] + ([""] * 4 if marks else []) + ["", "", ""]
+        for m in ("fid_ave", "nc_ave", "exact_collision"):
+            v = np.asarray(vals[m], dtype=float)
+            mean = float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
+            cells.append(_ci(*ci[m], _digits(m)) if m in ci else _ci(mean, float("nan"), float("nan"), _digits(m)))
+        cells.append(str(len(per_seed)))
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    claims = sweep.report.get("claims") or []
+    if claims:
+        lines += [f"### The paper's claims ({split}): paired differences A − B, same seeds and windows", "",
+                  "| claim | metric | paper A vs B | ours A | ours B | A − B [95% CI] | seeds | verdict |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for c in claims:
+            a, b, m = str(c["a"]), str(c["b"]), str(c["metric"])
+            nd = _digits(m)
+            paper = c.get("paper")
+            ptxt = " vs ".join("-" if x is None else f"{x:g}" for x in paper) if paper else "-"
+            if a not in units or b not in units:
+                lines.append(f"| {c['name']} | {METRICS[m][0]} | {ptxt} | - | - | - | 0 | no data |")
+                continue
+            d, lo, hi, n = paired_interval(units[a], units[b], m, level)
+            va, vb = row_interval(units[a], m, level)[0], row_interval(units[b], m, level)[0]
+            v = verdict(lo, hi, claimed_direction(m, paper))
+            lines.append(f"| {c['name']} | {METRICS[m][0]} | {ptxt} | {va:.{nd}f} | {vb:.{nd}f} | "
+                         f"{_ci(d, lo, hi, nd)} | {n} | {v} |")
+        lines.append("")
+    aware = [k for k in (sweep.report.get("scene_aware") or []) if k in units]
+    if aware:
+        lines += [f"### Scene-aware? ({split}) Each row against the scene-agnostic reference rows of the same windows",
+                  "",
+                  "| row | metric | row | reference | row − reference [95% CI] | seeds | verdict |",
+                  "|---|---|---|---|---|---|---|"]
+        for k in aware:
+            for m in ("nc_ave", "exact_collision"):
+                for ref in SCENE_AGNOSTIC:
+                    d, lo, hi, n = paired_interval(units[k], [], m, level, b_reference=ref)
+                    if n == 0:
+                        continue
+                    v = {"reproduced": "better than the reference", "refuted": "worse than the reference",
+                         "inconclusive": "inconclusive"}.get(verdict(lo, hi, METRICS[m][1]), "no data")
+                    rv = float(np.mean([u.refs[ref][m][0] for u in units[k] if m in u.refs.get(ref, {})]))
+                    nd = _digits(m)
+                    lines.append(f"| {ABLATION_ROWS.get(k, (k,))[0]} | {METRICS[m][0]} | "
+                                 f"{row_interval(units[k], m, level)[0]:.{nd}f} | {REFERENCE_ROWS[ref]}: {rv:.{nd}f} | "
+                                 f"{_ci(d, lo, hi, nd)} | {n} | {v} |")
+        lines.append("")
+    return lines
 
 
 def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
@@ -209,7 +329,10 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
         write_csv(rows, out_dir / f"table_{split}.csv")
         if sweep.is_grid:  # a search space has no groups: its trials table below says more
             over = sorted({k for r in records for k in r["params"]} - set(group_by))
-            lines += [f"## {split}: mean ± std over " + (", ".join(over) or "trials"), "", markdown(rows, split)]
+            section = interval_section(records, group_by, split, sweep)
+            lines += section
+            lines += [f"## {split}: mean ± std over " + (", ".join(over) or "trials")
+                      + (" (all columns)" if section else ""), "", markdown(rows, split)]
     if not sweep.is_grid and records:
         cons = [c["metric"] for c in sweep.constraints]
         extra = [m for m in ("test/nc_ave",) if m != sweep.metric and m not in cons] + cons

@@ -1,0 +1,109 @@
+"""Two-stage bootstrap intervals and paired claims of sweep tables (sgm/sweep/stats.py, report)."""
+
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from sgm.sweep.report import interval_section
+from sgm.sweep.stats import Unit, claimed_direction, load_unit, paired_interval, row_interval, verdict
+
+
+def unit(seed, point, reps, windows=(1, 2, 3), refs=None, metric="fid_ave"):
+    return Unit(seed, list(windows), (len(reps), 4, seed, len(windows)), {metric: (point, np.asarray(reps, float))},
+                refs or {}, {})
+
+
+def test_verdicts_read_the_interval_only():
+    assert verdict(-3.0, -1.0, "lower") == "reproduced"
+    assert verdict(1.0, 3.0, "lower") == "refuted"
+    assert verdict(-1.0, 3.0, "lower") == "inconclusive"
+    assert verdict(0.01, 0.02, "higher") == "reproduced" and verdict(-0.02, -0.01, "higher") == "refuted"
+    assert verdict(float("nan"), 1.0, "lower") == "no data"
+    assert claimed_direction("fid_ave", [33.1, 118.6]) == "lower"
+    assert claimed_direction("nc_ave", [0.902, 0.891]) == "higher"
+    assert claimed_direction("nc_ave", [0.891, None]) == "higher"  # unreported: the metric's better side
+    assert claimed_direction("exact_collision", None) == "lower"
+
+
+def test_row_interval_spans_seeds_and_windows():
+    rng = np.random.default_rng(0)
+    tight = [unit(s, 10.0 + 0.1 * s, 10.0 + 0.1 * s + 0.05 * rng.standard_normal(200)) for s in range(3)]
+    m, lo, hi = row_interval(tight, "fid_ave")
+    assert m == pytest.approx(10.1) and lo < m < hi and hi - lo < 0.5
+    spread = [unit(s, 10.0 + 5 * s, 10.0 + 5 * s + 0.05 * rng.standard_normal(200)) for s in range(3)]
+    m2, lo2, hi2 = row_interval(spread, "fid_ave")
+    assert hi2 - lo2 > 10 * (hi - lo)  # seed spread widens the interval
+    noisy = [unit(0, 10.0, 10.0 + 3.0 * rng.standard_normal(200))]
+    _, lo3, hi3 = row_interval(noisy, "fid_ave")
+    assert 8 < hi3 - lo3 < 16  # one seed: the window interval (about +- 1.96 * 3)
+
+
+def test_paired_differences_cancel_what_rows_share():
+    rng = np.random.default_rng(1)
+    shared = [rng.standard_normal(200) * 4.0 for _ in range(3)]  # window noise both rows see
+    a = [unit(s, 20.0 + s, 20.0 + s + shared[s]) for s in range(3)]
+    b = [unit(s, 21.0 + s, 21.0 + s + shared[s] + 0.1 * rng.standard_normal(200)) for s in range(3)]
+    d, lo, hi, n = paired_interval(a, b, "fid_ave")
+    assert n == 3 and d == pytest.approx(-1.0) and hi < 0  # A lower, although the row intervals overlap
+    assert verdict(lo, hi, "lower") == "reproduced" and verdict(lo, hi, "higher") == "refuted"
+    _, la, ha = row_interval(a, "fid_ave")
+    _, lb, hb = row_interval(b, "fid_ave")
+    assert la < hb and lb < ha  # unpaired, the rows would not separate
+    # other windows (or other draws) are not paired: that seed is left out
+    c = [unit(0, 19.0, 19.0 + shared[0], windows=(4, 5, 6))] + b[1:]
+    assert paired_interval(a, c, "fid_ave")[3] == 2
+    # against a reference row stored in A's own evaluations
+    ref = {"straight_walk": {"fid_ave": (25.0, 25.0 + shared[0])}}
+    a0 = [unit(0, 20.0, 20.0 + shared[0], refs=ref)]
+    d, lo, hi, n = paired_interval(a0, [], "fid_ave", b_reference="straight_walk")
+    assert n == 1 and d == pytest.approx(-5.0) and hi == pytest.approx(-5.0) and lo == pytest.approx(-5.0)
+
+
+def _results(tmp_path, name, seed, fid, nc, walk_nc, windows):
+    rng = np.random.default_rng(seed)
+    noise = rng.standard_normal(50)
+
+    def summ(point, scale):
+        return {"value": point, "lo": point - scale, "hi": point + scale,
+                "replicates": list(point + scale * noise)}
+
+    res = {"splits": {"test": {
+        "windows": len(windows), "window_index": windows,
+        "gt": {"motion_fid": {"ave": 2.0}, "non_collision": {"mean": 0.99}, "scene_collision": {"rate": 0.0}},
+        "references": {"straight_walk": {"motion_fid": {"ave": 4.0}, "non_collision": {"mean": walk_nc},
+                                         "scene_collision": {"rate": 0.3}}},
+        "bootstrap": {"replicates": 50, "folds": 10, "seed": seed, "level": 0.95,
+                      "fid_ave": summ(fid, 1.0), "nc_ave": summ(nc, 0.005), "exact_collision": summ(0.2, 0.01),
+                      "references": {"straight_walk": {"nc_ave": summ(walk_nc, 0.005),
+                                                       "exact_collision": summ(0.3, 0.01)}}}}}}
+    d = tmp_path / f"{name}-{seed}"
+    (d / "eval").mkdir(parents=True)
+    (d / "eval" / "results.json").write_text(json.dumps(res))
+    return {"params": {"ablation": name, "seed": seed}, "run_dir": str(d), "metrics": {}}
+
+
+def test_report_prints_intervals_claims_and_the_scene_awareness_check(tmp_path):
+    w = list(range(20))
+    recs = [_results(tmp_path, "md", s, 30.0 + s, 0.90, 0.85, w) for s in range(3)]
+    recs += [_results(tmp_path, "mdpc", s, 20.0 + s, 0.90, 0.85, w) for s in range(3)]
+    assert load_unit(recs[0]["run_dir"], "test", 0).metrics["fid_ave"][0] == 30.0
+    assert load_unit(recs[0]["run_dir"], "val", 0) is None
+    sweep = SimpleNamespace(report={
+        "claims": [{"name": "P+C", "a": "mdpc", "b": "md", "metric": "fid_ave", "paper": [27.6, 32.1]},
+                   {"name": "P+C", "a": "mdpc", "b": "md", "metric": "nc_ave", "paper": [0.943, 0.902]},
+                   {"name": "C", "a": "mdc", "b": "md", "metric": "fid_ave", "paper": [28.7, 32.1]}],
+        "scene_aware": ["mdpc"]})
+    text = "\n".join(interval_section(recs, ["ablation"], "test", sweep))
+    assert "| M+D+P+C (full) | x | x | x | x |" in text and "21.0 [" in text
+    assert "GT (real test motions)" in text and "straight walk (scene-agnostic)" in text
+    fid_claim = next(ln for ln in text.splitlines() if ln.startswith("| P+C | Motion FID"))
+    assert fid_claim.endswith("| 3 | reproduced |") and "-10.0 [-10.0, -10.0]" in fid_claim
+    nc_claim = next(ln for ln in text.splitlines() if ln.startswith("| P+C | non-collision"))
+    assert nc_claim.endswith("| 3 | inconclusive |")  # the same NC on the same draws: difference 0
+    assert "| C | Motion FID ave | 28.7 vs 32.1 | - | - | - | 0 | no data |" in text
+    aware = [ln for ln in text.splitlines() if ln.startswith("| M+D+P+C (full) | non-collision")]
+    assert aware and aware[0].endswith("better than the reference |")  # 0.90 vs 0.85, same windows
+    assert interval_section([{"params": {"ablation": "md"}, "run_dir": str(tmp_path / "none")}], ["ablation"],
+                            "test", sweep) == []
