@@ -76,7 +76,7 @@ def train_erd(cfg: DictConfig) -> dict[str, Any]:
     path = Path(str(e.path)) if e.path else default_bundle_path(root)
     t0 = time.time()
     _, saved = train_erd_bundle(root, tuple(e.lengths), epochs=int(e.epochs), seed=int(cfg.seed),
-                                path=path, progress=bool(cfg.progress))
+                                path=path, progress=bool(cfg.progress), workers=int(e.get("workers", 1)))
     return {"erd_bundle": str(saved), "seconds": time.time() - t0}
 
 

@@ -171,3 +171,14 @@ def test_norm_round_trip():
     n2 = MotionNorm.from_dict(n.to_dict())
     assert torch.equal(n2.mean, n.mean) and torch.equal(n2.std, n.std)
     assert np.isfinite(MotionNorm.fit(torch.zeros(3, 2)).std.numpy()).all()
+
+
+def test_bundle_trained_on_two_threads_has_the_weights_of_one(tiny_synth, tmp_path):
+    kw = dict(lengths=(8, 16), epochs=1, max_clips=64, save=False, progress=False, amp=False, **TINY)
+    one, _ = train_erd_bundle(tiny_synth, workers=1, **kw)
+    two, _ = train_erd_bundle(tiny_synth, workers=2, **kw)
+    assert torch.get_num_threads() >= 1
+    for L in (8, 16):
+        for (k, a), b in zip(one.models[L].state_dict().items(), two.models[L].state_dict().values()):
+            assert torch.equal(a, b), (L, k)
+    assert not torch.equal(one.models[8].lstm.weight_hh_l0, one.models[16].lstm.weight_hh_l0)  # own seeds

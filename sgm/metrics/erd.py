@@ -62,6 +62,7 @@ import hashlib
 import math
 import os
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -102,6 +103,9 @@ BUNDLE_FORMAT = "sgm.erd_bundle"
 BUNDLE_VERSION = 1
 BUNDLE_DIR = "erd"
 BUNDLE_NAME = "erd_bundle.pt"
+#: Held while an ERD's weights are drawn from the (process-global) torch RNG, so that extractors
+#: trained in parallel threads get the weights of their own seed.
+_INIT_LOCK = threading.Lock()
 #: Floor of the normalisation std (metres, or metres/frame for the velocity).
 STD_FLOOR = 1e-3
 
@@ -402,7 +406,7 @@ def _fit_erd(clips, root: int, *, epochs, batch_size, lr, noise_schedule, seed, 
     N, L, F = data.shape
     levels = _noise_levels(noise_schedule, int(epochs))
     use_amp = _bf16_supported(device) if amp == "auto" else bool(amp)
-    with torch.random.fork_rng(devices=[]):
+    with _INIT_LOCK, torch.random.fork_rng(devices=[]):  # the global RNG: one thread at a time
         torch.manual_seed(seed)
         model = ERD(F, enc=enc, lstm=lstm, layers=layers, dec=dec, dropout=dropout)
     model.to(device)
@@ -664,7 +668,7 @@ def train_erd_bundle(root: str | os.PathLike, lengths: Sequence[int] = (16, 32, 
                      layers: int = CPU_WIDTHS["layers"], dec: Sequence[int] = CPU_WIDTHS["dec"],
                      max_clips: int | None | str = "auto", path: str | os.PathLike | None = None,
                      save: bool = True, amp: bool | str = "auto", num_threads: int | None = 1,
-                     progress: bool = True) -> tuple[ERDBundle, Path | None]:
+                     progress: bool = True, workers: int = 1) -> tuple[ERDBundle, Path | None]:
     """Train one ERD per length in ``lengths`` on the training split of ``root`` and save the
     bundle (default ``<root>/erd/erd_bundle.pt``). Returns ``(bundle, path or None)``.
 
@@ -672,19 +676,36 @@ def train_erd_bundle(root: str | os.PathLike, lengths: Sequence[int] = (16, 32, 
     ``BUNDLE_MAX_FRAMES // L`` clips per extractor (the default synthetic benchmark's windows
     overlap 13-fold, so a subset loses little), ``batch_size`` None = ``BUNDLE_BATCH_FRAMES // L``
     clips (a constant number of frames per step). Extractor i uses seed ``seed + i``.
+    ``workers`` > 1 trains that many extractors at once, each in its own thread with one torch
+    thread (independent streams, so a neighbour on a core slows them down instead of stalling
+    them); the weights are the same as with one worker.
     """
+    from concurrent.futures import ThreadPoolExecutor
+
     from sgm.data.windows import WindowSpec
 
     spec = WindowSpec()
     models, norms, hist = {}, {}, {}
     info: dict[str, Any] = {}
     t0 = time.perf_counter()
-    for i, L in enumerate(sorted(int(x) for x in lengths)):
+    order = sorted(int(x) for x in lengths)
+    parallel = int(workers) > 1 and len(order) > 1
+
+    def one(i: int, L: int):
         mc = BUNDLE_MAX_FRAMES // L if max_clips == "auto" else max_clips
         bs = max(8, BUNDLE_BATCH_FRAMES // L) if batch_size is None else int(batch_size)
-        m, n, h = train_erd(root, L, epochs=epochs, batch_size=bs, lr=lr, noise_schedule=noise_schedule,
-                            seed=seed + i, device=device, enc=enc, lstm=lstm, layers=layers, dec=dec,
-                            max_clips=mc, progress=progress, spec=spec, amp=amp, num_threads=num_threads)
+        return bs, train_erd(root, L, epochs=epochs, batch_size=bs, lr=lr, noise_schedule=noise_schedule,
+                             seed=seed + i, device=device, enc=enc, lstm=lstm, layers=layers, dec=dec,
+                             max_clips=mc, progress=progress, spec=spec, amp=amp,
+                             num_threads=None if parallel else num_threads)
+
+    if parallel:  # torch's thread count is global: set it once, not from every thread
+        with torch_threads(1 if num_threads is None else int(num_threads)), \
+                ThreadPoolExecutor(max_workers=int(workers)) as pool:
+            done = list(pool.map(one, range(len(order)), order))
+    else:
+        done = [one(i, L) for i, L in enumerate(order)]
+    for L, (bs, (m, n, h)) in zip(order, done):
         info = h.pop("data")
         models[L], norms[L] = m, n
         hist[L] = {"loss": h["loss"], "clean_loss": h["clean_loss"], "noise": h["noise"],
