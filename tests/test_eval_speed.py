@@ -8,8 +8,8 @@ import torch
 
 from sgm.data.windows import WindowSpec
 from sgm.evaluate import evaluate
-from sgm.metrics.bootstrap import (FoldedFeatureSums, bootstrap_weights, fid_replicates, fold_assignment, fold_sums,
-                                   percentile_interval, ratio_replicates)
+from sgm.metrics.bootstrap import (FoldedFeatureSums, bootstrap_weights, centred, fid_replicates, fold_assignment,
+                                   fold_sums, percentile_interval, ratio_replicates, summary)
 from sgm.metrics.erd import load_erd_bundle, load_window_motions
 from sgm.metrics.motion_fid import MotionFID, reference_cache_path, reference_fid
 from test_eval import eval_cfg, trained  # noqa: F401  (module fixture)
@@ -108,6 +108,11 @@ def test_bootstrap_helpers():
     assert (lo, hi) == (pytest.approx(5.0), pytest.approx(95.0))
     with pytest.raises(ValueError, match="exceeds"):
         fold_assignment(3, 5, 0)
+    # replicates biased above the point (fewer distinct windows): the interval is centred on it
+    s = summary(np.array([11.0, 12.0, 13.0, 12.0]), 10.0, level=0.5)
+    assert s["lo"] < 10.0 < s["hi"] and s["hi"] - s["lo"] == pytest.approx(np.quantile([11, 12, 13, 12], 0.75)
+                                                                           - np.quantile([11, 12, 13, 12], 0.25))
+    assert centred([1.0, 3.0, float("nan")], 0.0)[:2].tolist() == [-1.0, 1.0]
 
 
 def test_evaluate_fast_paths_agree_and_the_interval_holds_the_point(trained, tiny_synth, tmp_path):  # noqa: F811

@@ -15,7 +15,9 @@ so it cancels from paired comparisons; an interval for one row therefore states 
 of the generated side given that reference.
 
 ``fid_replicates`` reuses the reference's covariance square root across replicates, so one
-replicate costs one symmetric eigenvalue problem per (extractor, clip length) pair.
+replicate costs one symmetric eigenvalue problem per (extractor, clip length) pair. Intervals are
+read from replicates centred on the point estimate (``centred``): a replicate holds fewer
+distinct windows, and Motion FID, biased upwards by a finite sample, is larger on it.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from sgm.metrics.frechet import _psd_sqrt, _sym, gaussian_from_sums
 from sgm.metrics.motion_fid import GROUPS, MotionFID
 
 __all__ = ["fold_assignment", "bootstrap_weights", "FoldedFeatureSums", "fid_replicates", "ratio_replicates",
-           "percentile_interval"]
+           "percentile_interval", "centred", "fold_sums", "summary"]
 
 
 def fold_assignment(n: int, folds: int, seed: int) -> torch.Tensor:
@@ -164,7 +166,20 @@ def fold_sums(values: torch.Tensor, folds: torch.Tensor, num_folds: int) -> tupl
     return num, den
 
 
+def centred(values: Sequence[float] | np.ndarray, point: float) -> np.ndarray:
+    """Replicates shifted so that their mean is the point estimate.
+
+    Resampling windows with replacement leaves fewer distinct windows in a replicate, and Motion
+    FID grows as the sample shrinks (its estimate is biased upwards by the finite sample), so raw
+    replicates sit above the full-sample value (by about 1-2 FID on 200 windows). Centring keeps
+    their spread and removes that shift; ratios are unaffected to first order."""
+    v = np.asarray(values, dtype=np.float64)
+    ok = np.isfinite(v)
+    return v - (v[ok].mean() if ok.any() else 0.0) + float(point)
+
+
 def summary(values: np.ndarray, point: float, level: float = 0.95) -> dict[str, Any]:
-    """``{"value", "lo", "hi", "replicates"}`` for results.json."""
-    lo, hi = percentile_interval(values, level)
+    """``{"value", "lo", "hi", "replicates"}`` for results.json: the interval of the centred
+    replicates (``centred``); the raw replicates are kept."""
+    lo, hi = percentile_interval(centred(values, point), level)
     return {"value": float(point), "lo": lo, "hi": hi, "replicates": [float(x) for x in np.asarray(values)]}

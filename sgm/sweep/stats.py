@@ -7,7 +7,9 @@ test windows, and the fold deal and the draws depend only on the evaluation seed
 one seed (the sweep evaluates with the trial's seed) see the same windows and the same draws.
 
 A row's interval (``row_interval``): each of many draws picks S seeds with replacement among the
-row's S trials and, for each, one of its window replicates at random, then averages them; the
+row's S trials and, for each, one of its window replicates at random (replicates centred on their
+trial's value: resampled windows bias Motion FID upwards, ``sgm.metrics.bootstrap.centred``),
+then averages them; the
 percentile interval of those means covers the spread of training seeds and of test windows. With
 3 seeds the seed stage can only form 10 distinct multisets and understates the seed spread by a
 factor (S - 1) / S in variance: the intervals are, if anything, too narrow, so an
@@ -26,6 +28,8 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 import numpy as np
+
+from sgm.metrics.bootstrap import centred
 
 #: Metrics with window replicates: label, and which direction is better.
 METRICS: dict[str, tuple[str, str]] = {
@@ -90,10 +94,12 @@ def load_unit(run_dir: str | Path, split: str, seed: int) -> Unit | None:
 
 
 def _two_stage(points: np.ndarray, reps: list[np.ndarray], level: float, seed: int) -> tuple[float, float, float]:
-    """(mean of points, lo, hi): draws of S seeds with replacement, one window replicate each."""
+    """(mean of points, lo, hi): draws of S seeds with replacement, one window replicate each
+    (each unit's replicates centred on its point, ``sgm.metrics.bootstrap.centred``)."""
     S = len(points)
     if S == 0:
         return float("nan"), float("nan"), float("nan")
+    reps = [centred(r, p) for r, p in zip(reps, points)]
     rng = np.random.default_rng(seed)
     sidx = rng.integers(S, size=(DRAWS, S))
     vals = np.empty((DRAWS, S))
