@@ -17,6 +17,13 @@ joint CSGN-style generator), ``depth`` (D: depth head + berHu), ``projection`` (
 the trajectory + pose pair; the ``csgn`` row). Without it the trajectory and pose critics exist
 in every row (``csgn_split`` is the one-generator row with that pair).
 
+Architectures (``model.arch``, the baselines in sgm.models.baselines): ``sgm`` (the generators
+above), ``hp_gan`` and ``two_stage`` (Table 2's HP-GAN and Two-Stage GAN: one generator, the same
+WGAN-GP steps and critics; ``model.critic.frame`` adds Two-Stage's per-frame pose critic) and
+``deterministic`` (Fig. 7's regression baseline: no latent, no critic; a batch is one step on
+the L1/L2 loss to the ground truth, ``loss.regression``). Each table row (``ablation``) names the
+arch it belongs to (``ablation.arch``, default sgm).
+
 Recipe options (``model``, each probed in docs/results/probes.md): ``noise`` (latent at every
 generator block), ``zero_out`` (zero-initialised output heads), ``pose_param`` (free | fk),
 ``critic.antialias`` (blur-pooled temporal downsampling), ``critic.pose_rich`` (velocity, bone
@@ -51,6 +58,7 @@ from sgm.models import (
     ContextCritic, JointGenerator, MotionCritic, PoseCritic, PoseGenerator, ProjectionCritic, SceneEncoder,
     TrajectoryCritic, TrajectoryGenerator, make_condition,
 )
+from sgm.models.baselines import DeterministicPredictor, FrameCritic, HPGANGenerator, TwoStageGenerator
 from sgm.skeleton import get_joint_set
 
 log = logging.getLogger(__name__)
@@ -84,6 +92,48 @@ def diversity_loss(fake: Motion, tau: float = 1.0) -> Tensor:
     return -d.clamp(max=float(tau)).mean()
 
 
+#: model.arch -> the attribute holding its one generator (``sgm`` has two with ablation.separate,
+#: ``traj_gen`` + ``pose_gen``, else ``joint_gen``); every one takes (cond, init_pose, num_samples, ...).
+ARCH_GENERATOR = {"sgm": "joint_gen", "hp_gan": "hp_gen", "two_stage": "two_stage_gen", "deterministic": "regressor"}
+ARCHS = tuple(ARCH_GENERATOR)
+
+
+def check_arch(model: dict[str, Any], ablation: dict[str, Any]) -> str:
+    """``model.arch`` (default sgm: checkpoints from before the key) after checking that the row
+    (``ablation``) fits it; raises ValueError naming the key."""
+    arch = str(model.get("arch", "sgm"))
+    if arch not in ARCHS:
+        raise ValueError(f"model.arch={arch!r} is not one of {', '.join(ARCHS)}")
+    want = str(ablation.get("arch", "sgm"))
+    if want != arch:
+        raise ValueError(f"ablation={ablation.get('name')} is a row of model.arch={want} but model.arch={arch}"
+                         + (f" (use ablation={arch})" if arch != "sgm" else ""))
+    if arch != "sgm" and ablation.get("separate"):
+        raise ValueError(f"ablation.separate=true selects SGM's trajectory + pose generators; model.arch={arch} "
+                         f"has its own generator (use ablation={arch})")
+    if arch == "deterministic" and any(ablation.get(k) for k in ("projection", "context", "motion_critic")):
+        raise ValueError("model.arch=deterministic is trained by regression and has no critic: ablation.projection, "
+                         "ablation.context and ablation.motion_critic must be false")
+    return arch
+
+
+def regression_loss(fake: Motion, real: Motion, kind: str = "l1", traj_weight: float = 1.0,
+                    pose_weight: float = 1.0) -> tuple[Tensor, Tensor]:
+    """The deterministic predictor's loss: mean over frames (and joints) of the L1 (sum of the
+    absolute coordinate errors) or L2 (squared Euclidean) error of the trajectory relative to the
+    start and of the root-relative poses. Returns the weighted (trajectory term, pose term); the
+    loss is their sum."""
+    if kind == "l1":
+        def err(a, b):
+            return (a - b).abs().sum(-1).mean()
+    elif kind == "l2":
+        def err(a, b):
+            return ((a - b) ** 2).sum(-1).mean()
+    else:
+        raise ValueError(f"model.loss.regression.kind must be l1 or l2, got {kind!r}")
+    return traj_weight * err(fake.traj, real.traj), pose_weight * err(fake.poses, real.poses)
+
+
 def absolute(motion: Motion, start_root: Tensor) -> Tensor:
     """(N, T, J, 3) camera-frame joints; start_root is (N, 3)."""
     return motion.poses + (start_root[:, None, :] + motion.traj)[:, :, None, :]
@@ -101,6 +151,7 @@ class SGMModule(L.LightningModule):
         if a["context"] and not a["depth"]:
             raise ValueError("ablation.context=true needs ablation.depth=true: the context critic reads the "
                              "encoder's estimated depth map")
+        self.arch = check_arch(m, a)
         self.flags = dict(separate=bool(a["separate"]), depth=bool(a["depth"]),
                           projection=bool(a["projection"]), context=bool(a["context"]))
         self.js = get_joint_set(joint_set)
@@ -120,25 +171,25 @@ class SGMModule(L.LightningModule):
                  upsample=str(m.get("upsample", "transpose")), noise=str(m.get("noise", "stem")),
                  zero_out=bool(m.get("zero_out", False)))
         pose_param = str(m.get("pose_param", "free"))
-        if self.flags["separate"]:
-            self.traj_gen = TrajectoryGenerator(cond, hidden=int(m["hidden"]), alpha=float(m["alpha"]), **g)
-            self.pose_gen = PoseGenerator(cond, self.js, hidden=int(m["hidden"]), pose_param=pose_param, **g)
-        else:
-            self.joint_gen = JointGenerator(cond, self.js, hidden=int(m["joint_hidden"]), alpha=float(m["alpha"]),
-                                            pose_param=pose_param, **g)
+        for name, gen in self._build_generators(m, cond, g, pose_param).items():
+            setattr(self, name, gen)
         ch = int(m["critic_hidden"])
         cc = dict(m.get("critic") or {})
         aa = bool(cc.get("antialias", False))
         self.pose_rich = bool(cc.get("pose_rich", False))
         vel = float(m.get("traj_vel_scale", 0.1))
         critics: dict[str, nn.Module] = {}
-        if a.get("motion_critic", False):
+        if self.arch == "deterministic":
+            pass  # regression: no critic (check_arch refused P, C and the motion critic)
+        elif a.get("motion_critic", False):
             critics["motion"] = MotionCritic(self.js, feat, hidden=int(cc.get("motion_hidden") or 2 * ch),
                                              antialias=aa, traj_vel_scale=vel)
         else:
             critics["traj"] = TrajectoryCritic(feat, hidden=2 * ch, init_pose_joints=J, vel_scale=vel, antialias=aa)
             critics["pose"] = PoseCritic(self.js, feat, hidden=int(cc.get("pose_hidden") or ch), rich=self.pose_rich,
                                          antialias=aa, traj_vel_scale=vel)
+        if cc.get("frame", False) and self.arch != "deterministic":
+            critics["frame"] = FrameCritic(self.js, feat, hidden=int(cc.get("frame_hidden") or 2 * ch))
         if self.flags["projection"]:
             critics["proj"] = ProjectionCritic(self.js, feat, image_size=crop_size, hidden=ch, antialias=aa)
         if self.flags["context"]:
@@ -158,6 +209,42 @@ class SGMModule(L.LightningModule):
         self._noise: torch.Generator | None = None
         self._noise_state: Tensor | None = None
         self._val: dict[str, list] = {}
+
+    def _build_generators(self, m: dict[str, Any], cond: int, g: dict[str, Any], pose_param: str
+                          ) -> dict[str, nn.Module]:
+        """The generator module(s) of ``model.arch`` by attribute name (``generator_names``)."""
+        J, alpha, T = self.js, float(m["alpha"]), self.T
+        if self.arch == "sgm":
+            if self.flags["separate"]:
+                return {"traj_gen": TrajectoryGenerator(cond, hidden=int(m["hidden"]), alpha=alpha, **g),
+                        "pose_gen": PoseGenerator(cond, J, hidden=int(m["hidden"]), pose_param=pose_param, **g)}
+            return {"joint_gen": JointGenerator(cond, J, hidden=int(m["joint_hidden"]), alpha=alpha,
+                                                pose_param=pose_param, **g)}
+        b = dict(m.get(self.arch) or {})
+        # widths left null follow the SGM sizes, so that experiment configs shrink every row alike
+        width = int(b.get("hidden") or 2 * int(m["joint_hidden"]))
+        embed = int(b.get("embed") or m["hidden"])
+        latent = int(b.get("latent_dim") or m["latent_channels"])
+        zero_out = bool(m.get("zero_out", False))
+        if self.arch == "hp_gan":
+            gen: nn.Module = HPGANGenerator(cond, J, T, latent_dim=latent, hidden=width, layers=int(b.get("layers", 2)),
+                                            embed=embed, alpha=alpha, vel_scale=float(m.get("traj_vel_scale", 0.02)),
+                                            zero_out=zero_out, pose_param=pose_param)
+        elif self.arch == "two_stage":
+            gen = TwoStageGenerator(cond, J, T, latent_dim=latent, hidden=width,
+                                    frame_latent_dim=int(b.get("frame_latent_dim") or 2 * latent),
+                                    spatial_hidden=int(b.get("spatial_hidden") or 2 * width),
+                                    spatial_layers=int(b.get("spatial_layers", 3)), embed=embed, alpha=alpha,
+                                    zero_out=zero_out, pose_param=pose_param)
+        else:
+            gen = DeterministicPredictor(cond, J, hidden=int(b.get("hidden") or m["hidden"]), alpha=alpha,
+                                         pose_param=pose_param, **g)
+        return {ARCH_GENERATOR[self.arch]: gen}
+
+    @property
+    def adversarial(self) -> bool:
+        """False for the deterministic predictor (regression, no critic)."""
+        return self.arch != "deterministic"
 
     # ---- randomness that resumes exactly ---------------------------------------------------------
     @property
@@ -189,7 +276,9 @@ class SGMModule(L.LightningModule):
     @property
     def generator_names(self) -> tuple[str, ...]:
         """The modules that make a sample (trained by the generator optimiser; EMA-averaged)."""
-        return ("encoder", "traj_gen", "pose_gen") if self.flags["separate"] else ("encoder", "joint_gen")
+        if self.arch == "sgm" and self.flags["separate"]:
+            return ("encoder", "traj_gen", "pose_gen")
+        return ("encoder", ARCH_GENERATOR[self.arch])
 
     def _part(self, name: str, use_ema: bool) -> nn.Module:
         return self.ema[name] if use_ema and self.ema is not None else getattr(self, name)
@@ -215,12 +304,12 @@ class SGMModule(L.LightningModule):
         ``use_ema`` samples the EMA generators (when the model keeps them)."""
         generator = self.noise if generator is None else generator
         cond = make_condition(feature, init_pose)
-        if self.flags["separate"]:
+        if self.arch == "sgm" and self.flags["separate"]:
             t = self._part("traj_gen", use_ema)(cond, num_samples=num_samples, generator=generator)
             p = self._part("pose_gen", use_ema)(cond, t.traj, init_pose, num_samples=num_samples, generator=generator,
                                                 velocities=t.velocities)
             return Motion(t.velocities, t.traj, p.poses)
-        s = self._part("joint_gen", use_ema)(cond, init_pose, num_samples=num_samples, generator=generator)
+        s = self._part(self.generator_names[1], use_ema)(cond, init_pose, num_samples=num_samples, generator=generator)
         return Motion(s.velocities, s.traj, s.poses)
 
     @torch.no_grad()
@@ -254,7 +343,7 @@ class SGMModule(L.LightningModule):
         if name == "pose":
             return (m.poses, m.velocities) if self.pose_rich else (m.poses,)
         return {"traj": (m.velocities,), "motion": (m.poses, m.velocities, m.traj), "proj": (m.poses, m.traj),
-                "context": (m.traj,)}[name]
+                "context": (m.traj,), "frame": (m.poses,)}[name]
 
     def _context_frames(self) -> Tensor | None:
         """Evenly spaced frames (random phase) for the context critic, or None for all T frames."""
@@ -274,6 +363,8 @@ class SGMModule(L.LightningModule):
             return lambda p, v=None: D(p, init, f, v)
         if name == "motion":
             return lambda p, v, t: D(p, init, f, v, t)
+        if name == "frame":
+            return lambda p: D(p, init, f)
         if name == "proj":
             return lambda p, t: D(p, t, ctx["start_root"], ctx["intrinsics"], f, init)
         idx = ctx.get("context_frames")
@@ -292,6 +383,8 @@ class SGMModule(L.LightningModule):
         gen_params = [p for n, p in self.named_parameters() if not n.startswith(("critics.", "ema."))]
         lr_c = o.get("lr_critic")
         opt_g = torch.optim.Adam(gen_params, lr=float(o["lr"]), betas=betas)
+        if not self.adversarial:
+            return opt_g
         opt_d = torch.optim.Adam(self.critics.parameters(), lr=float(o["lr"] if lr_c is None else lr_c), betas=betas)
         return [opt_g, opt_d]
 
@@ -375,7 +468,35 @@ class SGMModule(L.LightningModule):
             logs["gen/berhu"] = ld.detach()
         return total
 
+    def regression_step(self, batch: dict[str, Tensor]) -> None:
+        """The deterministic predictor's batch: one optimiser step on the regression loss (+ berHu
+        with D); no latent, no critic."""
+        opt_g = self.optimizers()
+        r = (self.hparams.loss or {}).get("regression") or {}
+        enc = self.encoder(batch["rgb"])
+        fake = self.generate(enc.feature, batch["init_pose"])
+        lt, lp = regression_loss(fake, real_motion(batch), str(r.get("kind", "l1")), float(r.get("traj_weight", 1.0)),
+                                 float(r.get("pose_weight", 1.0)))
+        total = lt + lp
+        logs = {"reg/traj": lt.detach(), "reg/pose": lp.detach()}
+        if self.flags["depth"]:
+            ld = berhu_loss(enc.depth.float(), batch["depth"], mask=batch["depth"] > 0)
+            total = total + float(self.hparams.loss["berhu_weight"]) * ld
+            logs["gen/berhu"] = ld.detach()
+        self._check_finite({"regression_loss": total})
+        opt_g.zero_grad(set_to_none=True)
+        self.manual_backward(total)
+        opt_g.step()
+        self.batches_seen += 1
+        self.update_ema()
+        logs["gen/total"], logs["batches_seen"] = total.detach(), torch.tensor(float(self.batches_seen))
+        bs = batch["rgb"].shape[0]
+        self.log_dict({f"train/{k}": v for k, v in logs.items()}, on_step=True, on_epoch=False, batch_size=bs)
+        self.log("train/regression", total.detach(), prog_bar=True, on_step=True, on_epoch=False, batch_size=bs)
+
     def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
+        if not self.adversarial:
+            return self.regression_step(batch)
         opt_g, opt_d = self.optimizers()
         real = real_motion(batch)
         enc = self.encoder(batch["rgb"])  # once per batch; critic steps reuse it detached
@@ -470,10 +591,7 @@ def count_parameters(module: nn.Module) -> int:
 
 
 def describe(module: SGMModule) -> dict[str, int]:
-    parts = {"encoder": module.encoder}
-    for n in ("traj_gen", "pose_gen", "joint_gen"):
-        if hasattr(module, n):
-            parts[n] = getattr(module, n)
+    parts = {n: getattr(module, n) for n in module.generator_names}
     parts.update({f"critic_{k}": v for k, v in module.critics.items()})
     return {k: count_parameters(v) for k, v in parts.items()}
 

@@ -19,7 +19,7 @@ from sgm.data.datamodule import SceneMotionDataModule
 from sgm.data.io import read_index
 from sgm.data.windows import check_root, sequence_path
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
-from sgm.module import SGMModule, absolute, describe, real_motion
+from sgm.module import SGMModule, absolute, check_arch, describe, real_motion
 
 log = logging.getLogger("sgm.train")
 
@@ -44,7 +44,12 @@ def validate_config(cfg: DictConfig) -> None:
     m, a, d = cfg.model, cfg.ablation, cfg.data
     for k in ABLATION_KEYS:
         if k not in a:
-            raise ConfigError(f"ablation.{k} is missing (ablation options: csgn, csgn_split, m, md, mdp, mdc, mdpc)")
+            raise ConfigError(f"ablation.{k} is missing (ablation options: csgn, csgn_split, m, md, mdp, mdc, mdpc, "
+                              f"hp_gan, two_stage, deterministic)")
+    try:
+        arch = check_arch(OmegaConf.to_container(m, resolve=True), OmegaConf.to_container(a, resolve=True))
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     if a.context and not a.depth:
         raise ConfigError("ablation.context=true needs ablation.depth=true: the context critic reads the "
                           "encoder's estimated depth map (C without D is not a valid row)")
@@ -55,7 +60,7 @@ def validate_config(cfg: DictConfig) -> None:
     if m.sigma_min > m.sigma_max:
         raise ConfigError(f"model.sigma_min={m.sigma_min} is larger than model.sigma_max={m.sigma_max}")
     T = int(d.window_length) - 1
-    if T != int(m.T0) * 2 ** int(m.K):
+    if arch in ("sgm", "deterministic") and T != int(m.T0) * 2 ** int(m.K):  # the recurrent baselines run any T
         raise ConfigError(f"data.window_length - 1 = {T} generated frames must equal model.T0 * 2^model.K = "
                           f"{m.T0} * 2^{m.K} = {int(m.T0) * 2 ** int(m.K)}")
     if int(d.crop_size) < 16:
@@ -178,7 +183,8 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
     dm.setup("fit")  # fails here, before any training, on an empty split
     fast = bool(cfg.trainer.get("fast_dev_run"))
     module = make_module(cfg, dm, None if fast else run_dir / "samples")
-    log.info("SGM %s: %s parameters %s", cfg.ablation.name, dm.joint_set, describe(module))
+    log.info("SGM %s (model.arch=%s): %s parameters %s", cfg.ablation.name, module.arch, dm.joint_set,
+             describe(module))
     loggers = make_loggers(cfg, run_dir)
     callbacks = list(callbacks or [])
     if cfg.get("max_batches"):

@@ -3,6 +3,8 @@
 # chosen by the probes of docs/results/probes.md; the paper's plain form is noise=stem
 # zero_out=false pose_param=free ema.decay=0 critic.antialias=false critic.pose_rich=false
 # loss.gp_every=1 loss.context_frames=null loss.diversity_weight=0.
+arch: sgm                  # sgm | hp_gan | two_stage | deterministic (the baselines: model/<arch>.yaml,
+                           # chosen by their rows ablation=hp_gan | two_stage | deterministic)
 feat_dim: 256
 scene_encoder:
   pretrained_path: null    # a local torchvision resnet18 ImageNet state dict (never downloaded)
@@ -29,6 +31,8 @@ critic:
   pose_rich: true          # D_pose also reads joint velocities, bone-length changes and the root velocity
   pose_hidden: null         # D_pose width (null: critic_hidden)
   motion_hidden: null       # the csgn row's single motion critic (null: 2 x critic_hidden, D_traj + D_pose)
+  frame: false             # a per-frame pose critic beside the others (the Two-Stage GAN baseline's spatial critic)
+  frame_hidden: null       # its width (null: 2 x critic_hidden)
 traj_vel_scale: 0.02       # D_traj reads velocities / this (metres/frame; 0.02 m/frame = 0.6 m/s -> 1)
 context:
   crop_size: null          # Hc = Wc; null = a quarter of data.crop_size
@@ -40,7 +44,7 @@ loss:
   gp_scale_by_target: false  # false: lambda * E[(|grad| - gamma)^2] (literal); true: lambda / gamma^2 * (...)
   drift: 0.001             # eps * E[D(real)^2] keeps critic outputs near 0
   berhu_weight: 1.0
-  weights: {traj: 1.0, pose: 1.0, proj: 1.0, context: 1.0, motion: 1.0}
+  weights: {traj: 1.0, pose: 1.0, proj: 1.0, context: 1.0, motion: 1.0, frame: 1.0}
   gp_every: 4              # lazy penalty: every k-th critic step, weighted by k (StyleGAN2); 1 = every step
   context_frames: 16       # the context critic reads this many evenly spaced frames (random phase); null = all
   diversity_weight: 1.0    # > 0: mode-seeking term, two samples for half the conditions (module.diversity_loss)

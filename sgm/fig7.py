@@ -1,0 +1,111 @@
+"""The paper's Fig. 7: standard deviation over time of K sampled trajectories, one curve per method.
+
+For each checkpoint: K samples for each of (up to) ``max_windows`` test windows, the spread of the
+K root trajectories at every frame (:func:`sgm.metrics.diversity.trajectory_std_over_time`), mean
+over the windows. The windows and the sample seeds are sgm-eval's (the first evaluated split with
+the same ``seed``, ``max_windows`` and ``batch_size``), so a curve equals that evaluation's
+``traj_std_curve_m``. A deterministic method draws K equal motions and scores exactly 0.
+
+    python -m sgm.fig7 ckpts=[a.ckpt,b.ckpt] names=[SGM,Deterministic] data.root=data/synth_default \\
+        out=docs/results/synth_fig7.png
+
+writes the plot and, beside it, ``<out>.json`` (curves, names, checkpoints, settings).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from sgm.data.datamodule import WindowDataset, collate_windows
+from sgm.data.windows import WindowSpec, check_root
+from sgm.metrics.diversity import trajectory_std_over_time
+from sgm.module import SGMModule
+
+
+@torch.no_grad()
+def trajectory_std_curve(model: SGMModule, root: str | Path, split: str = "test", num_samples: int = 5,
+                         max_windows: int = 200, seed: int = 0, batch_size: int = 32, window_step: int | None = 5,
+                         crop_px: int | None = None, progress: bool = False) -> dict[str, Any]:
+    """Mean over windows of the (T,) std of ``num_samples`` trajectories: ``{"curve": [T floats,
+    metres], "windows": n}``. Windows and seeds as :func:`sgm.evaluate.evaluate` draws them."""
+    if num_samples < 2:
+        raise ValueError(f"num_samples must be >= 2 for a spread of samples, got {num_samples}")
+    hp = model.hparams
+    spec = WindowSpec(int(hp.window_length), 5 if window_step is None else int(window_step),
+                      None if crop_px is None else int(crop_px), int(hp.crop_size))
+    ds = WindowDataset(check_root(str(root)), split, spec)
+    n = min(len(ds), int(max_windows))
+    if n == 0:
+        raise ValueError(f"data.root={root} has no {split} windows of {hp.window_length} frames")
+    gen = torch.Generator().manual_seed(int(seed))
+    idx = torch.randperm(len(ds), generator=gen)[:n].sort().values.tolist()
+    curves = []
+    for s in tqdm(range(0, n, batch_size), desc="fig7", disable=not progress):
+        batch = collate_windows([ds[i] for i in idx[s:s + batch_size]])
+        out = model.sample(batch, num_samples, seed=int(seed) * 7919 + s)
+        curves += [trajectory_std_over_time(t) for t in out["traj"]]
+    return {"curve": torch.stack(curves).mean(0).tolist(), "windows": n}
+
+
+def plot_fig7(curves: Sequence[Sequence[float]], names: Sequence[str], out: str | Path, fps: float,
+              num_samples: int) -> Path:
+    """Curves (metres per frame 1..T) against time in seconds, one line per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.0, 3.4))
+    for c, name in zip(curves, names):
+        t = np.arange(1, len(c) + 1) / float(fps)
+        ax.plot(t, c, label=name)
+    ax.set(xlabel="time (s)", ylabel="std of trajectories (m)",
+           title=f"Std over time of {num_samples} sampled trajectories")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def fig7(ckpts: Sequence[str], names: Sequence[str] | None, root: str | Path, out: str | Path, split: str = "test",
+         num_samples: int = 5, max_windows: int = 200, seed: int = 0, batch_size: int = 32,
+         window_step: int | None = 5, crop_px: int | None = None, progress: bool = True) -> dict[str, Any]:
+    """Sample every checkpoint, plot, and write ``<out>.json``; returns what the JSON holds."""
+    from sgm.evaluate import load_model
+
+    if not ckpts:
+        raise ValueError("ckpts is empty: give the checkpoints to compare, e.g. ckpts=[a.ckpt,b.ckpt]")
+    if names is not None and len(names) != len(ckpts):
+        raise ValueError(f"names has {len(names)} entries for {len(ckpts)} ckpts")
+    models = [load_model(c) for c in ckpts]  # every file is checked before any sampling
+    labels = list(names) if names is not None else [str(m.hparams.ablation["name"]) for m in models]
+    fps = {float(m.fps) for m in models}
+    if len(fps) != 1:
+        raise ValueError(f"the checkpoints were trained at different frame rates ({sorted(fps)} fps)")
+    rows = []
+    for c, m, name in zip(ckpts, models, labels):
+        r = trajectory_std_curve(m, root, split, num_samples, max_windows, seed, batch_size, window_step, crop_px,
+                                 progress=progress)
+        rows.append({"name": name, "ckpt": str(c), "arch": m.arch, **r})
+    png = plot_fig7([r["curve"] for r in rows], labels, out, fps.pop(), num_samples)
+    res = {"rows": rows, "data_root": str(root), "split": split, "num_samples": num_samples,
+           "max_windows": max_windows, "seed": seed, "batch_size": batch_size, "png": str(png)}
+    png.with_suffix(".json").write_text(json.dumps(res, indent=1))
+    return res
+
+
+if __name__ == "__main__":
+    from sgm.cli.fig7 import main
+
+    main()
