@@ -67,7 +67,8 @@ def plot_fig7(curves: Sequence[Sequence[float]], names: Sequence[str], out: str 
         ax.plot(t, c, label=name)
     ax.set(xlabel="time (s)", ylabel="std of trajectories (m)",
            title=f"Std over time of {num_samples} sampled trajectories")
-    ax.set_ylim(bottom=0)
+    top = max([max(c) for c in curves if len(c)] + [1e-3])
+    ax.set_ylim(-0.03 * top, 1.05 * top)  # a deterministic method's 0 line stays visible above the axis
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

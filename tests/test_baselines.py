@@ -242,3 +242,28 @@ def test_fig7_cli_one_line_errors(tiny_ckpts, tiny_synth, tmp_path):
     r = run(f"ckpts=[{tmp_path}/missing.ckpt]", f"data.root={tiny_synth}", f"out={tmp_path}/x.png")
     assert r.returncode == 2 and "missing.ckpt does not exist" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "x.png").exists()
+
+
+def test_table2_sweep_rows_compose_to_their_models(tiny_synth):
+    from sgm import PROJECT_ROOT
+    from sgm.sweep.driver import check_compose, train_config
+    from sgm.sweep.report import group_rows, markdown
+    from sgm.sweep.spec import load_sweep
+
+    path = PROJECT_ROOT / "sweeps" / "baselines_table2.yaml"
+    want = {"two_stage": "two_stage", "hp_gan": "hp_gan", "csgn": "sgm", "md": "sgm", "mdpc": "sgm"}
+    for proto in ("cpu", "gpu"):
+        sweep = load_sweep(path, [f"protocol={proto}", f"data.root={tiny_synth}"])
+        check_compose(sweep)
+        assert sweep.grid["ablation"] == list(want) and len(sweep.grid["seed"]) >= 3
+        for p in sweep.grid_points()[:: len(sweep.grid["seed"])]:
+            cfg = train_config(sweep, p, sweep.dir / "x", "x")
+            validate_config(cfg)
+            assert cfg.model.arch == want[p["ablation"]]
+            if proto == "cpu":  # experiment=cpu_budget shrinks the baselines with the others
+                assert cfg.model.hidden == 64
+    records = [{"number": i, "params": {"ablation": a, "seed": 0}, "metrics": {"test/fid_ave": float(i)}}
+               for i, a in enumerate(reversed(list(want)))]
+    table = markdown(group_rows(records, ["ablation"], "test"), "test", sweep.report["labels"])
+    labels = [line.split("|")[1].strip() for line in table.splitlines()[2:]]
+    assert labels == ["Two-Stage GAN", "HP-GAN", "CSGN", "CSGN + M (M+D)", "CSGN + M + G (M+D+P+C)"]

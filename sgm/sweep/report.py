@@ -15,10 +15,12 @@ import optuna
 from sgm.provenance import git_revision
 from sgm.sweep.spec import Sweep
 
-# Table 1's rows: the ablation option, its label and its M/D/P/C marks
+# The tables' rows (Table 2's baselines first, then Table 1's): the ablation option, its label and
+# its M/D/P/C marks. A sweep's ``report.labels`` (ablation option -> label) renames rows.
 ABLATION_ROWS = {
+    "two_stage": ("Two-Stage GAN", ""), "hp_gan": ("HP-GAN", ""),
     "csgn": ("CSGN", ""), "csgn_split": ("CSGN, split critics", ""), "m": ("M", "M"), "md": ("M+D", "MD"), "mdp": ("M+D+P", "MDP"),
-    "mdc": ("M+D+C", "MDC"), "mdpc": ("M+D+P+C (full)", "MDPC"),
+    "mdc": ("M+D+C", "MDC"), "mdpc": ("M+D+P+C (full)", "MDPC"), "deterministic": ("Deterministic", ""),
 }
 COLUMNS = [("fid_short", "FID short", 1), ("fid_mid", "FID mid", 1), ("fid_long", "FID long", 1),
            ("fid_ave", "FID ave ↓", 1), ("nc_30mm", "NC 30mm", 3), ("nc_45mm", "NC 45mm", 3),
@@ -73,20 +75,21 @@ def group_rows(records: list[dict[str, Any]], group_by: list[str], split: str) -
     return rows
 
 
-def _label(key: dict[str, str]) -> tuple[str, str]:
+def _label(key: dict[str, str], labels: dict[str, str] | None = None) -> tuple[str, str]:
     if "ablation" in key and key["ablation"] in ABLATION_ROWS:
         label, marks = ABLATION_ROWS[key["ablation"]]
+        label = str((labels or {}).get(key["ablation"], label))
         rest = [f"{k}={v}" for k, v in key.items() if k != "ablation"]
         return (label + (f" ({', '.join(rest)})" if rest else ""), marks)
     return (", ".join(f"{k}={v}" for k, v in key.items()) or "all", "")
 
 
-def markdown(rows: list[dict[str, Any]], split: str) -> str:
+def markdown(rows: list[dict[str, Any]], split: str, labels: dict[str, str] | None = None) -> str:
     with_marks = any(_label(r["key"])[1] for r in rows)
     head = ["Method"] + (["M", "D", "P", "C"] if with_marks else []) + [c[1] for c in COLUMNS] + ["runs"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        label, marks = _label(r["key"])
+        label, marks = _label(r["key"], labels)
         cells = [label] + ([("x" if f in marks else "") for f in "MDPC"] if with_marks else [])
         cells += [_fmt(*r[c], nd) for c, _, nd in COLUMNS] + [str(r["n"])]
         lines.append("| " + " | ".join(cells) + " |")
@@ -209,7 +212,7 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
         write_csv(rows, out_dir / f"table_{split}.csv")
         if sweep.is_grid:  # a search space has no groups: its trials table below says more
             over = sorted({k for r in records for k in r["params"]} - set(group_by))
-            lines += [f"## {split}: mean ± std over " + (", ".join(over) or "trials"), "", markdown(rows, split)]
+            lines += [f"## {split}: mean ± std over " + (", ".join(over) or "trials"), "", markdown(rows, split, sweep.report.get("labels"))]
     if not sweep.is_grid and records:
         cons = [c["metric"] for c in sweep.constraints]
         extra = [m for m in ("test/nc_ave",) if m != sweep.metric and m not in cons] + cons
