@@ -17,10 +17,12 @@ from sgm.sweep.spec import Sweep
 from sgm.sweep.stats import METRICS, SCENE_AGNOSTIC, Unit, claimed_direction, load_unit, paired_interval, \
     row_interval, verdict
 
-# Table 1's rows: the ablation option, its label and its M/D/P/C marks
+# The tables' rows (Table 2's baselines first, then Table 1's): the ablation option, its label and
+# its M/D/P/C marks. A sweep's ``report.labels`` (ablation option -> label) renames rows.
 ABLATION_ROWS = {
+    "two_stage": ("Two-Stage GAN", ""), "hp_gan": ("HP-GAN", ""),
     "csgn": ("CSGN", ""), "csgn_split": ("CSGN, split critics", ""), "m": ("M", "M"), "md": ("M+D", "MD"), "mdp": ("M+D+P", "MDP"),
-    "mdc": ("M+D+C", "MDC"), "mdpc": ("M+D+P+C (full)", "MDPC"),
+    "mdc": ("M+D+C", "MDC"), "mdpc": ("M+D+P+C (full)", "MDPC"), "deterministic": ("Deterministic", ""),
 }
 COLUMNS = [("fid_short", "FID short", 1), ("fid_mid", "FID mid", 1), ("fid_long", "FID long", 1),
            ("fid_ave", "FID ave ↓", 1), ("nc_30mm", "NC 30mm", 3), ("nc_45mm", "NC 45mm", 3),
@@ -75,20 +77,21 @@ def group_rows(records: list[dict[str, Any]], group_by: list[str], split: str) -
     return rows
 
 
-def _label(key: dict[str, str]) -> tuple[str, str]:
+def _label(key: dict[str, str], labels: dict[str, str] | None = None) -> tuple[str, str]:
     if "ablation" in key and key["ablation"] in ABLATION_ROWS:
         label, marks = ABLATION_ROWS[key["ablation"]]
+        label = str((labels or {}).get(key["ablation"], label))
         rest = [f"{k}={v}" for k, v in key.items() if k != "ablation"]
         return (label + (f" ({', '.join(rest)})" if rest else ""), marks)
     return (", ".join(f"{k}={v}" for k, v in key.items()) or "all", "")
 
 
-def markdown(rows: list[dict[str, Any]], split: str) -> str:
+def markdown(rows: list[dict[str, Any]], split: str, labels: dict[str, str] | None = None) -> str:
     with_marks = any(_label(r["key"])[1] for r in rows)
     head = ["Method"] + (["M", "D", "P", "C"] if with_marks else []) + [c[1] for c in COLUMNS] + ["runs"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        label, marks = _label(r["key"])
+        label, marks = _label(r["key"], labels)
         cells = [label] + ([("x" if f in marks else "") for f in "MDPC"] if with_marks else [])
         cells += [_fmt(*r[c], nd) for c, _, nd in COLUMNS] + [str(r["n"])]
         lines.append("| " + " | ".join(cells) + " |")
@@ -144,8 +147,10 @@ def interval_section(records: list[dict[str, Any]], group_by: list[str], split: 
     lines = [f"## {split}: mean over seeds with {pct} % intervals (two-stage bootstrap: seeds, then test-window "
              "folds; `sgm/sweep/stats.py`)", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    labels = sweep.report.get("labels") or {}
     for k in order:
         label, mk = ABLATION_ROWS.get(k, (k, ""))
+        label = str(labels.get(k, label))
         cells = [label] + ([("x" if f in mk else "") for f in "MDPC"] if marks else [])
         for m in ("fid_short", "fid_mid", "fid_long"):
             cells.append(_ci(row_interval(units[k], m, level)[0], float("nan"), float("nan"), 1))
@@ -332,7 +337,7 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
             section = interval_section(records, group_by, split, sweep)
             lines += section
             lines += [f"## {split}: mean ± std over " + (", ".join(over) or "trials")
-                      + (" (all columns)" if section else ""), "", markdown(rows, split)]
+                      + (" (all columns)" if section else ""), "", markdown(rows, split, sweep.report.get("labels"))]
     if not sweep.is_grid and records:
         cons = [c["metric"] for c in sweep.constraints]
         extra = [m for m in ("test/nc_ave",) if m != sweep.metric and m not in cons] + cons
