@@ -119,3 +119,48 @@ def motion_gif(rgb: np.ndarray, K: np.ndarray, real: np.ndarray, fake: np.ndarra
     frames[0].save(path, save_all=True, append_images=frames[1:], duration=round(1000 * frame_step / motion_fps),
                    loop=0)
     return path
+
+
+#: One colour for every motion of a blinded clip (the validation GIF draws the truth green).
+CLIP_COLOUR = (255, 170, 20)
+
+
+def motion_clip(rgb: np.ndarray, K: np.ndarray, motion: np.ndarray, joint_set: str, path: str | Path,
+                scale: int = 3, frame_step: int = 2, motion_fps: float = 30.0,
+                colour: tuple[int, int, int] = CLIP_COLOUR) -> Path:
+    """An animated GIF of ONE motion over its scene crop: the projected skeleton frame by frame
+    and the root path so far. rgb (3, S, S) in [0, 1]; K (3, 3) crop intrinsics; motion (T, J, 3).
+
+    Unlike ``motion_gif`` nothing in the picture or the file tells where the motion came from
+    (one colour, no caption, no GIF comment), so it can be shown blinded in a user study.
+    """
+    from PIL import Image, ImageDraw
+
+    js = get_joint_set(joint_set)
+    base = (np.clip(np.transpose(rgb, (1, 2, 0)), 0, 1) * 255).astype(np.uint8)
+    S = base.shape[0]
+    # one palette for every frame (the scene's 255 colours and the motion's colour at index 255):
+    # frames differ only where the motion is drawn, so the GIF stays small
+    base = Image.fromarray(base).resize((S * scale, S * scale), Image.NEAREST).quantize(colors=255)
+    palette = (base.getpalette() + [0] * 768)[:768]
+    palette[765:768] = list(colour)
+    base.putpalette(palette)
+    uv, ok = project_np(motion, K)
+    p = uv * scale
+    width = max(1, scale // 2)
+    frames = []
+    for t in range(0, motion.shape[0], frame_step):
+        canvas = base.copy()
+        d = ImageDraw.Draw(canvas)
+        path_pts = [tuple(p[s, js.root]) for s in range(t + 1) if ok[s, js.root]]
+        if len(path_pts) > 1:
+            d.line(path_pts, fill=255, width=width)
+        if ok[t].all():
+            for a, b in js.bones:
+                d.line([tuple(p[t, a]), tuple(p[t, b])], fill=255, width=width + 1)
+        frames.append(canvas)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=round(1000 * frame_step / motion_fps),
+                   loop=0, optimize=False)
+    return path

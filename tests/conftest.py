@@ -26,3 +26,20 @@ def tiny_erd(tiny_synth, tmp_path_factory):
     train_erd_bundle(tiny_synth, (16, 32), epochs=1, enc=16, lstm=32, dec=(16, 8), path=bundle,
                      progress=False, max_clips=200)
     return bundle
+
+
+@pytest.fixture(scope="session")
+def tiny_ckpts(tiny_synth, tmp_path_factory):
+    """Two checkpoints of the tiny benchmark (csgn and mdpc, two training batches each) with
+    the names the study and HTML-report tests give them."""
+    from test_module import compose_cfg
+
+    from sgm.train import train
+
+    out = {}
+    for name, ablation in (("CSGNbaseline", "csgn"), ("FullModelMG", "mdpc")):
+        tmp = tmp_path_factory.mktemp(f"ckpt_{ablation}")
+        res = train(compose_cfg(tiny_synth, tmp, f"ablation={ablation}", "trainer.max_epochs=1",
+                                "trainer.limit_train_batches=2", "trainer.limit_val_batches=0", "sample_sheet=false"))
+        out[name] = res["checkpoint"]
+    return out
