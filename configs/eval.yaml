@@ -16,6 +16,8 @@ reference_windows: 4000  # real training windows: the Motion FID reference distr
 batch_size: 32
 seed: 0
 progress: true
+html: false              # also write <out>/html/index.html: a static page with the tables, plots and samples
+html_samples: 4          # conditions animated on that page (the model and GT side by side)
 collision:
   radii_mm: [30, 45, 60]
   thresholds: [40, 60, 80, 100]

@@ -2,6 +2,7 @@
 reports, and the offline wandb runs read back."""
 
 import os
+import re
 import subprocess
 import sys
 import time
@@ -114,6 +115,15 @@ def test_grid_sweep_runs_reports_and_logs_to_wandb(tmp_path, tiny_synth, tiny_er
     rep = build_report(sweep, study, out=tmp_path / "docs" / "table.md")  # a committed copy with its plots
     assert (tmp_path / "docs" / "table" / "history.png").is_file()
     assert "![history](table/history.png)" in (tmp_path / "docs" / "table.md").read_text()
+    # its static HTML page: the table, the plots, and one run per row sampled on the same conditions
+    from sgm.report_html import sweep_page
+    from sgm.sweep.report import collect
+
+    page = sweep_page(sweep, rep, collect(study), samples=1)
+    h = page.read_text()
+    assert "<td>M+D+P+C (full)</td>" in h and 'src="assets/history.png"' in h
+    assert re.findall(r"<th>(M|M\+D\+P\+C \(full\)) \(trial \d\)</th>", h) == ["M", "M+D+P+C (full)"]
+    assert len(list((page.parent / "assets").glob("sample_0_*.gif"))) == 3  # two rows and GT
 
     # each trial is one offline wandb run in the sweep's group, with losses, metrics and media
     runs = [read_run(p) for p in find_runs(sweep.dir)]

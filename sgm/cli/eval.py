@@ -31,7 +31,13 @@ def main(cfg: DictConfig) -> None:
 
     res = evaluate(cfg)
     print((Path(res["out"]) / "results.md").read_text())
-    print(json.dumps({"out": res["out"]}), file=sys.stderr)
+    out = {"out": res["out"]}
+    if cfg.get("html"):
+        from sgm.report_html import eval_page
+
+        out["html"] = str(eval_page(res["out"], samples=int(cfg.html_samples), seed=int(cfg.seed), ckpt=str(cfg.ckpt),
+                                    data_root=str(cfg.data.root)))
+    print(json.dumps(out), file=sys.stderr)
 
 
 if __name__ == "__main__":

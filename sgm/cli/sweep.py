@@ -45,7 +45,7 @@ def _truthy(v: str | None) -> bool:
     return str(v).lower() in ("1", "true", "yes", "on")
 
 
-def _main(argv: list[str], report_only: bool = False) -> None:
+def _main(argv: list[str], report_only: bool = False) -> dict | None:
     logging.basicConfig(level=logging.INFO, format="[%(asctime)s][%(name)s][%(levelname)s] - %(message)s")
     logging.getLogger("optuna").setLevel(logging.WARNING)
     logging.getLogger("matplotlib").setLevel(logging.WARNING)
@@ -70,7 +70,7 @@ def _main(argv: list[str], report_only: bool = False) -> None:
         rep = build_report(sweep, study, command=command.replace(" report=true", ""))
         print(rep["markdown"])
         print(f"sgm-sweep: report of {rep['records']} completed trials -> {rep['out']}", file=sys.stderr)
-        return
+        return {"report": rep, "sweep": sweep, "study": study}
     from sgm.sweep.driver import open_study, requeue_failed, run_sweep
 
     if _truthy(driver.get("retry_failed")):
@@ -105,6 +105,11 @@ def main() -> None:
 
 
 def report_main() -> None:
+    if "--html" in sys.argv[1:]:  # a static page of a sweep or of an evaluation folder (sgm/report_html.py)
+        from sgm.report_html import html_main
+
+        one_line_errors("sgm-report")(html_main)(sys.argv[1:], _main)
+        return
     one_line_errors("sgm-report")(_main)(sys.argv[1:], report_only=True)
 
 
