@@ -30,7 +30,7 @@ th,td{border:1px solid #ccc;padding:.2rem .45rem;text-align:right}th{background:
 td:first-child,th:first-child{text-align:left}
 code{background:#f0f0ec;padding:0 .2rem}
 .plots img{max-width:100%;border:1px solid #ddd;background:#fff}
-.samples td{text-align:center;vertical-align:top}.samples img{width:192px;height:192px;image-rendering:pixelated}
+.samples td,.samples th{text-align:center;vertical-align:top}.samples img{width:192px;height:192px;image-rendering:pixelated}
 .note{color:#555;font-size:.88rem}
 """
 

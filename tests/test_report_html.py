@@ -10,17 +10,32 @@ import pytest
 from PIL import Image
 
 from browser import chrome, console_errors, images_loaded
-from sgm.evaluate import evaluate
 from sgm.report_html import eval_page, markdown_to_html
-from test_eval import eval_cfg
 
 
 @pytest.fixture(scope="module")
 def evaluated(tiny_synth, tiny_erd, tiny_ckpts, tmp_path_factory):
+    """``sgm-eval ... html=true`` (in this process): the evaluation and its page."""
+    from hydra.core.global_hydra import GlobalHydra
+
+    from sgm.cli.eval import main
+
     out = tmp_path_factory.mktemp("html_eval") / "eval"
-    evaluate(eval_cfg(f"ckpt={tiny_ckpts['FullModelMG']}", f"data.root={tiny_synth}", f"erd.path={tiny_erd}",
-                      f"out={out}", "splits=[test]", "num_samples=2", "max_windows=6", "reference_windows=48",
-                      "progress=false", "collision.stride=4", "name=FullModelMG"))
+    argv = ["sgm-eval", f"ckpt={tiny_ckpts['FullModelMG']}", f"data.root={tiny_synth}", f"erd.path={tiny_erd}",
+            f"out={out}", "splits=[test]", "num_samples=2", "max_windows=6", "reference_windows=48",
+            "progress=false", "collision.stride=4", "name=FullModelMG", "html=true", "html_samples=1"]
+    mp = pytest.MonkeyPatch()
+    mp.setattr(sys, "argv", argv)
+    GlobalHydra.instance().clear()
+    try:
+        main()
+    finally:
+        mp.undo()
+        GlobalHydra.instance().clear()
+    page = (out / "html" / "index.html").read_text()
+    assert "<title>Evaluation: FullModelMG</title>" in page
+    assert sorted(p.name for p in (out / "html" / "assets").iterdir()) == ["plots.png", "sample_0_FullModelMG.gif",
+                                                                          "sample_0_GT.gif"]
     return out
 
 
