@@ -23,6 +23,8 @@ bootstrap:               # confidence intervals over test windows (sgm/metrics/b
   replicates: 0          # 0: off; sweeps use 200
   folds: 20              # windows are dealt into this many folds; a replicate draws folds with replacement
   level: 0.95
+html: false              # also write <out>/html/index.html: a static page with the tables, plots and samples
+html_samples: 4          # conditions animated on that page (the model and GT side by side)
 collision:
   radii_mm: [30, 45, 60]
   thresholds: [40, 60, 80, 100]
