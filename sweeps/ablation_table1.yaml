@@ -30,7 +30,7 @@ protocols:
     trial_budget_s: 1500
   gpu:
     description: the paper's settings (150 epochs, full-size networks, 128 px crops, K = 5, 1000 windows)
-    train: [experiment=null, trainer=gpu, trainer.max_epochs=150, data.crop_size=128, data.batch_size=32]
+    train: [~experiment=cpu_budget, trainer=gpu, trainer.max_epochs=150, data.crop_size=128, data.batch_size=32]
     eval: {splits: [test, test_view], max_windows: 1000, num_samples: 5, bootstrap.replicates: 200}
     trial_budget_s: 86400
 report:

@@ -107,3 +107,35 @@ def test_report_prints_intervals_claims_and_the_scene_awareness_check(tmp_path):
     assert aware and aware[0].endswith("better than the reference |")  # 0.90 vs 0.85, same windows
     assert interval_section([{"params": {"ablation": "md"}, "run_dir": str(tmp_path / "none")}], ["ablation"],
                             "test", sweep) == []
+
+
+def test_report_include_reads_shared_rows_from_another_study_with_the_same_protocol(tmp_path):
+    import optuna
+    import yaml
+
+    from sgm.sweep.report import included_records
+    from sgm.sweep.spec import SweepError, load_sweep
+
+    def spec(name, rows, train, **extra):
+        d = {"name": name, "base": ["data.root=/x"], "grid": {"ablation": rows, "seed": [0, 1]},
+             "objective": {"metric": "test/fid_ave", "direction": "minimize"}, "protocol": "cpu",
+             "protocols": {"cpu": {"train": train, "eval": {"max_windows": 8}}},
+             "storage": f"sqlite:///{tmp_path / name}.db", "dir": str(tmp_path / name), **extra}
+        p = tmp_path / f"{name}.yaml"
+        p.write_text(yaml.safe_dump(d))
+        return p
+
+    t1 = spec("t1", ["csgn", "md"], ["max_batches=5"])
+    study = optuna.create_study(study_name="t1", storage=f"sqlite:///{tmp_path / 't1'}.db")
+    dist = {"ablation": optuna.distributions.CategoricalDistribution(["csgn", "md"]),
+            "seed": optuna.distributions.CategoricalDistribution([0, 1, 2])}
+    for ab, seed in (("csgn", 0), ("md", 0), ("md", 2)):
+        study.add_trial(optuna.trial.create_trial(params={"ablation": ab, "seed": seed}, distributions=dist, value=1.0,
+                                                  user_attrs={"run_dir": f"/r/{ab}{seed}", "metrics": {}}))
+    t2 = spec("t2", ["hp_gan"], ["max_batches=5"], report={"include": [{"sweep": str(t1), "rows": ["md"]}]})
+    recs, notes = included_records(load_sweep(t2))
+    assert [(r["params"]["ablation"], r["params"]["seed"]) for r in recs] == [("md", 0)]  # seed 2: not in t2's grid
+    assert "rows md from the study of" in notes[0]
+    other = spec("t3", ["hp_gan"], ["max_batches=9"], report={"include": [{"sweep": str(t1), "rows": ["md"]}]})
+    with pytest.raises(SweepError, match="trains or evaluates differently"):
+        included_records(load_sweep(other))

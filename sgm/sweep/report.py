@@ -13,7 +13,7 @@ import numpy as np
 import optuna
 
 from sgm.provenance import git_revision
-from sgm.sweep.spec import Sweep
+from sgm.sweep.spec import Sweep, SweepError, load_sweep
 from sgm.sweep.stats import METRICS, SCENE_AGNOSTIC, Unit, claimed_direction, load_unit, paired_interval, \
     row_interval, verdict
 
@@ -233,6 +233,36 @@ def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
             w.writerow([r["key"][k] for k in keys] + [x for c, _, _ in COLUMNS for x in r[c][:2]] + [r["n"]])
 
 
+def included_records(sweep: Sweep) -> tuple[list[dict[str, Any]], list[str]]:
+    """Rows a sweep shares with another one (``report.include: [{sweep: <file>, rows: [...]}]``):
+    the other study's finished trials of those rows, when both sweeps train and evaluate with the
+    same overrides (same base, protocol and evaluation settings); else a one-line error. Returns
+    the records and a line per source for the report's header."""
+    from sgm.sweep.driver import make_storage
+
+    records, notes = [], []
+    for inc in sweep.report.get("include") or []:
+        if not isinstance(inc, dict) or "sweep" not in inc or not inc.get("rows"):
+            raise SweepError(f"report.include: each entry needs a sweep file and rows, got {inc!r}")
+        other = load_sweep(inc["sweep"], [f"protocol={sweep.protocol}"] if sweep.protocol else [])
+        if other.train != sweep.train or other.eval != sweep.eval:
+            raise SweepError(f"report.include: {inc['sweep']} trains or evaluates differently from {sweep.path} "
+                             f"(train {other.train} vs {sweep.train}); its rows cannot share a table")
+        try:
+            study = optuna.load_study(study_name=other.name, storage=make_storage(other.storage))
+        except KeyError:
+            raise SweepError(f"report.include: no study {other.name!r} in {other.storage} (run {inc['sweep']} "
+                             f"first)") from None
+        rows = {str(r) for r in inc["rows"]}
+        seeds = {str(v) for v in (sweep.grid or {}).get("seed", [])}
+        got = [r for r in collect(study) if str(r["params"].get("ablation")) in rows
+               and (not seeds or str(r["params"].get("seed")) in seeds)]
+        records += got
+        notes.append(f"rows {', '.join(sorted(rows))} from the study of `{inc['sweep']}` ({len(got)} trials, "
+                     f"same protocol and evaluation)")
+    return records, notes
+
+
 def optuna_plots(study: optuna.Study, out_dir: Path) -> list[Path]:
     """Optimisation history, parameter importances and slices (matplotlib backend)."""
     import matplotlib
@@ -298,6 +328,8 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
     out_dir = sweep.dir / "report"
     out_dir.mkdir(parents=True, exist_ok=True)
     records = collect(study)
+    shared, shared_notes = included_records(sweep)
+    records += shared
     all_trials = study.get_trials(deepcopy=False)
     states: dict[str, int] = {}
     for t in all_trials:
@@ -320,6 +352,7 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
              + ", ".join(f"{v} {k.lower()}" for k, v in sorted(states.items())),
              f"- wall time (first trial start to last trial end): {wall / 60:.1f} min; "
              f"sum of completed trials' time: {trial_s / 60:.1f} min",
+             *[f"- {n}" for n in shared_notes],
              f"- objective: {sweep.direction} `{sweep.metric}`"
              + (_best(study, sweep) if records and not sweep.is_grid else ""),
              ""]
