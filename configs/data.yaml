@@ -17,10 +17,12 @@ raw: null              # folder holding GTA-IM sequence folders (or one sequence
 gta_im:
   height: 180          # stored image height (width keeps the aspect ratio)
   window_step: 5       # condition images are stored every window_step frames
-  fps: 30.0
+  fps: 30.0            # only the 30 fps release converts (the paper's windows are defined at 30 fps)
   min_frames: 65
   default_split: train
   splits: {}           # e.g. {test: [room ids or sequence names], test_view: [...]}
+  split_file: null     # or a split file, e.g. splits/gta_im_paper.yaml (the paper's protocol)
+  scenes: null         # YAML/JSON sequence -> scene id, for sequences whose realtimeinfo.gz has no room
 
 hydra:
   run:

@@ -54,7 +54,7 @@ class GtaFixture:
     joints_cam: np.ndarray  # (T, 21, 3)
     joints_2d: np.ndarray  # (T, 21, 2)
     world2cam_col: np.ndarray  # (T, 4, 4) column-vector convention
-    intrinsics: np.ndarray  # (3, 3) at full resolution
+    intrinsics: np.ndarray  # (3, 3) at full resolution (the npz holds one copy per frame)
     size: tuple[int, int]  # (H, W)
     near: np.ndarray  # (T,)
     far: np.ndarray  # (T,)
@@ -116,8 +116,18 @@ def make_gta_im_sequence(
     near_far: str = "pickle",  # "pickle" | "no_far" | "no_clips" | "no_pickle"
     image_frames: str = "windows",  # "windows" (every 5th frame) | "all"
     seed: int = 0,
+    intrinsics: str = "per_frame",  # "per_frame" (T, 3, 3) as gen_npz.py | "single" (3, 3) | "zoom"
+    realtime: str = "dict",  # "dict" (frames + setting) | "no_setting" | "list" | "none"
 ) -> GtaFixture:
-    """Write one GTA-IM sequence folder ``dir/name`` and return what it contains."""
+    """Write one GTA-IM sequence folder ``dir/name`` and return what it contains.
+
+    ``info_frames.npz`` holds exactly what the official ``gen_npz.py`` saves: ``joints_2d``
+    (T, 21, 2), ``joints_3d_cam`` (T, 21, 3), ``joints_3d_world`` (T, 21, 3), ``world2cam_trans``
+    (T, 4, 4) in the row-vector convention (``X_cam_h = X_world_h @ M``) and ``intrinsics``
+    (T, 3, 3), one matrix per frame, all float64 (``np.savez``, uncompressed). ``realtimeinfo.gz``
+    is a plain pickle: ``gen_npz.py``'s dict with ``'frames'`` (per-frame dicts with ``'time'``),
+    here optionally with ``['setting']['room']``, or the capture tools' plain list of frames.
+    """
     rng = np.random.default_rng(seed)
     H, W = size
     path = Path(dir) / name
@@ -141,8 +151,13 @@ def make_gta_im_sequence(
     uvz = joints_cam @ K.T
     joints_2d = uvz[..., :2] / uvz[..., 2:3]
 
+    Ks = np.repeat(K[None], T, axis=0)  # gen_npz.py appends one matrix per frame
+    if intrinsics == "zoom":
+        Ks[T // 2:, 0, 0] *= 1.1
+        Ks[T // 2:, 1, 1] *= 1.1
     np.savez(path / "info_frames.npz", joints_2d=joints_2d, joints_3d_cam=joints_cam,
-             joints_3d_world=joints_world, world2cam_trans=world2cam_trans, intrinsics=K)
+             joints_3d_world=joints_world, world2cam_trans=world2cam_trans,
+             intrinsics=K if intrinsics == "single" else Ks)
 
     near = np.full(T, 0.15)
     far = np.where(t % 2 == 0, 800.0, 1000.0)  # per-frame clips (the decoder must use each)
@@ -162,9 +177,13 @@ def make_gta_im_sequence(
     if near_far != "no_pickle":
         with open(path / "info_frames.pickle", "wb") as fh:
             pickle.dump(info, fh)
-    with open(path / "realtimeinfo.gz", "wb") as fh:  # a plain pickle despite its name
-        pickle.dump({"frames": [{"frame": i} for i in range(T)],
-                     "setting": {"room": room, "weather": "clear"}}, fh)
+    frames_raw = [{"time": 1000 * i // 30, "head": joints_world[i, 0].tolist(),
+                   "cam_near_clip": float(near[i]), "cam_field_of_view": fov_deg} for i in range(T)]
+    rt = {"dict": {"frames": frames_raw, "setting": {"room": room, "weather": "clear"}},
+          "no_setting": {"frames": frames_raw}, "list": frames_raw}.get(realtime)
+    if rt is not None:
+        with open(path / "realtimeinfo.gz", "wb") as fh:  # a plain pickle despite its name
+            pickle.dump(rt, fh)
 
     frames = range(0, T, 5) if image_frames == "windows" else range(T)
     vv, uu = np.mgrid[0:H, 0:W]

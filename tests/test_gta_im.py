@@ -95,7 +95,8 @@ def test_condition_frames_images_and_depth(converted):
     _, fix, fix2, _, seq = converted
     np.testing.assert_array_equal(seq.image_frames, [0, 5, 10, 15])  # starts with 65 frames after
     assert seq.fps == 30.0 and seq.scene_id == "r001" and seq.split == "train"
-    assert seq.meta == {"source": "gta_im", "raw_sequence": NAME, "near_far": "pickle"}
+    assert seq.meta == {"source": "gta_im", "raw_sequence": NAME, "near_far": "pickle",
+                        "scene_from": "realtimeinfo"}
     for k, f in enumerate(seq.image_frames):
         # Nearest at pixel centres, person pixels kept, decoded with that frame's clip planes.
         np.testing.assert_allclose(seq.depth[k], fix.depth_true[f][1::3, 1::3], rtol=1e-6)
@@ -295,7 +296,7 @@ def test_failure_midway_leaves_no_temporary_folder(tmp_path, monkeypatch):
 def test_splits_and_round_trip(converted):
     root, fix, fix2, summary, _ = converted
     assert summary["converted"] == 2 and summary["skipped"] == 0
-    assert summary["splits"] == {"train": 1, "test": 1} and summary["scenes"] == ["7", "r001"]
+    assert summary["splits"] == {"train": 1, "test": 1} and summary["scenes"] == ["r001", "r007"]
     index = json.loads((root / "out" / "index.json").read_text())
     for e in index["sequences"]:
         seq = load_sequence(root / "out" / e["file"])
@@ -306,11 +307,11 @@ def test_splits_and_round_trip(converted):
 
 def test_single_sequence_folder_and_name_split(tmp_path):
     fix = make_gta_im_sequence(tmp_path / "raw", NAME, room="r002")
-    s = convert_gta_im(fix.path, tmp_path / "out", height=None, progress=False, fps=5.0,
+    s = convert_gta_im(fix.path, tmp_path / "out", height=None, progress=False,
                        splits={"val": ["r002"], "test_view": [NAME]})
     assert s["sequences"] == [NAME]
     seq = load_sequence(tmp_path / "out" / "sequences" / f"{NAME}.npz")
-    assert seq.split == "test_view" and seq.fps == 5.0 and seq.image_size == fix.size
+    assert seq.split == "test_view" and seq.fps == 30.0 and seq.image_size == fix.size
     np.testing.assert_allclose(seq.intrinsics, fix.intrinsics)
     np.testing.assert_allclose(seq.depth[0], fix.depth_true[0], rtol=1e-6)
     np.testing.assert_array_equal(seq.person_mask[0], fix.person_mask[0])

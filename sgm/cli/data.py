@@ -43,7 +43,8 @@ def run_data(cfg: DictConfig) -> dict:
         result = convert_gta_im(Path(str(cfg.raw)), out, height=g.height, window_step=g.window_step,
                                 splits=OmegaConf.to_container(g.splits) or None, default_split=g.default_split,
                                 overwrite=bool(cfg.overwrite), progress=bool(cfg.progress), fps=g.fps,
-                                min_frames=g.min_frames)
+                                min_frames=g.min_frames, scenes=g.get("scenes"),
+                                split_file=g.get("split_file"))
         result.update(finalize(out, bool(cfg.summary)))
     if "summary" in result:
         for split, s in result["summary"]["splits"].items():

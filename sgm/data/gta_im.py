@@ -1,14 +1,27 @@
 """GTA-IM adapter: raw sequence folders -> the canonical processed format (``sgm.data.format``).
 
-Raw layout (facts in ``shared/reference/datasets.md``): one folder per sequence, named by its
-capture timestamp, holding ``info_frames.npz`` (``joints_2d``, ``joints_3d_cam``,
-``joints_3d_world`` with 21 joints, ``world2cam_trans`` per frame, ``intrinsics``),
-``info_frames.pickle`` (per-frame dicts with the clip planes), ``realtimeinfo.gz`` (a *plain*
-pickle whose ``['setting']['room']`` is the scene id) and per frame ``{:05d}.jpg`` colour,
-``{:05d}.png`` encoded depth and ``{:05d}_id.png`` instance ids.
+Raw layout (facts in ``shared/reference/datasets.md``, checked against the official
+``gen_npz.py``): one folder per sequence, named by its capture timestamp, holding
+``info_frames.npz`` (float64 ``joints_2d`` (T, 21, 2), ``joints_3d_cam`` and ``joints_3d_world``
+(T, 21, 3), ``world2cam_trans`` (T, 4, 4) row-vector, ``intrinsics`` (T, 3, 3): one matrix per
+frame; a single (3, 3) is accepted too), ``info_frames.pickle`` (per-frame dicts with the clip
+planes), ``realtimeinfo.gz`` (a *plain* pickle: a dict with ``'frames'``, optionally with
+``['setting']['room']``, or a plain list of per-frame dicts) and per frame ``{:05d}.jpg``
+colour, ``{:05d}.png`` encoded depth and ``{:05d}_id.png`` instance ids.
 
 What the conversion does, and the choices it makes where the paper and the dataset are silent:
 
+* Camera matrix: the canonical format holds one per sequence. Per-frame matrices that agree
+  (relative 1e-6) are that one; a sequence whose matrices differ (a zoom) is skipped with a
+  one-line reason (our choice: GTA-IM captures keep the field of view fixed within a sequence,
+  and carrying a matrix per frame would change the format every reader shares).
+* Scene id: the room id in ``realtimeinfo.gz`` (``['setting']['room']``, an integer n written
+  ``r%03d`` as the public GTA-IM tools name rooms), or the user mapping ``scenes``
+  (sequence -> scene; it wins where it names a sequence). A sequence with neither stops the
+  conversion with one line listing every such sequence, before anything is written.
+* Frame rate: only the 30 fps release converts; ``fps`` other than 30 is refused, and a
+  sequence whose median root speed exceeds 3 m/s at 30 fps (the 5 fps release read as 30 fps
+  walks at about 6 m/s) is skipped with a reason naming the 5 fps release.
 * Joints: the GTA19 subset of ``joints_3d_world`` (float32, metres). ``world2cam`` is the
   transpose of GTA-IM's row-vector ``world2cam_trans`` (float64, one per frame).
 * Condition images are stored only for frames that can start a window: ``0, window_step,
@@ -78,6 +91,13 @@ PICKLE_NAME = "info_frames.pickle"
 REALTIME_NAME = "realtimeinfo.gz"
 _NPZ_KEYS = ("joints_2d", "joints_3d_world", "world2cam_trans", "intrinsics")
 _HEAD = 0  # GTA-IM joint index of the head
+_ROOT = 14  # spine4
+_K_RTOL = 1e-6  # per-frame camera matrices closer than this (relative to fx) are one camera
+#: The only frame rate converted: the paper's windows (65 frames, step 5) are defined at 30 fps.
+RELEASE_FPS = 30.0
+#: Median root speed above which a sequence is taken for the 5 fps release read at 30 fps
+#: (indoor GTA-IM motion walks at about 1 m/s; read 6x too fast that is about 6 m/s).
+_MAX_MEDIAN_SPEED = 3.0
 
 
 # ---- restricted unpickling ---------------------------------------------------------------------
@@ -223,7 +243,7 @@ def _check_npz(path: Path, a: dict[str, np.ndarray], min_frames: int) -> int:
     T = jw.shape[0]
     if T < min_frames:
         raise _Skip(f"{path}: sequence too short ({T} frames < min_frames={min_frames})")
-    shapes = {"joints_2d": (T, 21, None), "world2cam_trans": (T, 4, 4), "intrinsics": (3, 3)}
+    shapes = {"joints_2d": (T, 21, None), "world2cam_trans": (T, 4, 4)}
     for k, shp in shapes.items():
         s = a[k].shape
         if len(s) != len(shp) or any(e is not None and e != g for e, g in zip(shp, s)) or \
@@ -242,10 +262,30 @@ def _check_npz(path: Path, a: dict[str, np.ndarray], min_frames: int) -> int:
     if not np.allclose(M[:, :, 3], [0.0, 0.0, 0.0, 1.0], atol=1e-6):
         raise _Skip(f"{path}: key 'world2cam_trans' is not a row-vector transform "
                     "(last column must be [0, 0, 0, 1])")
-    K = a["intrinsics"].astype(np.float64)
-    if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise _Skip(f"{path}: key 'intrinsics' is not a valid camera matrix")
+    a["intrinsics"] = _one_camera_matrix(path, a["intrinsics"], T)
     return T
+
+
+def _one_camera_matrix(path: Path, K: np.ndarray, T: int) -> np.ndarray:
+    """The sequence's (3, 3) camera matrix from ``intrinsics`` of shape (T, 3, 3) or (3, 3).
+
+    ``gen_npz.py`` saves one matrix per frame (from each frame's ``cam_field_of_view``). The
+    canonical format holds one matrix per sequence, so per-frame matrices must agree (relative
+    1e-6); a sequence whose camera zooms is refused with the range of its focal lengths.
+    """
+    if K.shape not in ((3, 3), (T, 3, 3)):
+        raise _Skip(f"{path}: key 'intrinsics' has shape {K.shape}, expected (T, 3, 3) (gen_npz.py) "
+                    "or (3, 3)")
+    K = K.astype(np.float64).reshape(-1, 3, 3)
+    if not np.isfinite(K).all() or (K[:, 0, 0] <= 0).any() or (K[:, 1, 1] <= 0).any():
+        raise _Skip(f"{path}: key 'intrinsics' is not a valid camera matrix")
+    spread = np.abs(K - K[0]).max(axis=0)
+    if (spread > _K_RTOL * K[0, 0, 0]).any():
+        fx = K[:, 0, 0]
+        raise _Skip(f"{path}: key 'intrinsics' changes over the sequence (fx {fx.min():.6g} .. "
+                    f"{fx.max():.6g} px, a zoom); the canonical format holds one camera matrix per "
+                    "sequence, so zooming sequences are not converted")
+    return K[0]
 
 
 def _clip_planes(seq_dir: Path, T: int) -> tuple[np.ndarray, np.ndarray, str]:
@@ -286,22 +326,97 @@ def _clip_planes(seq_dir: Path, T: int) -> tuple[np.ndarray, np.ndarray, str]:
     return near, far, source
 
 
-def _scene_id(seq_dir: Path) -> str:
+def scene_key(x: Any) -> str:
+    """A room id as a scene id: integers (and digit strings) as ``r%03d`` like the public GTA-IM
+    tools name rooms (``r001``); anything else as its text."""
+    if isinstance(x, (int, np.integer)) and not isinstance(x, bool):
+        return f"r{int(x):03d}"
+    x = str(x).strip()
+    return f"r{int(x):03d}" if x.isdigit() else x
+
+
+def read_room(seq_dir: Path) -> str | None:
+    """The room id in ``realtimeinfo.gz``, or None where the file has none (or is absent).
+
+    Forms read (the file is a plain pickle despite its name): a dict with ``'frames'`` as
+    ``gen_npz.py`` reads it, with or without ``['setting']['room']``, and a plain list of
+    per-frame dicts as the capture tools read it (no room id). A file that cannot be read, or
+    holds anything else, makes the sequence bad.
+    """
     path = seq_dir / REALTIME_NAME
     if not path.is_file():
-        raise _Skip(f"{path}: missing (needed for the scene id)")
+        return None
     try:
         rt = safe_load_pickle(path)
-    except Exception as e:  # noqa: BLE001
+    except Exception as e:  # noqa: BLE001 - refused globals included
         raise _Skip(f"{path}: unreadable ({type(e).__name__}: {e})") from None
+    if isinstance(rt, (list, tuple)):
+        if not all(isinstance(d, Mapping) for d in rt):
+            raise _Skip(f"{path}: a list, but not of per-frame dicts")
+        return None
+    if not isinstance(rt, Mapping) or not isinstance(rt.get("frames"), (list, tuple)):
+        raise _Skip(f"{path}: expected a dict with 'frames' or a list of per-frame dicts, "
+                    f"got {type(rt).__name__}" + (f" with keys {sorted(map(str, rt))[:6]}"
+                                                  if isinstance(rt, Mapping) else ""))
+    setting = rt.get("setting")
+    room = setting.get("room") if isinstance(setting, Mapping) else None
+    if room is None or str(room).strip() == "":
+        return None
+    return scene_key(room)
+
+
+def load_scene_map(path: str | os.PathLike | None) -> dict[str, str]:
+    """``gta_im.scenes``: a YAML/JSON file mapping sequence name -> scene id (empty if None)."""
+    if path is None or str(path) == "":
+        return {}
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"gta_im.scenes={path}: file does not exist")
+    import yaml
+
     try:
-        room = rt["setting"]["room"]
-    except (KeyError, TypeError, IndexError):
-        raise _Skip(f"{path}: no ['setting']['room'] (the scene id)") from None
-    room = str(room)
-    if not room:
-        raise _Skip(f"{path}: empty ['setting']['room']")
-    return room
+        data = yaml.safe_load(path.read_text())  # JSON is YAML
+    except yaml.YAMLError as e:
+        raise ValueError(f"gta_im.scenes={path}: not YAML/JSON ({str(e).splitlines()[0]})") from None
+    if not isinstance(data, Mapping) or not data:
+        raise ValueError(f"gta_im.scenes={path}: expected a non-empty mapping sequence -> scene id")
+    out = {}
+    for k, v in data.items():
+        if v is None or str(v).strip() == "":
+            raise ValueError(f"gta_im.scenes={path}: sequence {k!r} has an empty scene id")
+        out[str(k)] = scene_key(v)
+    return out
+
+
+def resolve_scene_ids(seq_dirs: list[Path], scene_map: Mapping[str, str], skipped: dict[str, str]
+                      ) -> dict[str, tuple[str, str]]:
+    """name -> (scene id, where it came from) for every readable sequence.
+
+    The user mapping wins where it names a sequence; otherwise the room id of ``realtimeinfo.gz``.
+    Sequences with an unreadable ``realtimeinfo.gz`` go to ``skipped``. If any sequence is left
+    without a scene id a one-line ValueError lists them (never a silent per-sequence scene).
+    """
+    out: dict[str, tuple[str, str]] = {}
+    missing = []
+    for d in seq_dirs:
+        try:
+            room = read_room(d)
+        except _Skip as e:
+            skipped[d.name] = str(e)
+            log.warning("skipping GTA-IM sequence %s: %s", d.name, e)
+            continue
+        if d.name in scene_map:
+            out[d.name] = (scene_map[d.name], "mapping")
+        elif room is not None:
+            out[d.name] = (room, "realtimeinfo")
+        else:
+            missing.append(d.name)
+    if missing:
+        shown = ", ".join(missing[:10]) + (f" and {len(missing) - 10} more" if len(missing) > 10 else "")
+        raise ValueError(f"no scene id for {len(missing)} GTA-IM sequence(s) ({shown}): their "
+                         f"{REALTIME_NAME} has no ['setting']['room'] and gta_im.scenes does not name "
+                         "them; give gta_im.scenes=<yaml/json mapping sequence -> scene id>")
+    return out
 
 
 def _read_image(kind: str, path: Path, *args):
@@ -331,7 +446,7 @@ class _SplitRule:
             if isinstance(items, (str, int)):
                 items = [items]
             for it in items:
-                key = str(it)
+                key = scene_key(it)
                 if self.lookup.get(key, split) != split:
                     raise ValueError(f"{key!r} is listed in splits {self.lookup[key]!r} and {split!r}")
                 self.lookup[key] = split
@@ -341,8 +456,90 @@ class _SplitRule:
         return self.lookup.get(name, self.lookup.get(scene_id, self.default))
 
 
+def split_from_file(path: str | os.PathLike, scenes: Mapping[str, str]) -> dict[str, list[str]]:
+    """Apply a split file (``gta_im.split_file``, e.g. ``configs/data/splits/gta_im_paper.yaml``).
+
+    The file names scenes by role: ``train_scenes``, ``test_scenes`` (exclusive: every sequence
+    -> ``test``) and ``test_view.scenes`` (training scenes whose last ``test_view.fraction`` of
+    sequences, by name i.e. capture time, rounded up, are held out as ``test_view``: the same
+    room seen from other viewpoints). ``sequences`` (split -> names) overrides per sequence.
+    Returns split -> sequence names for ``convert_gta_im(splits=...)``; a sequence whose scene
+    the file does not place is a one-line ValueError listing them.
+    """
+    import yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"gta_im.split_file={path}: file does not exist")
+    try:
+        spec = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise ValueError(f"gta_im.split_file={path}: not YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(spec, Mapping):
+        raise ValueError(f"gta_im.split_file={path}: expected a mapping")
+    known = {"protocol", "train_scenes", "test_scenes", "test_view", "sequences"}
+    extra = sorted(set(map(str, spec)) - known)
+    if extra:
+        raise ValueError(f"gta_im.split_file={path}: unknown key(s) {extra}; expected {sorted(known)}")
+    tv = spec.get("test_view") or {}
+    train = {scene_key(x) for x in spec.get("train_scenes") or []}
+    test = {scene_key(x) for x in spec.get("test_scenes") or []}
+    view = {scene_key(x) for x in tv.get("scenes") or []}
+    frac = float(tv.get("fraction", 0.5))
+    if not train:
+        raise ValueError(f"gta_im.split_file={path}: train_scenes is empty")
+    if train & test:
+        raise ValueError(f"gta_im.split_file={path}: scene(s) {sorted(train & test)} in both "
+                         "train_scenes and test_scenes (test scenes are exclusive)")
+    if not view <= train:
+        raise ValueError(f"gta_im.split_file={path}: test_view.scenes {sorted(view - train)} are not "
+                         "training scenes (test_view holds out other views of training scenes)")
+    if not 0.0 < frac < 1.0:
+        raise ValueError(f"gta_im.split_file={path}: test_view.fraction must lie in (0, 1), got {frac}")
+    override: dict[str, str] = {}
+    for split, names in (spec.get("sequences") or {}).items():
+        if split not in SPLITS:
+            raise ValueError(f"gta_im.split_file={path}: unknown split {split!r} under sequences")
+        for n in names or []:
+            override[str(n)] = split
+    out: dict[str, list[str]] = {k: [] for k in SPLITS}
+    unplaced = []
+    by_scene: dict[str, list[str]] = {}
+    for name in sorted(scenes):
+        by_scene.setdefault(scenes[name], []).append(name)
+    for scene, names in by_scene.items():
+        held = set(names[len(names) - math.ceil(frac * len(names)):]) if scene in view else set()
+        for name in names:
+            if name in override:
+                out[override[name]].append(name)
+            elif scene in test:
+                out["test"].append(name)
+            elif name in held:
+                out["test_view"].append(name)
+            elif scene in train:
+                out["train"].append(name)
+            else:
+                unplaced.append(f"{name} ({scene})")
+    if unplaced:
+        raise ValueError(f"gta_im.split_file={path}: {len(unplaced)} sequence(s) in scenes the file does "
+                         f"not place: {', '.join(unplaced[:10])}" + (" ..." if len(unplaced) > 10 else ""))
+    absent = sorted((train | test) - set(by_scene))
+    if absent:
+        log.warning("%s: scene(s) %s named in the split file have no converted sequence", path, absent)
+    return {k: v for k, v in out.items() if v}
+
+
+def _check_frame_rate(path: Path, joints21: np.ndarray, fps: float) -> None:
+    """Refuse a sequence whose root moves implausibly fast at ``fps`` (the 5 fps release)."""
+    step = np.linalg.norm(np.diff(joints21[:, _ROOT], axis=0), axis=-1)
+    speed = float(np.median(step)) * fps if step.size else 0.0
+    if speed > _MAX_MEDIAN_SPEED:
+        raise _Skip(f"{path}: median root speed {speed:.1f} m/s at {fps:g} fps (indoor motion walks at "
+                    "about 1 m/s): this looks like the 5 fps release; convert the 30 fps release")
+
+
 def _convert_one(seq_dir: Path, *, height: int | None, window_step: int, fps: float,
-                 min_frames: int, split_of: _SplitRule) -> Sequence:
+                 min_frames: int, split_of: _SplitRule, scene: tuple[str, str]) -> Sequence:
     name = seq_dir.name
     npz_path = seq_dir / NPZ_NAME
     a = _load_npz(seq_dir)
@@ -356,8 +553,9 @@ def _convert_one(seq_dir: Path, *, height: int | None, window_step: int, fps: fl
         if err > 1e-2:
             log.warning("%s: joints_3d_cam differs from world2cam_trans applied to joints_3d_world "
                         "by up to %.3g m; the world joints and transforms are used", npz_path, err)
+    _check_frame_rate(npz_path, joints21, fps)
     near, far, clip_source = _clip_planes(seq_dir, T)
-    scene_id = _scene_id(seq_dir)
+    scene_id, scene_source = scene
     joints2d = a["joints_2d"].astype(np.float64)
 
     starts = [s for s in range(0, T - min_frames + 1, window_step)
@@ -420,7 +618,8 @@ def _convert_one(seq_dir: Path, *, height: int | None, window_step: int, fps: fl
         scene_id=scene_id,
         split=split_of(name, scene_id),
         person_mask=np.stack(masks).astype(bool),
-        meta={"source": "gta_im", "raw_sequence": name, "near_far": clip_source},
+        meta={"source": "gta_im", "raw_sequence": name, "near_far": clip_source,
+              "scene_from": scene_source},
     )
 
 
@@ -428,13 +627,19 @@ def _convert_one(seq_dir: Path, *, height: int | None, window_step: int, fps: fl
 def convert_gta_im(raw: str | os.PathLike, out: str | os.PathLike, *, height: int | None = 180,
                    window_step: int = 5, splits: Mapping[str, Iterable] | None = None,
                    default_split: str = "train", overwrite: bool = False, progress: bool = True,
-                   fps: float = 30.0, min_frames: int = 65) -> dict[str, Any]:
+                   fps: float = RELEASE_FPS, min_frames: int = 65,
+                   scenes: str | os.PathLike | Mapping[str, Any] | None = None,
+                   split_file: str | os.PathLike | None = None) -> dict[str, Any]:
     """Convert GTA-IM raw sequences in ``raw`` into a processed root at ``out``.
 
     ``raw`` is a folder of sequence folders, or one sequence folder. ``splits`` maps a split name
     (``sgm.data.format.SPLITS``) to room ids and/or sequence names; unlisted sequences get
-    ``default_split``. ``height=None`` keeps the native resolution. Returns a summary dict
-    (``converted``, ``skipped``, ``skip_reasons``, ``splits``, ``scenes``, ``out``).
+    ``default_split``. ``split_file`` (exclusive with ``splits``) is a split file such as the
+    committed ``configs/data/splits/gta_im_paper.yaml`` (:func:`split_from_file`). ``scenes``
+    maps sequence name -> scene id (a YAML/JSON path or a mapping) for releases whose
+    ``realtimeinfo.gz`` holds no room id. ``height=None`` keeps the native resolution. Only the
+    30 fps release converts. Returns a summary dict (``converted``, ``skipped``,
+    ``skip_reasons``, ``splits``, ``scenes``, ``out``).
     """
     if height is not None and (int(height) != height or height < 1):
         raise ValueError(f"height must be a positive integer or None, got {height!r}")
@@ -444,21 +649,34 @@ def convert_gta_im(raw: str | os.PathLike, out: str | os.PathLike, *, height: in
         raise ValueError(f"min_frames must be a positive integer, got {min_frames!r}")
     if not (math.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be positive, got {fps!r}")
-    split_of = _SplitRule(splits, default_split)
+    if fps != RELEASE_FPS:
+        raise ValueError(f"gta_im.fps={fps:g}: only the {RELEASE_FPS:g} fps release converts (the paper's "
+                         f"windows, 65 frames with step 5, are defined at {RELEASE_FPS:g} fps; at 5 fps "
+                         "they would span 13 s and step 1 s); convert the 30 fps release")
+    if splits and split_file:
+        raise ValueError("give gta_im.splits or gta_im.split_file, not both")
     raw_path = Path(raw).resolve()
     seq_dirs = find_sequence_dirs(raw_path)
+    scene_map = dict(scenes) if isinstance(scenes, Mapping) else load_scene_map(scenes)
+    scene_map = {str(k): scene_key(v) for k, v in scene_map.items()}
+    skipped: dict[str, str] = {}
+    scene_of = resolve_scene_ids(seq_dirs, scene_map, skipped)
+    if split_file:
+        splits = split_from_file(split_file, {n: s for n, (s, _) in scene_of.items()})
+    split_of = _SplitRule(splits, default_split)
 
     from tqdm.auto import tqdm
 
     entries: list[dict[str, Any]] = []
-    skipped: dict[str, str] = {}
     with atomic_output_dir(out, overwrite) as tmp:
         seq_root = tmp / SEQUENCE_DIR
         seq_root.mkdir()
-        for seq_dir in tqdm(seq_dirs, desc="GTA-IM", unit="seq", disable=not progress):
+        todo = [d for d in seq_dirs if d.name in scene_of]
+        for seq_dir in tqdm(todo, desc="GTA-IM", unit="seq", disable=not progress):
             try:
                 seq = _convert_one(seq_dir, height=height, window_step=int(window_step), fps=fps,
-                                   min_frames=int(min_frames), split_of=split_of)
+                                   min_frames=int(min_frames), split_of=split_of,
+                                   scene=scene_of[seq_dir.name])
             except _Skip as e:
                 skipped[seq_dir.name] = str(e)
                 log.warning("skipping GTA-IM sequence %s: %s", seq_dir.name, e)
@@ -474,6 +692,8 @@ def convert_gta_im(raw: str | os.PathLike, out: str | os.PathLike, *, height: in
         info = {
             "raw": str(raw_path), "height": height, "window_step": int(window_step), "fps": float(fps),
             "min_frames": int(min_frames), "default_split": default_split,
+            "split_file": None if not split_file else str(Path(split_file).resolve()),
+            "scene_map": scene_map,
             "splits": {k: [str(i) for i in ([v] if isinstance(v, (str, int)) else v)]
                        for k, v in (splits or {}).items()},
             "num_converted": len(entries), "num_skipped": len(skipped), "skipped": skipped,
