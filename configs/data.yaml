@@ -1,7 +1,8 @@
 # sgm-data: build or convert a processed dataset (see docs/data_format.md).
 #   sgm-data source=synth preset=default out=data/synth_default seed=0
 #   sgm-data source=gta_im raw=/path/to/GTA-IM out=data/gta_im
-source: synth          # synth | gta_im
+#   sgm-data source=prox raw=/path/to/PROX out=data/prox prox.smplx_dir=/path/to/models
+source: synth          # synth | gta_im | prox
 out: data/${source}_${preset}
 overwrite: false
 progress: true
@@ -23,6 +24,18 @@ gta_im:
   splits: {}           # e.g. {test: [room ids or sequence names], test_view: [...]}
   split_file: null     # or a split file, e.g. splits/gta_im_paper.yaml (the paper's protocol)
   scenes: null         # YAML/JSON sequence -> scene id, for sequences whose realtimeinfo.gz has no room
+
+# PROX (raw = the PROX root holding calibration/ cam2world/ recordings/ fittings/)
+prox:
+  smplx_dir: null      # folder with SMPLX_MALE.npz, SMPLX_FEMALE.npz (or their smplx/ subfolder)
+  joints_dir: null     # or precomputed joints: <joints_dir>/<recording>.npz (frames, joints)
+  height: 180          # stored image height (1920x1080 -> 320x180)
+  window_step: 5
+  min_frames: 65
+  default_split: train
+  splits: {}           # {test: [scene or recording names], ...}
+  split_file: null     # or e.g. splits/prox_paper.yaml (10 train / 2 test scenes)
+  recordings: null     # a list of recording names to convert (null = all)
 
 hydra:
   run:

@@ -1,4 +1,4 @@
-"""``sgm-data``: build the synthetic benchmark or convert GTA-IM into the canonical format."""
+"""``sgm-data``: build the synthetic benchmark or convert GTA-IM / PROX into the canonical format."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from sgm import CONFIG_DIR
 from sgm.cli.common import one_line_errors
 
 log = logging.getLogger("sgm-data")
-SOURCES = ("synth", "gta_im")
+SOURCES = ("synth", "gta_im", "prox")
 
 
 def run_data(cfg: DictConfig) -> dict:
@@ -33,6 +33,20 @@ def run_data(cfg: DictConfig) -> dict:
         result = build_synth(out, preset=cfg.preset, seed=int(cfg.seed), workers=cfg.workers,
                              overwrite=bool(cfg.overwrite), progress=bool(cfg.progress),
                              summary=bool(cfg.summary))
+    elif cfg.source == "prox":
+        from sgm.data.prox import convert_prox
+        from sgm.data.synth.build import finalize
+
+        if cfg.raw is None:
+            raise ValueError("raw is required for source=prox: the PROX root (calibration/, recordings/, ...)")
+        p = cfg.prox
+        recs = OmegaConf.to_container(p.recordings) if p.recordings is not None else None
+        result = convert_prox(Path(str(cfg.raw)), out, smplx_dir=p.smplx_dir, joints_dir=p.joints_dir,
+                              height=p.height, window_step=p.window_step, min_frames=p.min_frames,
+                              splits=OmegaConf.to_container(p.splits) or None, split_file=p.split_file,
+                              default_split=p.default_split, recordings=recs,
+                              overwrite=bool(cfg.overwrite), progress=bool(cfg.progress))
+        result.update(finalize(out, bool(cfg.summary)))
     else:
         from sgm.data.gta_im import convert_gta_im
         from sgm.data.synth.build import finalize

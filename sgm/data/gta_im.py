@@ -456,7 +456,8 @@ class _SplitRule:
         return self.lookup.get(name, self.lookup.get(scene_id, self.default))
 
 
-def split_from_file(path: str | os.PathLike, scenes: Mapping[str, str]) -> dict[str, list[str]]:
+def split_from_file(path: str | os.PathLike, scenes: Mapping[str, str], label: str = "gta_im.split_file"
+                    ) -> dict[str, list[str]]:
     """Apply a split file (``gta_im.split_file``, e.g. ``configs/data/splits/gta_im_paper.yaml``).
 
     The file names scenes by role: ``train_scenes``, ``test_scenes`` (exclusive: every sequence
@@ -464,42 +465,43 @@ def split_from_file(path: str | os.PathLike, scenes: Mapping[str, str]) -> dict[
     sequences, by name i.e. capture time, rounded up, are held out as ``test_view``: the same
     room seen from other viewpoints). ``sequences`` (split -> names) overrides per sequence.
     Returns split -> sequence names for ``convert_gta_im(splits=...)``; a sequence whose scene
-    the file does not place is a one-line ValueError listing them.
+    the file does not place is a one-line ValueError listing them. ``label`` names the setting
+    in messages.
     """
     import yaml
 
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"gta_im.split_file={path}: file does not exist")
+        raise FileNotFoundError(f"{label}={path}: file does not exist")
     try:
         spec = yaml.safe_load(path.read_text())
     except yaml.YAMLError as e:
-        raise ValueError(f"gta_im.split_file={path}: not YAML ({str(e).splitlines()[0]})") from None
+        raise ValueError(f"{label}={path}: not YAML ({str(e).splitlines()[0]})") from None
     if not isinstance(spec, Mapping):
-        raise ValueError(f"gta_im.split_file={path}: expected a mapping")
+        raise ValueError(f"{label}={path}: expected a mapping")
     known = {"protocol", "train_scenes", "test_scenes", "test_view", "sequences"}
     extra = sorted(set(map(str, spec)) - known)
     if extra:
-        raise ValueError(f"gta_im.split_file={path}: unknown key(s) {extra}; expected {sorted(known)}")
+        raise ValueError(f"{label}={path}: unknown key(s) {extra}; expected {sorted(known)}")
     tv = spec.get("test_view") or {}
     train = {scene_key(x) for x in spec.get("train_scenes") or []}
     test = {scene_key(x) for x in spec.get("test_scenes") or []}
     view = {scene_key(x) for x in tv.get("scenes") or []}
     frac = float(tv.get("fraction", 0.5))
     if not train:
-        raise ValueError(f"gta_im.split_file={path}: train_scenes is empty")
+        raise ValueError(f"{label}={path}: train_scenes is empty")
     if train & test:
-        raise ValueError(f"gta_im.split_file={path}: scene(s) {sorted(train & test)} in both "
+        raise ValueError(f"{label}={path}: scene(s) {sorted(train & test)} in both "
                          "train_scenes and test_scenes (test scenes are exclusive)")
     if not view <= train:
-        raise ValueError(f"gta_im.split_file={path}: test_view.scenes {sorted(view - train)} are not "
+        raise ValueError(f"{label}={path}: test_view.scenes {sorted(view - train)} are not "
                          "training scenes (test_view holds out other views of training scenes)")
     if not 0.0 < frac < 1.0:
-        raise ValueError(f"gta_im.split_file={path}: test_view.fraction must lie in (0, 1), got {frac}")
+        raise ValueError(f"{label}={path}: test_view.fraction must lie in (0, 1), got {frac}")
     override: dict[str, str] = {}
     for split, names in (spec.get("sequences") or {}).items():
         if split not in SPLITS:
-            raise ValueError(f"gta_im.split_file={path}: unknown split {split!r} under sequences")
+            raise ValueError(f"{label}={path}: unknown split {split!r} under sequences")
         for n in names or []:
             override[str(n)] = split
     out: dict[str, list[str]] = {k: [] for k in SPLITS}
@@ -521,7 +523,7 @@ def split_from_file(path: str | os.PathLike, scenes: Mapping[str, str]) -> dict[
             else:
                 unplaced.append(f"{name} ({scene})")
     if unplaced:
-        raise ValueError(f"gta_im.split_file={path}: {len(unplaced)} sequence(s) in scenes the file does "
+        raise ValueError(f"{label}={path}: {len(unplaced)} sequence(s) in scenes the file does "
                          f"not place: {', '.join(unplaced[:10])}" + (" ..." if len(unplaced) > 10 else ""))
     absent = sorted((train | test) - set(by_scene))
     if absent:
