@@ -9,7 +9,7 @@ progress: true
 summary: true          # write summary.json and contact_sheet.png into out
 
 # synthetic benchmark
-preset: default        # tiny | default | large
+preset: default        # tiny | default | large | prox_like (PROX-like fine-tuning target)
 seed: 0
 workers: null          # processes; null = all cores
 

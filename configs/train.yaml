@@ -15,6 +15,7 @@ name: ${ablation.name}
 run_dir: runs/${name}/${now:%Y-%m-%d_%H-%M-%S}
 max_batches: null        # stop after this many generator steps (batches); trainer.max_steps counts n_critic+1 per batch
 ckpt_path: null          # resume from this checkpoint ("last" = <run_dir>/checkpoints/last.ckpt)
+init_from: null          # start from this checkpoint's weights only (fresh optimisers, counters): fine-tuning
 sample_sheet: true       # after training: samples on test windows -> <run_dir>/samples/final.png
 val_samples: 3           # K motions per validation window (diversity and the image log)
 checkpoint_every: 200    # also keep checkpoints/batch_000200.ckpt ... every this many batches (null: off)

@@ -178,6 +178,13 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
     dm.setup("fit")  # fails here, before any training, on an empty split
     fast = bool(cfg.trainer.get("fast_dev_run"))
     module = make_module(cfg, dm, None if fast else run_dir / "samples")
+    init_report = None
+    if cfg.get("init_from"):
+        from sgm.init_from import init_from_checkpoint
+
+        if cfg.get("ckpt_path"):
+            raise ConfigError("give init_from (weights only, a new run) or ckpt_path (resume), not both")
+        init_report = init_from_checkpoint(module, cfg.init_from)
     log.info("SGM %s: %s parameters %s", cfg.ablation.name, dm.joint_set, describe(module))
     loggers = make_loggers(cfg, run_dir)
     callbacks = list(callbacks or [])
@@ -205,6 +212,8 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
     if ckpt == "last":
         ckpt = str(run_dir / "checkpoints" / "last.ckpt")
     result: dict[str, Any] = {"run_dir": str(run_dir), "ablation": cfg.ablation.name}
+    if init_report is not None:
+        result["init_from"] = init_report
     evidence = not fast and bool(cfg.get("sample_sheet", True)) and dm.val_set is not None
     if evidence and ckpt is None:
         result["stats_at_init"] = statistics_on(module, dm.val_dataloader(), seed=int(cfg.seed))

@@ -23,6 +23,7 @@ from sgm.data.io import SEQUENCE_DIR, atomic_output_dir, index_entry, write_inde
 from sgm.data.synth.motion import MotionSettings, generate_motion
 from sgm.data.synth.render import render
 from sgm.data.synth.scenes import Scene, View, generate_scene, generate_views
+from sgm.skeleton import get_joint_set
 
 log = logging.getLogger(__name__)
 
@@ -45,12 +46,36 @@ class SynthConfig:
     width: int = 320
     legs: tuple[int, int] = (3, 5)
     fps: float = 30.0
+    joint_set: str = "GTA19"  # GTA19 | PROX16 (the GTA19 motion's shared joints)
+    camera: str = "gta"  # gta: fov 50-70 deg | kinect: PROX's colour camera matrix, scaled
+    depth_model: str = "exact"  # exact | kinect (sgm.data.synth.kinect)
+    scene_key: int = 0  # offsets every scene's seeds: other scenes than the default preset's
+    scene_prefix: str = "synth"
+
+
+#: PROX's colour camera (calibration/Color.json, 1920x1080): fx, fy, cx, cy in OpenCV pixels.
+PROX_COLOUR = (1060.53, 1060.39, 951.30, 536.77)
+PROX_SIZE = (1080, 1920)
+
+
+def kinect_intrinsics(height: int, width: int) -> np.ndarray:
+    """PROX's colour camera matrix at height x width (this project's pixel centres: +0.5)."""
+    fx, fy, cx, cy = PROX_COLOUR
+    sx, sy = width / PROX_SIZE[1], height / PROX_SIZE[0]
+    return np.array([[fx * sx, 0.0, (cx + 0.5) * sx], [0.0, fy * sy, (cy + 0.5) * sy], [0.0, 0.0, 1.0]])
 
 
 PRESETS: dict[str, SynthConfig] = {
     "tiny": SynthConfig(scenes=3, train_scenes=2, views=2, train_seqs_per_view=2, val_seqs_per_view=1,
                         test_seqs_per_view=1, test_view_seqs=1, height=90, width=160, legs=(2, 3)),
     "default": SynthConfig(),
+    # PROX-like (the fine-tuning target of Tables 3 and 4): 12 scenes of its own, 10 train / 2
+    # test as the paper splits PROX, one Kinect per scene, PROX's camera matrix at 320x180,
+    # Kinect-like depth (noise, holes), PROX16 joints, 30 fps.
+    "prox_like": SynthConfig(scenes=12, train_scenes=10, views=1, train_seqs_per_view=5, val_seqs_per_view=1,
+                             test_seqs_per_view=3, test_view_seqs=0, height=180, width=320, legs=(3, 5),
+                             joint_set="PROX16", camera="kinect", depth_model="kinect", scene_key=1000,
+                             scene_prefix="prox_like"),
     "large": SynthConfig(scenes=40, train_scenes=30, views=4, train_seqs_per_view=16, val_seqs_per_view=2,
                          test_seqs_per_view=4, test_view_seqs=4, height=360, width=640, legs=(4, 6)),
 }
@@ -80,11 +105,17 @@ def _rng(seed: int, *key: int) -> np.random.Generator:
 
 
 def make_scene(seed: int, i: int, cfg: SynthConfig) -> _SceneBundle:
-    rng = _rng(seed, 0, i)
+    key = i + cfg.scene_key
+    rng = _rng(seed, 0, key)
     scene = generate_scene(rng)
-    views = generate_views(rng, scene, cfg.views, cfg.height, cfg.width)
+    K = kinect_intrinsics(cfg.height, cfg.width) if cfg.camera == "kinect" else None
+    views = generate_views(rng, scene, cfg.views, cfg.height, cfg.width, intrinsics=K)
     images = [render(scene.geometry, v.camera, v.world2cam, v.intrinsics, cfg.height, cfg.width,
-                     _rng(seed, 2, i, k)) for k, v in enumerate(views)]
+                     _rng(seed, 2, key, k)) for k, v in enumerate(views)]
+    if cfg.depth_model == "kinect":
+        from sgm.data.synth.kinect import kinect_depth
+
+        images = [(rgb, kinect_depth(depth, _rng(seed, 3, key, k))) for k, (rgb, depth) in enumerate(images)]
     return _SceneBundle(scene, views, images)
 
 
@@ -115,15 +146,18 @@ def _run_job(job: _Job) -> dict[str, Any]:
     bundle: _SceneBundle = w["bundles"][job.scene]
     view = bundle.views[job.view]
     split_code = {"train": 0, "val": 1, "test": 2, "test_view": 3}[job.split]
-    rng = _rng(w["seed"], 1, job.scene, job.view, split_code, job.index)
+    rng = _rng(w["seed"], 1, job.scene + cfg.scene_key, job.view, split_code, job.index)
     joints, actions, info = generate_motion(bundle.scene, view, rng,
                                             MotionSettings(legs=tuple(cfg.legs), fps=cfg.fps))
+    if cfg.joint_set != "GTA19":  # the motion is made on GTA19; keep the joints both share
+        src, dst = get_joint_set("GTA19"), get_joint_set(cfg.joint_set)
+        joints = np.ascontiguousarray(joints[:, [src.index(n) for n in dst.names]])
     rgb, depth = bundle.images[job.view]
     seq = Sequence(
-        name=job.name, joints_world=joints, joint_set="GTA19", fps=cfg.fps,
+        name=job.name, joints_world=joints, joint_set=cfg.joint_set, fps=cfg.fps,
         world2cam=view.world2cam.astype(np.float64), intrinsics=view.intrinsics.astype(np.float64),
         image_frames=np.array([-1], np.int32), rgb=rgb[None], depth=depth[None],
-        scene_id=f"synth_scene_{job.scene:03d}", split=job.split, actions=actions,
+        scene_id=f"{cfg.scene_prefix}_scene_{job.scene:03d}", split=job.split, actions=actions,
         geometry=bundle.scene.geometry, camera=view.camera,
         meta={"source": "synth", "seed": w["seed"], "scene": job.scene, "view": job.view, **info},
     )

@@ -256,8 +256,10 @@ def _in_image(K, T, pts, h, w, margin=0.04, min_depth=1.2):
 
 
 def generate_views(rng: np.random.Generator, scene: Scene, n_views: int, height: int, width: int,
-                   min_visible_m2: float = 4.0, max_tries: int = 200) -> list[View]:
-    """Camera views on different walls: height 1.5-3 m, pitch 10-40 deg down, fov 50-70 deg."""
+                   min_visible_m2: float = 4.0, max_tries: int = 200,
+                   intrinsics: np.ndarray | None = None) -> list[View]:
+    """Camera views on different walls: height 1.5-3 m, pitch 10-40 deg down, fov 50-70 deg
+    (or the fixed camera matrix ``intrinsics`` at ``height`` x ``width``, e.g. a Kinect's)."""
     lx, ly, lz = scene.room
     centres = scene.cell_centres()
     clear = scene.clearance_map()
@@ -278,7 +280,11 @@ def generate_views(rng: np.random.Generator, scene: Scene, n_views: int, height:
         yaw = float(np.degrees(np.arctan2(*(target - pos[:2])[::-1])) + rng.uniform(-15, 15))
         pitch, fov = float(rng.uniform(10, 40)), float(rng.uniform(50, 70))
         T = look_at_world2cam(pos, yaw, pitch)
-        K = intrinsics_from_fov(height, width, fov)
+        if intrinsics is None:
+            K = intrinsics_from_fov(height, width, fov)
+        else:
+            K = np.asarray(intrinsics, dtype=np.float64)
+            fov = float(np.degrees(2 * np.arctan(height / (2 * K[1, 1]))))
         floor = np.concatenate([centres, np.zeros(centres.shape[:2] + (1,))], axis=-1)
         pelvis = floor + np.array([0.0, 0.0, 1.0])
         visible = scene.free & _in_image(K, T, floor, height, width) & _in_image(K, T, pelvis, height, width)

@@ -1,0 +1,142 @@
+"""``init_from=<ckpt>``: start a training run from another run's weights (pre-train -> fine-tune).
+
+The paper pre-trains on GTA-IM and fine-tunes on PROX (Sec. 4.1, Tables 3 and 4). Only the
+weights are taken: the optimisers, the step counters and the noise generator start fresh, so
+the fine-tuning run is a new run that happens to begin at the pre-trained weights.
+
+* The file is read with ``torch.load(weights_only=True)``: nothing in it can run code.
+* Same joint set: every tensor is copied; a shape that differs (a different model config) is a
+  one-line error naming the tensor.
+* Another joint set whose joints are all in the checkpoint's (GTA19 -> PROX16: the paper trains
+  PROX on the 16 joints both share): every per-joint axis is re-indexed onto the shared joints
+  (axes of size J, 3J joint-major, and scene+3J conditioning inputs; the per-edge weights of the
+  graph convolutions J x J). The target's own graph structure (adjacency, part assignment,
+  parents) is kept. A target joint the checkpoint lacks is a one-line error.
+* Critics the checkpoint does not have (e.g. fine-tuning ``mdpc`` from an ``md`` run) start
+  from their random initialisation and are listed; a missing generator or encoder tensor is an
+  error. The EMA copy (if any) restarts from the loaded weights.
+"""
+
+from __future__ import annotations
+
+import logging
+import pickle
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from sgm.skeleton import get_joint_set
+
+log = logging.getLogger(__name__)
+
+#: Buffers that describe the target's own skeleton graph: never taken from the checkpoint.
+_STRUCTURAL = ("adj", "assign", "parents", "fixed_weight")
+
+
+class InitFromError(ValueError):
+    """The checkpoint cannot initialise this model; the message is one line naming the cause."""
+
+
+def _read(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise InitFromError(f"init_from={path} does not exist")
+    try:
+        ck = torch.load(str(path), map_location="cpu", weights_only=True)  # runs no code from the file
+    except (pickle.UnpicklingError, RuntimeError, ValueError, EOFError, OSError, AttributeError) as e:
+        raise InitFromError(f"init_from={path} is not a loadable SGM checkpoint "
+                            f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
+    if not isinstance(ck, dict) or not isinstance(ck.get("state_dict"), dict) or "sgm_state" not in ck:
+        raise InitFromError(f"init_from={path} is not an SGM checkpoint (no 'state_dict' / 'sgm_state')")
+    return ck
+
+
+def joint_index(source: str, target: str) -> list[int]:
+    """For each joint of ``target``, its index in ``source`` (by joint name)."""
+    s, t = get_joint_set(source), get_joint_set(target)
+    missing = [n for n in t.names if n not in s.names]
+    if missing:
+        raise InitFromError(f"init_from: the checkpoint's joint set {source} lacks joints {missing} of "
+                            f"{target}; it cannot initialise this model")
+    return [s.names.index(n) for n in t.names]
+
+
+def _remap(name: str, src: torch.Tensor, tgt: torch.Tensor, idx: list[int], Js: int, path: Path) -> torch.Tensor:
+    """Re-index the per-joint axes of ``src`` onto the target's joints; error if shapes still differ."""
+    Jt = len(idx)
+    out = src
+    if src.ndim != tgt.ndim:
+        raise InitFromError(f"init_from={path}: tensor '{name}' has shape {tuple(src.shape)} in the checkpoint, "
+                            f"{tuple(tgt.shape)} here (the model configs differ)")
+    j = torch.as_tensor(idx)
+    j3 = (3 * j[:, None] + torch.arange(3)[None]).reshape(-1)
+    for d, (a, b) in enumerate(zip(src.shape, tgt.shape)):
+        if a == b:
+            continue
+        if (a, b) == (Js, Jt):
+            sel = j
+        elif (a, b) == (3 * Js, 3 * Jt):
+            sel = j3
+        elif a - 3 * Js == b - 3 * Jt > 0:  # scene features, then the flattened initial pose
+            F = a - 3 * Js
+            sel = torch.cat([torch.arange(F), F + j3])
+        else:
+            raise InitFromError(f"init_from={path}: tensor '{name}' has shape {tuple(src.shape)} in the checkpoint, "
+                                f"{tuple(tgt.shape)} here (the model configs differ beyond the joint set)")
+        out = out.index_select(d, sel)
+    return out
+
+
+def init_from_checkpoint(module: torch.nn.Module, path: str | Path) -> dict[str, Any]:
+    """Load the weights of checkpoint ``path`` into ``module`` (an ``SGMModule``); see the module doc.
+
+    Returns a report: ``source_joint_set``, ``target_joint_set``, ``loaded``, ``remapped``,
+    ``fresh`` (tensors left at their initialisation), ``ignored`` (checkpoint tensors unused).
+    """
+    path = Path(str(path))
+    ck = _read(path)
+    src_sd: dict[str, torch.Tensor] = ck["state_dict"]
+    state = ck["sgm_state"]
+    source = str(state.get("joint_set") or ck.get("hyper_parameters", {}).get("joint_set"))
+    target = module.js.name
+    idx = joint_index(source, target)
+    Js = get_joint_set(source).num_joints
+    same = source == target
+    tgt_sd = module.state_dict()
+    new: dict[str, torch.Tensor] = {}
+    loaded, remapped, fresh = [], [], []
+    for name, t in tgt_sd.items():
+        if name.startswith("ema."):
+            continue  # restarts from the loaded live weights below
+        leaf = name.rsplit(".", 1)[-1]
+        if not same and leaf in _STRUCTURAL:
+            continue
+        if name not in src_sd:
+            if name.startswith("critics."):
+                fresh.append(name)
+                continue
+            raise InitFromError(f"init_from={path}: the checkpoint has no '{name}' (it was trained with "
+                                f"another ablation or model config: flags {state.get('flags')})")
+        s = src_sd[name]
+        if tuple(s.shape) == tuple(t.shape):
+            new[name] = s.to(t.dtype)
+            loaded.append(name)
+        elif same:
+            raise InitFromError(f"init_from={path}: tensor '{name}' has shape {tuple(s.shape)} in the checkpoint, "
+                                f"{tuple(t.shape)} here (the model configs differ)")
+        else:
+            new[name] = _remap(name, s, t, idx, Js, path).to(t.dtype)
+            remapped.append(name)
+    module.load_state_dict(new, strict=False)
+    if getattr(module, "ema", None) is not None:
+        for n in module.generator_names:
+            module.ema[n].load_state_dict(getattr(module, n).state_dict())
+    ignored = sorted(k for k in src_sd if k not in tgt_sd and not k.startswith("ema."))
+    report = {"init_from": str(path), "source_joint_set": source, "target_joint_set": target,
+              "loaded": len(loaded), "remapped": len(remapped), "fresh": fresh, "ignored": ignored}
+    log.info("init_from=%s: %s -> %s, %d tensors copied, %d re-indexed onto shared joints, %d fresh, %d ignored",
+             path, source, target, len(loaded), len(remapped), len(fresh), len(ignored))
+    return report
+
+
+__all__ = ["InitFromError", "init_from_checkpoint", "joint_index"]
