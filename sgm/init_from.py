@@ -4,7 +4,8 @@ The paper pre-trains on GTA-IM and fine-tunes on PROX (Sec. 4.1, Tables 3 and 4)
 weights are taken: the optimisers, the step counters and the noise generator start fresh, so
 the fine-tuning run is a new run that happens to begin at the pre-trained weights.
 
-* The file is read with ``torch.load(weights_only=True)``: nothing in it can run code.
+* The file is read with ``torch.load(weights_only=True)``: nothing in it can run code. A glob
+  pattern naming exactly one file is accepted (the sweep's way to find a pre-training trial).
 * Same joint set: every tensor is copied; a shape that differs (a different model config) is a
   one-line error naming the tensor.
 * Another joint set whose joints are all in the checkpoint's (GTA19 -> PROX16: the paper trains
@@ -36,6 +37,24 @@ _STRUCTURAL = ("adj", "assign", "parents", "fixed_weight")
 
 class InitFromError(ValueError):
     """The checkpoint cannot initialise this model; the message is one line naming the cause."""
+
+
+def resolve(path: str | Path) -> Path:
+    """``path`` itself, or the one file a glob pattern (``*``, ``?``, ``[``) matches.
+
+    A sweep points each fine-tuning trial at the pre-training trial of the same point, whose
+    folder carries a trial number: ``runs/sweeps/prox_pretrain/trials/t*-mdpc-seed0/...``.
+    """
+    p = Path(str(path))
+    if p.exists() or not any(c in str(p) for c in "*?["):
+        return p
+    import glob
+
+    hits = sorted(glob.glob(str(p)))
+    if len(hits) != 1:
+        raise InitFromError(f"init_from={p} matches {len(hits)} files" + (f" ({', '.join(hits[:4])})" if hits else "")
+                            + "; it must match exactly one checkpoint")
+    return Path(hits[0])
 
 
 def _read(path: Path) -> dict[str, Any]:
@@ -93,7 +112,7 @@ def init_from_checkpoint(module: torch.nn.Module, path: str | Path) -> dict[str,
     Returns a report: ``source_joint_set``, ``target_joint_set``, ``loaded``, ``remapped``,
     ``fresh`` (tensors left at their initialisation), ``ignored`` (checkpoint tensors unused).
     """
-    path = Path(str(path))
+    path = resolve(path)
     ck = _read(path)
     src_sd: dict[str, torch.Tensor] = ck["state_dict"]
     state = ck["sgm_state"]

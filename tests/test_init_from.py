@@ -164,3 +164,43 @@ def test_shape_and_joint_set_mismatches_are_one_line(pretrained, tiny_synth, tin
         init_from_checkpoint(make_module(cfg, dm, None), prox)
     with pytest.raises(InitFromError, match="does not exist"):
         init_from_checkpoint(make_module(cfg, dm, None), tmp_path / "nope.ckpt")
+
+
+def test_prox_sweeps_point_each_row_at_its_pretraining(tmp_path):
+    from pathlib import Path
+
+    from sgm.sweep.driver import train_config, trial_label
+    from sgm.sweep.spec import load_sweep
+
+    repo = Path(__file__).resolve().parents[1]
+    pre = load_sweep(repo / "sweeps" / "prox_pretrain.yaml")
+    tab = load_sweep(repo / "sweeps" / "prox_tables.yaml")
+    assert pre.grid == tab.grid and set(tab.grid["ablation"]) >= {"csgn", "m", "md", "mdp", "mdc", "mdpc"}
+    params = {"ablation": "mdp", "seed": 0}
+    label = trial_label(7, params)
+    cfg = train_config(tab, params, tmp_path / "run", label)
+    # The pattern names the pre-training trial folder of the same row and seed.
+    pre_dir = pre.dir / "trials" / trial_label(3, params)
+    assert cfg.init_from == f"{pre.dir}/trials/t*-mdp-seed0/checkpoints/final.ckpt"
+    import fnmatch
+
+    assert fnmatch.fnmatch(f"{pre_dir}/checkpoints/final.ckpt", cfg.init_from)
+    assert not fnmatch.fnmatch(f"{pre.dir}/trials/{trial_label(3, {'ablation': 'mdpc', 'seed': 0})}"
+                               "/checkpoints/final.ckpt", cfg.init_from)
+    assert str(cfg.data.root) == "data/synth_prox_like"
+    # Both stages use the same model sizes in every protocol (else init_from would refuse).
+    for p in ("cpu", "tiny", "gpu"):
+        a = load_sweep(repo / "sweeps" / "prox_pretrain.yaml", [f"protocol={p}"])
+        b = load_sweep(repo / "sweeps" / "prox_tables.yaml", [f"protocol={p}"])
+        size = [o for o in a.train if o.startswith(("experiment=", "data.crop_size", "model."))]
+        assert size == [o for o in b.train if o.startswith(("experiment=", "data.crop_size", "model."))]
+
+
+def test_init_from_glob_must_match_one_file(pretrained, tmp_path):
+    from sgm.init_from import resolve
+
+    assert resolve(pretrained) == __import__("pathlib").Path(pretrained)
+    pattern = str(pretrained).replace("checkpoints", "check*")
+    assert str(resolve(pattern)) == str(pretrained)
+    with pytest.raises(InitFromError, match="matches 0 files"):
+        resolve(tmp_path / "x*" / "final.ckpt")
