@@ -286,3 +286,17 @@ def test_female_subjects_need_the_female_model(tmp_path):
     with pytest.raises(FileNotFoundError, match="no SMPLX_FEMALE.npz"):
         convert_prox(fix.root, tmp_path / "out", smplx_dir=fix.root / "models", progress=False)
     assert not (tmp_path / "out").exists()
+
+
+def test_cli_bad_input_is_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    fix = make_prox(tmp_path / "raw", REC, num_frames=1, model=False)
+    for args, needle in ((["source=prox", "out=o"], "raw is required for source=prox"),
+                         (["source=prox", f"raw={fix.root}", "out=o"], "exactly one of prox.smplx_dir")):
+        p = subprocess.run([sys.executable, "-m", "sgm.cli.data", *args], cwd=tmp_path, capture_output=True,
+                           text=True, timeout=120)
+        lines = [ln for ln in p.stderr.strip().splitlines() if ln.strip()]
+        assert p.returncode == 2 and len(lines) == 1 and needle in lines[0], p.stderr
+        assert not (tmp_path / "o").exists()

@@ -486,7 +486,8 @@ def _convert_recording(rec_dir: Path, root: Path, *, ir: KinectCamera, colour: K
         source = "smplx"
     ok = np.isfinite(cam_joints).all(axis=(1, 2))
     if not ok.any():
-        raise _Skip(f"{root / 'fittings' / 'PROXD' / rec}: no frame of this recording has a fit")
+        where = joints_dir / f"{rec}.npz" if joints_dir is not None else root / "fittings" / "PROXD" / rec
+        raise _Skip(f"{where}: no frame of this recording has a fit (finite joints)")
     runs = _runs(ok, _frame_numbers(frames))
     kept = [(a, b) for a, b in runs if b - a >= min_frames]
     stats = {"frames": len(frames), "frames_without_fit": int((~ok).sum()), "runs": len(runs),
