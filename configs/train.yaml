@@ -14,6 +14,7 @@ seed: 0
 name: ${ablation.name}
 run_dir: runs/${name}/${now:%Y-%m-%d_%H-%M-%S}
 max_batches: null        # stop after this many generator steps (batches); trainer.max_steps counts n_critic+1 per batch
+overwrite: false         # true: a run_dir holding another run is emptied of its outputs first (else refused)
 ckpt_path: null          # resume from this checkpoint ("last" = <run_dir>/checkpoints/last.ckpt)
 sample_sheet: true       # after training: samples on test windows -> <run_dir>/samples/final.png
 val_samples: 3           # K motions per validation window (diversity and the image log)

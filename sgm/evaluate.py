@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from sgm.data.datamodule import WindowDataset, collate_windows
@@ -50,6 +50,7 @@ from sgm.metrics.multimodal import multimodal_gt_apd
 from sgm.metrics.reference_rows import REFERENCE_LABELS, REFERENCE_ROWS, reference_motions
 from sgm.metrics.scene_geometry import WindowGeometry
 from sgm.module import SGMModule, absolute, real_motion
+from sgm.safe_load import safe_globals
 
 log = logging.getLogger("sgm.eval")
 
@@ -60,7 +61,8 @@ def load_model(ckpt: str | Path, map_location: str = "cpu") -> SGMModule:
         raise FileNotFoundError(f"ckpt={p} does not exist")
     try:
         # weights only: a checkpoint a user was handed must not run code when it is read
-        model = SGMModule.load_from_checkpoint(str(p), map_location=map_location, weights_only=True)
+        with safe_globals():
+            model = SGMModule.load_from_checkpoint(str(p), map_location=map_location, weights_only=True)
     except (KeyError, RuntimeError, ValueError, TypeError, pickle.UnpicklingError) as e:
         raise ValueError(f"ckpt={p} is not a loadable SGM checkpoint ({type(e).__name__}: {str(e).splitlines()[0]})") from None
     return model.eval()
@@ -215,6 +217,66 @@ def flat_metrics(results: dict[str, Any]) -> dict[str, float]:
                 out[f"{p}nc_ave"] = float(row["non_collision"]["mean"])
             quality(p, row)
     return out
+
+
+def metric_names(cfg: DictConfig) -> set[str]:
+    """Every name :func:`flat_metrics` can produce for an evaluation with ``cfg`` (eval.yaml): what a
+    sweep's objective and constraints may name, known before any trial runs. Names that need a
+    floor or stored scene geometry are included; a dataset without them leaves them out."""
+    quality = ("skating", "below_floor", "bone_spread", "jitter", "exact_collision")
+    per_split = {f"fid_{k}" for k in ("short", "mid", "long", "ave")} | {"fid_k1_ave", "nc_ave", "traj_std_last",
+                                                                          "apd", "traj_std", "ade", "fde",
+                                                                          "speed_error", *quality}
+    per_split |= {f"nc_{int(r) if float(r).is_integer() else r}mm" for r in cfg.collision.radii_mm}
+    per_split |= {"gt_fid_ave", "gt_nc_ave", "gt_apd_multimodal", "gt_apd_multimodal_windows",
+                  *(f"gt_{q}" for q in quality)}
+    rows = _settings(cfg)["references"]["rows"]
+    for r in rows:
+        p = REFERENCE_PREFIX.get(r, r + "_")
+        per_split |= {f"{p}fid_ave", f"{p}nc_ave", *(f"{p}{q}" for q in quality)}
+    return {f"{split}/{m}" for split in cfg.splits for m in per_split}
+
+
+def validate_eval_config(cfg: DictConfig, files: bool = True) -> None:
+    """Check eval.yaml's values before any work (one line naming the key); with ``files`` also that
+    ``ckpt`` (task=eval) and ``data.root`` exist. The sweep driver runs it before any trial."""
+    from sgm.config_check import check_creatable, get_checked
+    from sgm.data.format import SPLITS
+    from sgm.errors import ConfigError
+
+    for key, kind, low, nullable in (("data.window_step", int, 1, True), ("data.crop_px", int, 1, True),
+                                     ("num_samples", int, 1, False), ("max_windows", int, 1, False),
+                                     ("reference_windows", int, 1, False), ("batch_size", int, 1, False),
+                                     ("seed", int, None, False), ("collision.stride", int, 1, False),
+                                     ("erd.epochs", int, 1, False)):
+        get_checked(cfg, key, kind, low, nullable=nullable)
+    for key in ("quality", "multimodal"):
+        for k, v in (cfg.get(key) or {}).items():
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and v < 0:
+                raise ConfigError(f"{key}.{k} must be >= 0, got {v}")
+    if not list(cfg.splits):
+        raise ConfigError("splits is empty: name the test splits to evaluate (e.g. [test, test_view])")
+    for s in cfg.splits:
+        if s not in SPLITS:
+            raise ConfigError(f"splits: {s!r} is not a split; choose from {', '.join(SPLITS)}")
+    for key in ("collision.radii_mm", "collision.thresholds", "erd.lengths"):
+        vals = list(OmegaConf.select(cfg, key) or [])
+        if not vals or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in vals):
+            raise ConfigError(f"{key} must be a non-empty list of positive numbers, got {vals}")
+    try:
+        _settings(cfg)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    if cfg.get("out"):
+        check_creatable(Path(str(cfg.out)), "out")
+    if files:
+        if cfg.task == "eval":
+            if cfg.ckpt is None:
+                raise ConfigError("ckpt is required: the checkpoint to evaluate "
+                                  "(e.g. runs/<name>/<time>/checkpoints/final.ckpt)")
+            if not Path(str(cfg.ckpt)).is_file():
+                raise ConfigError(f"ckpt={cfg.ckpt} does not exist")
+        check_root(str(cfg.data.root))
 
 
 def _settings(cfg: DictConfig) -> dict[str, Any]:

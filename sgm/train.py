@@ -5,19 +5,25 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import sys
 import time
+import zipfile
 from pathlib import Path
 from typing import Any
 
 import lightning as L
 import numpy as np
 import torch
+from lightning.fabric.utilities.exceptions import MisconfigurationException
 from omegaconf import DictConfig, OmegaConf
 
 from sgm.data.datamodule import SceneMotionDataModule
 from sgm.data.io import read_index
 from sgm.data.windows import check_root, sequence_path
+from sgm.config_check import check_creatable, get_checked
+from sgm.errors import ConfigError, first_line
+from sgm.safe_load import safe_globals
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
 from sgm.module import SGMModule, absolute, describe, real_motion
 
@@ -26,17 +32,104 @@ log = logging.getLogger("sgm.train")
 ABLATION_KEYS = ("name", "separate", "depth", "projection", "context", "motion_critic")
 
 
-class ConfigError(ValueError):
-    """A configuration value is invalid; the message names the key."""
-
-
 def _image_size(root: Path) -> tuple[int, int]:
     index = read_index(root)
     if not index["sequences"]:
         raise ConfigError(f"data.root={root} holds no sequences")
-    with np.load(sequence_path(root, index["sequences"][0]), allow_pickle=False) as z:
-        h, w = z["depth"].shape[1:3]
+    path = sequence_path(root, index["sequences"][0])
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            h, w = z["depth"].shape[1:3]
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as e:
+        raise ConfigError(f"{path}: not a readable sequence file ({type(e).__name__}: {first_line(e)})") from None
     return int(h), int(w)
+
+
+def check_accelerator(cfg: DictConfig) -> None:
+    """``trainer.accelerator=gpu`` on a machine without one fails here, in one line."""
+    t = cfg.trainer
+    acc = str(t.get("accelerator", "auto")).lower()
+    if acc in ("gpu", "cuda"):
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if n == 0:
+            raise ConfigError(f"trainer.accelerator={t.accelerator} but this machine has no CUDA GPU "
+                              "(use trainer=cpu)")
+        dev = t.get("devices", 1)
+        if isinstance(dev, int) and not isinstance(dev, bool) and dev > n:
+            raise ConfigError(f"trainer.devices={dev} but this machine has {n} GPU(s)")
+
+
+def check_run_dir(cfg: DictConfig) -> Path:
+    """``run_dir`` must be creatable, and must not hold another run unless ``overwrite=true`` or the
+    run is resumed (``ckpt_path``): two runs' checkpoints and results never share a folder."""
+    run_dir = Path(str(cfg.run_dir))
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ConfigError(f"run_dir={run_dir} is a file, not a folder")
+    check_creatable(run_dir, "run_dir")
+    if previous_run(run_dir) and not cfg.get("overwrite") and cfg.get("ckpt_path") is None:
+        raise ConfigError(f"run_dir={run_dir} holds another run ({previous_run(run_dir)}): choose another "
+                          "run_dir, resume it with ckpt_path=last, or replace it with overwrite=true")
+    return run_dir
+
+
+#: What a finished or started run leaves in its run_dir (``overwrite=true`` deletes these first).
+RUN_OUTPUTS = ("checkpoints", "samples", "csv", "eval", "result.json")
+
+
+def previous_run(run_dir: Path) -> str | None:
+    """The first output of an earlier run found in ``run_dir`` (None for an empty or fresh one)."""
+    if (run_dir / "result.json").is_file():
+        return "result.json"
+    ck = run_dir / "checkpoints"
+    if ck.is_dir() and any(ck.glob("*.ckpt")):
+        return "checkpoints/" + sorted(p.name for p in ck.glob("*.ckpt"))[0]
+    return None
+
+
+def _prepare_run_dir(cfg: DictConfig) -> Path:
+    run_dir = check_run_dir(cfg)
+    if cfg.get("overwrite") and cfg.get("ckpt_path") is None and previous_run(run_dir):
+        log.warning("overwrite=true: replacing the run in %s", run_dir)
+        for name in RUN_OUTPUTS:
+            p = run_dir / name
+            if p.is_dir():
+                shutil.rmtree(p)
+            elif p.exists():
+                p.unlink()
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"run_dir={run_dir} cannot be created ({e.strerror or first_line(e)})") from None
+    return run_dir
+
+
+def check_resume(cfg: DictConfig, module: SGMModule, ckpt: str) -> None:
+    """A resume checkpoint must exist, be a weights-only readable Lightning checkpoint and fit the
+    model this configuration builds (not another ablation's or size's)."""
+    p = Path(ckpt)
+    if not p.is_file():
+        raise ConfigError(f"ckpt_path={p} does not exist")
+    try:
+        with safe_globals():
+            state = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise ConfigError(f"ckpt_path={p} is not a loadable checkpoint ({type(e).__name__}: {first_line(e)[:200]})") from None
+    if not isinstance(state, dict) or not isinstance(state.get("state_dict"), dict):
+        raise ConfigError(f"ckpt_path={p} is not a Lightning checkpoint (no state_dict)")
+    mine = module.state_dict()
+    theirs = state["state_dict"]
+    missing = sorted(set(mine) - set(theirs))
+    extra = sorted(set(theirs) - set(mine))
+    shape = sorted(k for k in set(mine) & set(theirs)
+                   if torch.is_tensor(theirs[k]) and tuple(theirs[k].shape) != tuple(mine[k].shape))
+    if missing or extra or shape:
+        hp = state.get("hyper_parameters") or {}
+        was = (hp.get("ablation") or {}).get("name") if isinstance(hp, dict) else None
+        what = (f"{len(missing)} missing weights (e.g. {missing[0]})" if missing else
+                f"{len(extra)} unexpected weights (e.g. {extra[0]})" if extra else
+                f"{len(shape)} weights of another shape (e.g. {shape[0]})")
+        raise ConfigError(f"ckpt_path={p} does not fit this configuration (ablation={cfg.ablation.name}"
+                          f"{f', checkpoint of ablation={was}' if was else ''}): {what}")
 
 
 def validate_config(cfg: DictConfig) -> None:
@@ -48,6 +141,13 @@ def validate_config(cfg: DictConfig) -> None:
     if a.context and not a.depth:
         raise ConfigError("ablation.context=true needs ablation.depth=true: the context critic reads the "
                           "encoder's estimated depth map (C without D is not a valid row)")
+    get_checked(cfg, "model.alpha", float)
+    get_checked(cfg, "model.sigma_min", float)
+    get_checked(cfg, "model.sigma_max", float)
+    get_checked(cfg, "data.window_length", int, 2)
+    get_checked(cfg, "model.T0", int, 1)
+    get_checked(cfg, "model.K", int, 0)
+    get_checked(cfg, "data.crop_size", int)
     if not m.alpha > 0:
         raise ConfigError(f"model.alpha must be > 0 (metres/frame), got {m.alpha}")
     if not (m.sigma_min > 0 and m.sigma_max > 0):
@@ -63,10 +163,21 @@ def validate_config(cfg: DictConfig) -> None:
     cc = m.context.crop_size
     if cc is not None and not 0 < int(cc) <= int(d.crop_size):
         raise ConfigError(f"model.context.crop_size={cc} must lie in [1, data.crop_size={d.crop_size}]")
-    if m.optim.n_critic < 1:
-        raise ConfigError(f"model.optim.n_critic must be >= 1, got {m.optim.n_critic}")
-    if cfg.get("max_batches") is not None and int(cfg.max_batches) < 1:
-        raise ConfigError(f"max_batches must be >= 1 (or null), got {cfg.max_batches}")
+    get_checked(cfg, "model.optim.n_critic", int, 1)
+    get_checked(cfg, "max_batches", int, 1, nullable=True)
+    get_checked(cfg, "model.optim.lr", float, 0, above=True)
+    get_checked(cfg, "model.optim.lr_critic", float, 0, above=True, nullable=True)
+    betas = m.optim.betas
+    if len(betas) != 2 or not all(isinstance(b, (int, float)) and 0 <= b < 1 for b in betas):
+        raise ConfigError(f"model.optim.betas must be two numbers in [0, 1), got {list(betas)}")
+    get_checked(cfg, "seed", int)
+    get_checked(cfg, "val_samples", int, 1)
+    get_checked(cfg, "checkpoint_every", int, 1, nullable=True)
+    get_checked(cfg, "data.batch_size", int, 1)
+    get_checked(cfg, "data.num_workers", int, 0)
+    get_checked(cfg, "data.window_step", int, 1)
+    get_checked(cfg, "data.crop_px", int, 1, nullable=True)
+    check_accelerator(cfg)
     root = Path(str(d.root))
     if not root.is_dir():
         raise ConfigError(f"data.root={root} does not exist (build it: sgm-data source=synth out={root})")
@@ -121,6 +232,23 @@ def _trainer_kwargs(cfg: DictConfig) -> dict[str, Any]:
     return {k: v for k, v in t.items() if v is not None or k in ("max_time",)}
 
 
+def make_trainer(cfg: DictConfig, run_dir: Path, loggers, callbacks: list, fast: bool) -> L.Trainer:
+    """The Lightning Trainer of ``cfg.trainer``; its refusals name the ``trainer.*`` key."""
+    kw = _trainer_kwargs(cfg)
+    try:
+        return L.Trainer(default_root_dir=str(run_dir), logger=loggers, callbacks=callbacks,
+                         enable_checkpointing=not fast, **kw)
+    except TypeError as e:
+        bad = [k for k in kw if f"'{k}'" in str(e)]
+        if bad:
+            raise ConfigError(f"trainer.{bad[0]} is not a Lightning Trainer argument") from None
+        raise
+    except (ValueError, MisconfigurationException) as e:
+        keys = [k for k in kw if k in str(e)] or ["accelerator", "devices", "precision"]
+        raise ConfigError(f"trainer ({', '.join(f'trainer.{k}={kw.get(k)}' for k in keys)}): "
+                          f"{first_line(e)}") from None
+
+
 @torch.no_grad()
 def statistics_on(module: SGMModule, loader, max_batches: int = 8, seed: int = 0) -> dict[str, float]:
     """Generated-vs-real motion statistics (sgm.metrics.motion_stats) on a few batches."""
@@ -172,10 +300,14 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
     """
     validate_config(cfg)
     L.seed_everything(int(cfg.seed), workers=True)
-    run_dir = Path(str(cfg.run_dir))
-    run_dir.mkdir(parents=True, exist_ok=True)
+    run_dir = _prepare_run_dir(cfg)
     dm = make_datamodule(cfg)
     dm.setup("fit")  # fails here, before any training, on an empty split
+    n_train = len(dm.train_set)
+    if n_train < int(cfg.data.batch_size):
+        # drop_last would leave no batch: a run of 0 steps that writes an untrained final.ckpt
+        raise ConfigError(f"data.batch_size={cfg.data.batch_size} is larger than the {n_train} windows of the "
+                          f"{cfg.data.train_split!r} split of data.root={cfg.data.root}")
     fast = bool(cfg.trainer.get("fast_dev_run"))
     module = make_module(cfg, dm, None if fast else run_dir / "samples")
     log.info("SGM %s: %s parameters %s", cfg.ablation.name, dm.joint_set, describe(module))
@@ -199,18 +331,20 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
                               reference_windows=int(q.reference_windows), batch_size=int(cfg.data.batch_size),
                               bundle_path=q.bundle_path or default_bundle_path(cfg.data.root), seed=int(cfg.seed))
             callbacks.append(quick)
-    trainer = L.Trainer(default_root_dir=str(run_dir), logger=loggers, callbacks=callbacks,
-                        enable_checkpointing=not fast, **_trainer_kwargs(cfg))
+    trainer = make_trainer(cfg, run_dir, loggers, callbacks, fast)
     ckpt = cfg.get("ckpt_path")
     if ckpt == "last":
         ckpt = str(run_dir / "checkpoints" / "last.ckpt")
+    if ckpt is not None:
+        check_resume(cfg, module, str(ckpt))
     result: dict[str, Any] = {"run_dir": str(run_dir), "ablation": cfg.ablation.name}
     evidence = not fast and bool(cfg.get("sample_sheet", True)) and dm.val_set is not None
     if evidence and ckpt is None:
         result["stats_at_init"] = statistics_on(module, dm.val_dataloader(), seed=int(cfg.seed))
     t0 = time.time()
     try:
-        trainer.fit(module, datamodule=dm, ckpt_path=ckpt, weights_only=True)  # resume runs no code from the file
+        with safe_globals():  # resume runs no code from the file
+            trainer.fit(module, datamodule=dm, ckpt_path=ckpt, weights_only=True)
     finally:
         result["fit_seconds"] = time.time() - t0
         result["batches_seen"] = module.batches_seen

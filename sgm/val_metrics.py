@@ -66,12 +66,13 @@ class QuickEval(L.Callback):
         if self.bundle_path is not None and self.bundle_path.is_file():
             from sgm.metrics.erd import load_erd_bundle, load_window_motions
             from sgm.metrics.motion_fid import MotionFID
+            from sgm.safe_load import load as safe_load
 
             bundle = load_erd_bundle(self.bundle_path, joint_set=pl_module.js.name)
             self._fid_ref = MotionFID(bundle)
             cache = self._cache_path(ds)
             if cache.is_file():
-                states = torch.load(cache, weights_only=True)
+                states = safe_load(cache)
                 for k, v in states.items():
                     setattr(self._fid_ref, k, v)
             else:

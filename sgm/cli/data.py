@@ -4,20 +4,24 @@ from __future__ import annotations
 
 import json
 import logging
+import sys
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from sgm import CONFIG_DIR
-from sgm.cli.common import one_line_errors
+from sgm.cli.common import hydra_cli, one_line_errors
 
 log = logging.getLogger("sgm-data")
 SOURCES = ("synth", "gta_im")
 
 
-def run_data(cfg: DictConfig) -> dict:
-    """Build/convert as ``cfg`` says (the same function the CLI and the tests call)."""
+def check_data_config(cfg: DictConfig) -> Path:
+    """Every check that needs no building (the CLI runs it before Hydra starts); returns ``out``."""
+    from sgm.data.io import check_replaceable
+    from sgm.config_check import check_creatable, get_checked
+
     if cfg.source not in SOURCES:
         raise ValueError(f"source={cfg.source!r} is not a known data source; choose one of {', '.join(SOURCES)}")
     if cfg.out is None:
@@ -25,6 +29,31 @@ def run_data(cfg: DictConfig) -> dict:
     out = Path(str(cfg.out))
     if out.exists() and not cfg.overwrite:
         raise FileExistsError(f"out={out} already exists (add overwrite=true to replace it)")
+    if out.exists():
+        check_replaceable(out.resolve())
+    check_creatable(out.resolve(), "out")
+    get_checked(cfg, "seed", int)
+    get_checked(cfg, "workers", int, 1, nullable=True)
+    if cfg.source == "synth":
+        from sgm.data.synth.build import PRESETS
+
+        if cfg.preset not in PRESETS:
+            raise ValueError(f"preset={cfg.preset!r} is not a synthetic preset; choose one of {', '.join(PRESETS)}")
+    else:
+        if cfg.raw is None:
+            raise ValueError("raw is required for source=gta_im: the folder holding the GTA-IM sequences")
+        if not Path(str(cfg.raw)).exists():
+            raise FileNotFoundError(f"raw={cfg.raw} does not exist")
+        get_checked(cfg, "gta_im.height", int, 1, nullable=True)
+        get_checked(cfg, "gta_im.window_step", int, 1)
+        get_checked(cfg, "gta_im.min_frames", int, 1)
+        get_checked(cfg, "gta_im.fps", float, 0, above=True)
+    return out
+
+
+def run_data(cfg: DictConfig) -> dict:
+    """Build/convert as ``cfg`` says (the same function the CLI and the tests call)."""
+    out = check_data_config(cfg)
     if cfg.source == "synth":
         from sgm.data.synth.build import PRESETS, build_synth
 
@@ -56,9 +85,17 @@ def run_data(cfg: DictConfig) -> dict:
 
 @hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="data")
 @one_line_errors("sgm-data")
-def main(cfg: DictConfig) -> None:
-    result = run_data(cfg)
+def _main(cfg: DictConfig) -> None:
+    try:
+        result = run_data(cfg)
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the temporary folder is already removed
+        print(f"sgm-data: interrupted; out={cfg.out} was left as it was", file=sys.stderr)
+        sys.exit(130)
     print(json.dumps({k: v for k, v in result.items() if k != "summary"}, default=str))
+
+
+def main(argv: list[str] | None = None) -> None:
+    hydra_cli("sgm-data", "data", _main, argv, check_data_config)
 
 
 if __name__ == "__main__":

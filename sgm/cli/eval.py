@@ -10,14 +10,23 @@ import hydra
 from omegaconf import DictConfig
 
 from sgm import CONFIG_DIR
-from sgm.cli.common import one_line_errors
+from sgm.cli.common import hydra_cli, one_line_errors
 
 TASKS = ("eval", "train_erd")
 
 
+def precheck(cfg: DictConfig) -> None:
+    """The task and every eval.yaml value, before any model or data is loaded."""
+    if cfg.task not in TASKS:
+        raise ValueError(f"task={cfg.task!r} is not one of {', '.join(TASKS)}")
+    from sgm.evaluate import validate_eval_config
+
+    validate_eval_config(cfg)
+
+
 @hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="eval")
 @one_line_errors("sgm-eval")
-def main(cfg: DictConfig) -> None:
+def _main(cfg: DictConfig) -> None:
     if cfg.task not in TASKS:
         raise ValueError(f"task={cfg.task!r} is not one of {', '.join(TASKS)}")
     if cfg.task == "train_erd":
@@ -32,6 +41,10 @@ def main(cfg: DictConfig) -> None:
     res = evaluate(cfg)
     print((Path(res["out"]) / "results.md").read_text())
     print(json.dumps({"out": res["out"]}), file=sys.stderr)
+
+
+def main(argv: list[str] | None = None) -> None:
+    hydra_cli("sgm-eval", "eval", _main, argv, precheck)
 
 
 if __name__ == "__main__":

@@ -10,17 +10,27 @@ import hydra
 from omegaconf import DictConfig
 
 from sgm import CONFIG_DIR
-from sgm.cli.common import check_group_overrides, one_line_errors
+from sgm.cli.common import hydra_cli, one_line_errors
 
 log = logging.getLogger("sgm-train")
+
+
+def precheck(cfg: DictConfig) -> None:
+    """Everything that can fail without training, before Hydra writes into ``run_dir``."""
+    from sgm.train import check_run_dir, validate_config
+
+    validate_config(cfg)
+    check_run_dir(cfg)
 
 
 @hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="train")
 @one_line_errors("sgm-train")
 def _main(cfg: DictConfig) -> None:
+    from sgm.config_check import check_composed
     from sgm.module import DivergenceError
     from sgm.train import train
 
+    check_composed("train", cfg, _choices())  # again per job (a multirun skips the precheck)
     try:
         result = train(cfg)
     except DivergenceError as e:
@@ -30,9 +40,15 @@ def _main(cfg: DictConfig) -> None:
     print(json.dumps({k: result[k] for k in keep if k in result}, default=str))
 
 
-def main() -> None:
-    check_group_overrides("sgm-train", sys.argv[1:])
-    _main()
+def _choices() -> dict:
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(HydraConfig.get().runtime.choices)
+
+
+def main(argv: list[str] | None = None) -> None:
+    hydra_cli("sgm-train", "train", _main, argv, precheck)
 
 
 if __name__ == "__main__":

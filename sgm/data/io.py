@@ -11,9 +11,12 @@ from __future__ import annotations
 
 import contextlib
 import json
+import multiprocessing
 import os
 import shutil
+import signal
 import tempfile
+import threading
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -33,10 +36,12 @@ def atomic_output_dir(out: str | os.PathLike, overwrite: bool = False) -> Iterat
     out = Path(out).resolve()
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} already exists (pass overwrite=true to replace it)")
+    check_replaceable(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
-        yield tmp
+        with _sigterm_as_interrupt():
+            yield tmp
         if out.exists():
             old = out.with_name(f".{out.name}.old-{os.getpid()}")
             os.replace(out, old)
@@ -47,6 +52,43 @@ def atomic_output_dir(out: str | os.PathLike, overwrite: bool = False) -> Iterat
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def is_processed_root(path: str | os.PathLike) -> bool:
+    """A folder that sgm-data wrote: it holds ``index.json``."""
+    return (Path(path) / INDEX_NAME).is_file()
+
+
+def check_replaceable(out: Path) -> None:
+    """``overwrite`` replaces only a processed root (or an empty folder): never a folder of other
+    files that ``out`` happens to name (a typo such as ``out=.`` or ``out=~``)."""
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise FileExistsError(f"out={out} is a file, not a processed dataset folder: not replacing it")
+    if not is_processed_root(out) and any(out.iterdir()):
+        raise FileExistsError(f"out={out} is not a processed dataset (no {INDEX_NAME}): overwrite=true only "
+                              "replaces a folder that sgm-data wrote; choose another out")
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM (a scheduler, ``kill``) takes Ctrl-C's path: the build's worker processes are stopped
+    and the exception unwinds through ``atomic_output_dir``, which removes the temporary folder."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        for child in multiprocessing.active_children():
+            child.terminate()
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def index_entry(seq: Sequence, file: str) -> dict[str, Any]:

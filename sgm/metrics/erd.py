@@ -71,6 +71,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from sgm.safe_load import load as safe_load
+
 __all__ = [
     "PAPER_WIDTHS",
     "CPU_WIDTHS",
@@ -631,7 +633,7 @@ def load_erd_bundle(path: str | os.PathLike, joint_set: str | None = None,
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no ERD bundle (train one with sgm.metrics.erd.train_erd_bundle)")
     try:
-        payload = torch.load(path, map_location=map_location, weights_only=True)
+        payload = safe_load(path, map_location=map_location)
     except Exception as e:  # corrupted / truncated / not a torch file
         raise ValueError(f"{path}: not a readable ERD bundle ({_one_line(e)})") from None
     if not isinstance(payload, dict) or payload.get("format") != BUNDLE_FORMAT:

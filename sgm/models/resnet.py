@@ -19,6 +19,8 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
+from sgm.safe_load import load as safe_load
+
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -111,7 +113,7 @@ def load_pretrained(model: nn.Module, path: str | os.PathLike) -> nn.Module:
             f"pretrained ResNet-18 weights not found at {str(p)!r}: place a torchvision "
             "resnet18 ImageNet state dict there (e.g. resnet18-f37072fd.pth); nothing is downloaded"
         )
-    state = torch.load(p, map_location="cpu", weights_only=True)
+    state = safe_load(p)
     if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
         state = state["state_dict"]
     model.load_state_dict(state, strict=True)

@@ -16,6 +16,7 @@ queue, so re-running the same command resumes the sweep.
 
 from __future__ import annotations
 
+import difflib
 import json
 import logging
 import math
@@ -29,6 +30,7 @@ import lightning as L
 import optuna
 from omegaconf import DictConfig, OmegaConf
 
+from sgm.errors import first_line, user_message
 from sgm.provenance import git_revision
 from sgm.sweep.spec import Sweep, SweepError, trial_overrides
 
@@ -50,9 +52,17 @@ def compose(config_name: str, overrides: list[str]) -> DictConfig:
 
     from sgm import CONFIG_DIR
 
+    from omegaconf import open_dict
+
+    from sgm.config_check import check_composed
+
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-        return hydra_compose(config_name=config_name, overrides=list(overrides))
+        cfg = hydra_compose(config_name=config_name, overrides=list(overrides), return_hydra_config=True)
+        check_composed(config_name, cfg)  # no unknown key, no value of the wrong kind
+    with open_dict(cfg):
+        del cfg["hydra"]
+    return cfg
 
 
 def make_sampler(sweep: Sweep) -> optuna.samplers.BaseSampler:
@@ -105,12 +115,17 @@ def make_storage(url: str) -> optuna.storages.BaseStorage:
     kw: dict[str, Any] = {}
     if url.startswith("sqlite:"):
         kw["engine_kwargs"] = {"connect_args": {"timeout": 60}}
+        db = url[len("sqlite:///"):]
+        if db and not Path(db).parent.is_dir():
+            raise SweepError(f"storage={url}: the folder {Path(db).parent} does not exist")
     for attempt in range(5):
         try:
             return optuna.storages.RDBStorage(url, **kw)
         except Exception as e:  # sqlalchemy's OperationalError ("table ... already exists", "locked")
-            if attempt == 4 or "sqlite" not in url:
-                raise
+            if attempt == 4 or "sqlite" not in url or "locked" not in str(e) and "already exists" not in str(e):
+                # a URL SQLAlchemy cannot parse, a missing driver, a server that does not answer
+                raise SweepError(f"storage={url} is not a usable Optuna storage URL "
+                                 f"({type(e).__name__}: {first_line(e)[:200]})") from None
             log.debug("storage %s not ready (%s); retrying", url, e)
             time.sleep(0.5 + attempt)
     raise AssertionError("unreachable")
@@ -206,6 +221,7 @@ def eval_config(sweep: Sweep, cfg: DictConfig, ckpt: Path, out: Path) -> DictCon
 
 def check_compose(sweep: Sweep) -> None:
     """Compose the first trial's configs before any work so that a bad key fails in one line."""
+    from sgm.evaluate import metric_names, validate_eval_config
     from sgm.train import validate_config
 
     if sweep.is_grid:
@@ -216,12 +232,25 @@ def check_compose(sweep: Sweep) -> None:
         try:
             cfg = train_config(sweep, p, sweep.dir / "trials" / "check", trial_label(0, p))
             validate_config(cfg)
-            eval_config(sweep, cfg, Path("x.ckpt"), Path("x"))
         except SweepError:
             raise
         except Exception as e:  # hydra's errors are multi-line; keep the first
-            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            first = user_message(e) or first_line(e)
             raise SweepError(f"{sweep.path}: trial overrides {trial_overrides(p)} do not compose: {first}") from None
+        try:
+            ecfg = eval_config(sweep, cfg, Path("x.ckpt"), Path("x"))
+            validate_eval_config(ecfg, files=False)
+        except Exception as e:
+            first = user_message(e) or first_line(e)
+            raise SweepError(f"{sweep.path}: eval.{first}") from None
+        known = metric_names(ecfg)
+        for where, m in [("objective.metric", sweep.metric)] + [
+                (f"objective.constraints[{i}].metric", c["metric"]) for i, c in enumerate(sweep.constraints)]:
+            if m not in known:
+                near = difflib.get_close_matches(m, sorted(known), n=1)
+                raise SweepError(f"{sweep.path}: {where}={m!r} is not a metric this evaluation produces"
+                                 f"{f' (did you mean {near[0]}?)' if near else ''}; the splits are "
+                                 f"{', '.join(ecfg.splits)}")
 
 
 class TrialCallback(L.Callback):
