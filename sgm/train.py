@@ -23,6 +23,7 @@ from sgm.data.io import read_index
 from sgm.data.windows import check_root, sequence_path
 from sgm.config_check import check_creatable, get_checked
 from sgm.errors import ConfigError, first_line
+from sgm.safe_load import load as safe_load
 from sgm.safe_load import safe_globals
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
 from sgm.module import SGMModule, absolute, describe, real_motion
@@ -57,6 +58,21 @@ def check_accelerator(cfg: DictConfig) -> None:
         dev = t.get("devices", 1)
         if isinstance(dev, int) and not isinstance(dev, bool) and dev > n:
             raise ConfigError(f"trainer.devices={dev} but this machine has {n} GPU(s)")
+
+
+def check_trainer_keys(cfg: DictConfig) -> None:
+    """``trainer.*`` keys are Lightning Trainer arguments (``+trainer.gradient_clip_val=1`` is a
+    legitimate addition); a key that is not one fails here rather than inside the Trainer."""
+    import inspect
+
+    known = set(inspect.signature(L.Trainer.__init__).parameters) - {"self"}
+    for k in cfg.trainer:
+        if k not in known:
+            import difflib
+
+            near = difflib.get_close_matches(str(k), sorted(known), n=1)
+            raise ConfigError(f"trainer.{k} is not a Lightning Trainer argument"
+                              f"{f' (did you mean trainer.{near[0]}?)' if near else ''}")
 
 
 def check_run_dir(cfg: DictConfig) -> Path:
@@ -107,15 +123,7 @@ def check_resume(cfg: DictConfig, module: SGMModule, ckpt: str) -> None:
     """A resume checkpoint must exist, be a weights-only readable Lightning checkpoint and fit the
     model this configuration builds (not another ablation's or size's)."""
     p = Path(ckpt)
-    if not p.is_file():
-        raise ConfigError(f"ckpt_path={p} does not exist")
-    try:
-        with safe_globals():
-            state = torch.load(p, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise ConfigError(f"ckpt_path={p} is not a loadable checkpoint ({type(e).__name__}: {first_line(e)[:200]})") from None
-    if not isinstance(state, dict) or not isinstance(state.get("state_dict"), dict):
-        raise ConfigError(f"ckpt_path={p} is not a Lightning checkpoint (no state_dict)")
+    state = _load_resume(p)
     mine = module.state_dict()
     theirs = state["state_dict"]
     missing = sorted(set(mine) - set(theirs))
@@ -178,6 +186,13 @@ def validate_config(cfg: DictConfig) -> None:
     get_checked(cfg, "data.window_step", int, 1)
     get_checked(cfg, "data.crop_px", int, 1, nullable=True)
     check_accelerator(cfg)
+    check_trainer_keys(cfg)
+    if cfg.logger.kind not in ("wandb", "csv", "none"):
+        raise ConfigError(f"logger.kind={cfg.logger.kind!r} is not one of wandb, csv, none")
+    pre = m.scene_encoder.pretrained_path
+    if pre is not None and not Path(str(pre)).expanduser().is_file():
+        raise ConfigError(f"model.scene_encoder.pretrained_path={pre} does not exist (a local torchvision "
+                          "resnet18 state dict; nothing is downloaded)")
     root = Path(str(d.root))
     if not root.is_dir():
         raise ConfigError(f"data.root={root} does not exist (build it: sgm-data source=synth out={root})")
@@ -188,6 +203,60 @@ def validate_config(cfg: DictConfig) -> None:
         raise ConfigError(f"data.root={root}: {e}") from None
     if d.crop_px is not None and int(d.crop_px) > min(h, w):
         raise ConfigError(f"data.crop_px={d.crop_px} is larger than the images ({h}x{w}) in data.root={root}")
+    from sgm.data.windows import split_entries
+
+    index = read_index(root)
+    present = sorted({e.get("split") for e in index["sequences"]})
+    if not split_entries(index, d.train_split):
+        raise ConfigError(f"data.train_split={d.train_split!r} has no sequences in data.root={root} "
+                          f"(splits present: {', '.join(map(str, present))})")
+    n_max = max_train_windows(cfg)
+    if n_max < int(d.batch_size):
+        raise ConfigError(f"data.batch_size={d.batch_size} is larger than the {n_max} windows of the "
+                          f"{d.train_split!r} split of data.root={root} (no batch would be trained)")
+
+
+def max_train_windows(cfg: DictConfig) -> int:
+    """Windows of the training split before the validity filter (an upper bound, from the index)."""
+    from sgm.data.windows import WindowSpec, split_entries, window_starts
+
+    d = cfg.data
+    spec = WindowSpec(int(d.window_length), int(d.window_step))
+    return sum(len(window_starts(int(e["num_frames"]), spec)) for e in split_entries(read_index(d.root), d.train_split))
+
+
+def resume_path(cfg: DictConfig) -> Path | None:
+    ckpt = cfg.get("ckpt_path")
+    if ckpt is None:
+        return None
+    return Path(str(cfg.run_dir)) / "checkpoints" / "last.ckpt" if ckpt == "last" else Path(str(ckpt))
+
+
+def check_resume_file(cfg: DictConfig) -> None:
+    """Before any work: the resume checkpoint exists, loads weights-only and is of this ablation."""
+    p = resume_path(cfg)
+    if p is None:
+        return
+    state = _load_resume(p)
+    hp = state.get("hyper_parameters") if isinstance(state.get("hyper_parameters"), dict) else {}
+    was = hp.get("ablation")
+    want = OmegaConf.to_container(cfg.ablation, resolve=True)
+    if isinstance(was, dict) and was != want:
+        diff = sorted(k for k in set(was) | set(want) if was.get(k) != want.get(k))
+        raise ConfigError(f"ckpt_path={p} is a checkpoint of ablation={was.get('name')}, not "
+                          f"ablation={want.get('name')} (differs in {', '.join(diff)})")
+
+
+def _load_resume(p: Path) -> dict:
+    if not p.is_file():
+        raise ConfigError(f"ckpt_path={p} does not exist")
+    try:
+        state = safe_load(p)
+    except Exception as e:
+        raise ConfigError(f"ckpt_path={p} is not a loadable checkpoint ({type(e).__name__}: {first_line(e)[:200]})") from None
+    if not isinstance(state, dict) or not isinstance(state.get("state_dict"), dict):
+        raise ConfigError(f"ckpt_path={p} is not a Lightning checkpoint (no state_dict)")
+    return state
 
 
 def make_datamodule(cfg: DictConfig) -> SceneMotionDataModule:

@@ -71,8 +71,17 @@ class QuickEval(L.Callback):
             bundle = load_erd_bundle(self.bundle_path, joint_set=pl_module.js.name)
             self._fid_ref = MotionFID(bundle)
             cache = self._cache_path(ds)
+            states = None
             if cache.is_file():
-                states = safe_load(cache)
+                try:
+                    states = safe_load(cache)  # weights only: a cache from elsewhere runs no code
+                    if not isinstance(states, dict) or set(states) != set(self._fid_ref._defaults):
+                        raise ValueError("not the reference statistics of this bundle")
+                except Exception as e:
+                    log.warning("quick eval: ignoring the unreadable cache %s (%s); recomputing it", cache,
+                                str(e).splitlines()[0] if str(e) else type(e).__name__)
+                    states = None
+            if states is not None:
                 for k, v in states.items():
                     setattr(self._fid_ref, k, v)
             else:

@@ -100,12 +100,12 @@ def _main(argv: list[str], report_only: bool = False) -> None:
         print(f"sgm-sweep: report -> {rep['out']}", file=sys.stderr)
 
 
-def main() -> None:
-    one_line_errors("sgm-sweep")(_main)(sys.argv[1:])
+def main(argv: list[str] | None = None) -> None:
+    one_line_errors("sgm-sweep")(_main)(sys.argv[1:] if argv is None else list(argv))
 
 
-def report_main() -> None:
-    one_line_errors("sgm-report")(_main)(sys.argv[1:], report_only=True)
+def report_main(argv: list[str] | None = None) -> None:
+    one_line_errors("sgm-report")(_main)(sys.argv[1:] if argv is None else list(argv), report_only=True)
 
 
 if __name__ == "__main__":

@@ -17,10 +17,11 @@ log = logging.getLogger("sgm-train")
 
 def precheck(cfg: DictConfig) -> None:
     """Everything that can fail without training, before Hydra writes into ``run_dir``."""
-    from sgm.train import check_run_dir, validate_config
+    from sgm.train import check_resume_file, check_run_dir, validate_config
 
     validate_config(cfg)
     check_run_dir(cfg)
+    check_resume_file(cfg)
 
 
 @hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="train")

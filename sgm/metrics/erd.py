@@ -576,7 +576,7 @@ def default_bundle_path(root: str | os.PathLike) -> Path:
 
 
 def _plain(v):
-    """Metadata to plain Python types (torch.load(weights_only=True) reads them back)."""
+    """Metadata to plain Python types (a weights-only load, sgm.safe_load, reads them back)."""
     if isinstance(v, dict):
         return {str(k) if not isinstance(k, (int, str)) else k: _plain(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):

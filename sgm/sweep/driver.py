@@ -133,9 +133,19 @@ def make_storage(url: str) -> optuna.storages.BaseStorage:
 
 def open_study(sweep: Sweep) -> optuna.Study:
     """Create or load the study; the creating worker enqueues the grid, the others wait for it."""
+    made, p = [], sweep.dir
+    while not p.exists() and p != p.parent:
+        made.append(p)
+        p = p.parent
     sweep.dir.mkdir(parents=True, exist_ok=True)
-    kw = dict(storage=make_storage(sweep.storage), study_name=sweep.name, sampler=make_sampler(sweep),
-              pruner=make_pruner(sweep))
+    try:
+        storage = make_storage(sweep.storage)
+    except SweepError:
+        for d in made:  # nothing half-written: remove the (still empty) folders made for this storage
+            if d.is_dir() and not any(d.iterdir()):
+                d.rmdir()
+        raise
+    kw = dict(storage=storage, study_name=sweep.name, sampler=make_sampler(sweep), pruner=make_pruner(sweep))
     try:
         study = optuna.create_study(direction=sweep.direction, load_if_exists=False, **kw)
         created = True
