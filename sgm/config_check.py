@@ -40,10 +40,19 @@ def compose(config_name: str, overrides: list[str], hydra_config: bool = False) 
         return hydra_compose(config_name=config_name, overrides=list(overrides), return_hydra_config=hydra_config)
 
 
+_REFERENCES: dict[tuple, DictConfig] = {}
+
+
 def reference_config(config_name: str, choices: dict[str, Any]) -> DictConfig:
-    """``config_name`` composed with only the group options ``choices`` (``{"ablation": "mdp"}``)."""
-    picks = [f"{g}={c}" for g, c in choices.items() if c is not None and not g.startswith("hydra")]
-    return compose(config_name, picks)
+    """``config_name`` composed with only the group options ``choices`` (``{"ablation": "mdp"}``);
+    remembered per process (the YAML files do not change while it runs)."""
+    from sgm import CONFIG_DIR
+
+    picks = tuple(sorted(f"{g}={c}" for g, c in choices.items() if c is not None and not g.startswith("hydra")))
+    key = (str(CONFIG_DIR), config_name, picks)
+    if key not in _REFERENCES:
+        _REFERENCES[key] = compose(config_name, list(picks))
+    return _REFERENCES[key]
 
 
 def _kind(v: Any) -> str:

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import json
 import logging
-import pickle
 import time
 from pathlib import Path
 from typing import Any
@@ -63,7 +62,7 @@ def load_model(ckpt: str | Path, map_location: str = "cpu") -> SGMModule:
         # weights only: a checkpoint a user was handed must not run code when it is read
         with safe_globals():
             model = SGMModule.load_from_checkpoint(str(p), map_location=map_location, weights_only=True)
-    except (KeyError, RuntimeError, ValueError, TypeError, pickle.UnpicklingError) as e:
+    except Exception as e:  # noqa: BLE001 - random bytes fail anywhere in the unpickler (IndexError ...)
         raise ValueError(f"ckpt={p} is not a loadable SGM checkpoint ({type(e).__name__}: {str(e).splitlines()[0]})") from None
     return model.eval()
 

@@ -10,7 +10,7 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
 from sgm import CONFIG_DIR
-from sgm.evaluate import evaluate, flat_metrics, markdown_table, quality_table, table_rows
+from sgm.evaluate import evaluate, flat_metrics, markdown_table, metric_names, quality_table, table_rows
 from sgm.train import train
 from test_module import compose_cfg
 
@@ -37,11 +37,14 @@ def eval_cfg(*overrides):
 def test_evaluate_writes_the_table(trained, tiny_synth, tmp_path):
     ckpt, bundle, _ = trained
     out = tmp_path / "eval"
-    res = evaluate(eval_cfg(f"ckpt={ckpt}", f"data.root={tiny_synth}", f"erd.path={bundle}", f"out={out}",
-                            "splits=[test]", "num_samples=3", "max_windows=12", "reference_windows=60",
-                            "progress=false", "collision.stride=2"))
+    ecfg = eval_cfg(f"ckpt={ckpt}", f"data.root={tiny_synth}", f"erd.path={bundle}", f"out={out}",
+                    "splits=[test]", "num_samples=3", "max_windows=12", "reference_windows=60",
+                    "progress=false", "collision.stride=2")
+    res = evaluate(ecfg)
     r = res["splits"]["test"]
     assert r["windows"] == 12
+    # the names a sweep's objective is checked against before any trial: every produced one is known
+    assert set(flat_metrics(res)) <= metric_names(ecfg), set(flat_metrics(res)) - metric_names(ecfg)
     gen, gt = r["generated"], r["gt"]
     for row in (gen, gt):
         assert set(row["motion_fid"]) >= {"short", "mid", "long", "ave", "per_pair", "n_real", "n_fake"}
