@@ -100,17 +100,18 @@ def _main(argv: list[str], report_only: bool = False) -> dict | None:
         print(f"sgm-sweep: report -> {rep['out']}", file=sys.stderr)
 
 
-def main() -> None:
-    one_line_errors("sgm-sweep")(_main)(sys.argv[1:])
+def main(argv: list[str] | None = None) -> None:
+    one_line_errors("sgm-sweep")(_main)(sys.argv[1:] if argv is None else list(argv))
 
 
-def report_main() -> None:
-    if "--html" in sys.argv[1:]:  # a static page of a sweep or of an evaluation folder (sgm/report_html.py)
+def report_main(argv: list[str] | None = None) -> None:
+    args = sys.argv[1:] if argv is None else list(argv)
+    if "--html" in args:  # a static page of a sweep or of an evaluation folder (sgm/report_html.py)
         from sgm.report_html import html_main
 
-        one_line_errors("sgm-report")(html_main)(sys.argv[1:], _main)
+        one_line_errors("sgm-report")(html_main)(args, _main)
         return
-    one_line_errors("sgm-report")(_main)(sys.argv[1:], report_only=True)
+    one_line_errors("sgm-report")(_main)(args, report_only=True)
 
 
 if __name__ == "__main__":

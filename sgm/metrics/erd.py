@@ -72,6 +72,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from sgm.safe_load import load as safe_load
+
 __all__ = [
     "PAPER_WIDTHS",
     "CPU_WIDTHS",
@@ -578,7 +580,7 @@ def default_bundle_path(root: str | os.PathLike) -> Path:
 
 
 def _plain(v):
-    """Metadata to plain Python types (torch.load(weights_only=True) reads them back)."""
+    """Metadata to plain Python types (a weights-only load, sgm.safe_load, reads them back)."""
     if isinstance(v, dict):
         return {str(k) if not isinstance(k, (int, str)) else k: _plain(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
@@ -635,7 +637,7 @@ def load_erd_bundle(path: str | os.PathLike, joint_set: str | None = None,
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no ERD bundle (train one with sgm.metrics.erd.train_erd_bundle)")
     try:
-        payload = torch.load(path, map_location=map_location, weights_only=True)
+        payload = safe_load(path, map_location=map_location)
     except Exception as e:  # corrupted / truncated / not a torch file
         raise ValueError(f"{path}: not a readable ERD bundle ({_one_line(e)})") from None
     if not isinstance(payload, dict) or payload.get("format") != BUNDLE_FORMAT:

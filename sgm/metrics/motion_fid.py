@@ -431,7 +431,9 @@ def reference_fid(bundle: ERDBundle, bundle_path: str | Path, root: str | Path, 
     path = reference_cache_path(bundle_path, root, spec, windows, seed, amp) if cache else None
     if path is not None and path.is_file():
         try:
-            states = torch.load(path, map_location="cpu", weights_only=True)
+            from sgm.safe_load import load as safe_load
+
+            states = safe_load(path)  # weights only: a cache from elsewhere runs no code
             if isinstance(states, dict) and set(states) == set(fid._defaults):
                 for k, v in states.items():
                     setattr(fid, k, v.to(fid.device))
