@@ -7,8 +7,8 @@ name: null               # the row's label in the table (default: the checkpoint
 out: null                # default: <run dir of ckpt>/eval
 data:
   root: data/synth_default
-  window_step: 5
-  crop_px: null
+  window_step: ckpt     # ckpt: the checkpoint's training data.window_step; a number overrides it on purpose
+  crop_px: ckpt         # ckpt: the checkpoint's training data.crop_px; null (full image) or pixels override it
 splits: [test, test_view]
 num_samples: 5           # K motions per test window
 max_windows: 1000        # windows per split (the paper samples 10,000 frames on GTA-IM)

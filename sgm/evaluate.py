@@ -218,19 +218,44 @@ def flat_metrics(results: dict[str, Any]) -> dict[str, float]:
 
 
 def _settings(cfg: DictConfig) -> dict[str, Any]:
-    """The quality / multimodal / reference settings, with defaults for configs without them."""
-    q = dict(contact_height_m=0.05, ankle_offset_m=0.08, skating_speed_m_s=0.25, support_tie_m=0.01,
-             below_floor_tol_m=0.02, bone_radius_m=0.045)
-    q.update({k: float(v) for k, v in (cfg.get("quality") or {}).items()})
-    mm = dict(enabled=True, start_radius_m=0.5, pose_threshold_m=0.1, exclude_overlapping=True, same_view=False,
-              max_futures=64)
-    mm.update(dict(cfg.get("multimodal") or {}))
-    rf = dict(rows=list(REFERENCE_ROWS), fid=True, non_collision=True)
-    rf.update({k: (list(v) if k == "rows" else v) for k, v in (cfg.get("references") or {}).items()})
+    """The quality / multimodal / reference settings of eval.yaml (their one home) as plain values."""
+    q = {k: float(v) for k, v in cfg.quality.items()}
+    mm = dict(cfg.multimodal)
+    rf = {k: (list(v) if k == "rows" else v) for k, v in cfg.references.items()}
     unknown = [r for r in rf["rows"] if r not in REFERENCE_ROWS]
     if unknown:
         raise ValueError(f"references.rows: unknown rows {unknown}; known: {', '.join(REFERENCE_ROWS)}")
     return {"quality": q, "multimodal": mm, "references": rf}
+
+
+#: eval.yaml's value for "the checkpoint's training setting"
+FROM_CKPT = "ckpt"
+
+
+def window_settings(cfg: DictConfig, hp) -> dict[str, Any]:
+    """How the test windows are cut: the checkpoint's training ``window_step`` and ``crop_px``
+    (``data.window_step=ckpt``, ``data.crop_px=ckpt``, the default) unless a value is given on
+    purpose; the crop size and window length always come from the checkpoint (the network's)."""
+    trained = hp.get("data") or {}
+    out: dict[str, Any] = {"window_length": int(hp.window_length), "crop_size": int(hp.crop_size)}
+    for key in ("window_step", "crop_px"):
+        value = cfg.data[key]
+        if value == FROM_CKPT:
+            if key not in trained:
+                raise ValueError(f"ckpt={cfg.ckpt} does not record its training data.{key} (an older checkpoint): "
+                                 f"give data.{key}=<value> explicitly")
+            out[key], out[f"{key}_from"] = trained[key], "ckpt"
+        else:
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+                raise ValueError(f"data.{key} must be {FROM_CKPT!r}, a positive integer"
+                                 + (" or null" if key == "crop_px" else "") + f", got {value!r}")
+            if value is None and key == "window_step":
+                raise ValueError(f"data.window_step must be {FROM_CKPT!r} or a positive integer, got null")
+            out[key], out[f"{key}_from"] = value, "override"
+            if key in trained and trained[key] != value:
+                log.warning("data.%s=%s differs from the checkpoint's training value %s (override)", key, value,
+                            trained[key])
+    return out
 
 
 class _Timer:
@@ -279,8 +304,8 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         raise ValueError(f"ckpt={cfg.ckpt} was trained on {model.js.name} motions but data.root={root} holds "
                          f"{', '.join(sorted(data_js))}")
     bundle = load_erd_bundle(bundle_path, joint_set=model.js.name)
-    spec = WindowSpec(int(hp.window_length), 5 if cfg.data.window_step is None else int(cfg.data.window_step),
-                      None if cfg.data.crop_px is None else int(cfg.data.crop_px), int(hp.crop_size))
+    windows = window_settings(cfg, hp)
+    spec = WindowSpec(int(hp.window_length), windows["window_step"], windows["crop_px"], int(hp.crop_size))
     out_dir = Path(str(cfg.out)) if cfg.out else Path(str(cfg.ckpt)).resolve().parent.parent / "eval"
     out_dir.mkdir(parents=True, exist_ok=True)
     K = int(cfg.num_samples)
@@ -295,7 +320,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     ref = torch.from_numpy(ref)
     name = str(cfg.name or f"{hp.ablation['name']}")
     dims = {f"erd{e}": int(bundle.feature_dim(e)) for e in bundle.lengths}
-    results: dict[str, Any] = {"ckpt": str(cfg.ckpt), "data_root": str(root), "num_samples": K,
+    results: dict[str, Any] = {"ckpt": str(cfg.ckpt), "data_root": str(root), "windows": windows, "num_samples": K,
                                "reference_windows": int(ref.shape[0]), "feature_dim": dims, "settings": st,
                                "warnings": [], "splits": {}}
     if int(ref.shape[0]) <= max(dims.values()):

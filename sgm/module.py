@@ -90,10 +90,13 @@ def absolute(motion: Motion, start_root: Tensor) -> Tensor:
 
 
 class SGMModule(L.LightningModule):
+    """``data`` keeps the training windows' settings (``window_step``, ``crop_px``) in the
+    checkpoint so that sgm-eval cuts its test windows the same way."""
+
     def __init__(self, model: dict[str, Any], ablation: dict[str, Any], loss: dict[str, Any],
                  optim: dict[str, Any], joint_set: str = "GTA19", window_length: int = 65,
                  crop_size: int = 64, fps: float = 30.0, seed: int = 0, val_samples: int = 3,
-                 sample_dir: str | None = None):
+                 sample_dir: str | None = None, data: dict[str, Any] | None = None):
         super().__init__()
         self.save_hyperparameters()
         self.automatic_optimization = False
@@ -109,17 +112,15 @@ class SGMModule(L.LightningModule):
         self.T, self.fps = T, float(fps)
         feat = int(m["feat_dim"])
         enc = m["scene_encoder"]
-        self.encoder = SceneEncoder(feat, depth_head=self.flags["depth"], pretrained_path=enc.get("pretrained_path"),
-                                    decoder_width=int(enc.get("decoder_width", 32)),
-                                    trunk_bf16=bool(enc.get("trunk_bf16", False)))
-        if enc.get("pretrained_path") is None:
+        self.encoder = SceneEncoder(feat, depth_head=self.flags["depth"], pretrained_path=enc["pretrained_path"],
+                                    decoder_width=int(enc["decoder_width"]), trunk_bf16=bool(enc["trunk_bf16"]))
+        if enc["pretrained_path"] is None:
             log.info("scene encoder: random initialisation (model.scene_encoder.pretrained_path unset)")
         cond = feat + 3 * J
         g = dict(latent_channels=int(m["latent_channels"]), T0=int(m["T0"]), K=int(m["K"]),
                  sigma_min=float(m["sigma_min"]), sigma_max=float(m["sigma_max"]), T=T,
-                 upsample=str(m.get("upsample", "transpose")), noise=str(m.get("noise", "stem")),
-                 zero_out=bool(m.get("zero_out", False)))
-        pose_param = str(m.get("pose_param", "free"))
+                 upsample=str(m["upsample"]), noise=str(m["noise"]), zero_out=bool(m["zero_out"]))
+        pose_param = str(m["pose_param"])
         if self.flags["separate"]:
             self.traj_gen = TrajectoryGenerator(cond, hidden=int(m["hidden"]), alpha=float(m["alpha"]), **g)
             self.pose_gen = PoseGenerator(cond, self.js, hidden=int(m["hidden"]), pose_param=pose_param, **g)
@@ -127,28 +128,28 @@ class SGMModule(L.LightningModule):
             self.joint_gen = JointGenerator(cond, self.js, hidden=int(m["joint_hidden"]), alpha=float(m["alpha"]),
                                             pose_param=pose_param, **g)
         ch = int(m["critic_hidden"])
-        cc = dict(m.get("critic") or {})
-        aa = bool(cc.get("antialias", False))
-        self.pose_rich = bool(cc.get("pose_rich", False))
-        vel = float(m.get("traj_vel_scale", 0.1))
+        cc = m["critic"]
+        aa = bool(cc["antialias"])
+        self.pose_rich = bool(cc["pose_rich"])
+        vel = float(m["traj_vel_scale"])
         critics: dict[str, nn.Module] = {}
-        if a.get("motion_critic", False):
-            critics["motion"] = MotionCritic(self.js, feat, hidden=int(cc.get("motion_hidden") or 2 * ch),
+        if a["motion_critic"]:
+            critics["motion"] = MotionCritic(self.js, feat, hidden=int(cc["motion_hidden"] or 2 * ch),
                                              antialias=aa, traj_vel_scale=vel)
         else:
             critics["traj"] = TrajectoryCritic(feat, hidden=2 * ch, init_pose_joints=J, vel_scale=vel, antialias=aa)
-            critics["pose"] = PoseCritic(self.js, feat, hidden=int(cc.get("pose_hidden") or ch), rich=self.pose_rich,
+            critics["pose"] = PoseCritic(self.js, feat, hidden=int(cc["pose_hidden"] or ch), rich=self.pose_rich,
                                          antialias=aa, traj_vel_scale=vel)
         if self.flags["projection"]:
             critics["proj"] = ProjectionCritic(self.js, feat, image_size=crop_size, hidden=ch, antialias=aa)
         if self.flags["context"]:
             c = m["context"]
-            critics["context"] = ContextCritic(feat, image_size=crop_size, crop_size=c.get("crop_size"),
-                                               ref_depth=float(c.get("ref_depth", 1.0)), window_m=c.get("window_m"),
+            critics["context"] = ContextCritic(feat, image_size=crop_size, crop_size=c["crop_size"],
+                                               ref_depth=float(c["ref_depth"]), window_m=c["window_m"],
                                                hidden=ch, antialias=aa)
         self.critics = nn.ModuleDict(critics)
         # EMA copy of everything that generates (Karras et al. 2018): sampled outside training
-        self.ema_decay = float((m.get("ema") or {}).get("decay", 0.0))
+        self.ema_decay = float(m["ema"]["decay"])
         self.ema: nn.ModuleDict | None = None
         if self.ema_decay > 0:
             self.ema = nn.ModuleDict({n: copy.deepcopy(getattr(self, n)) for n in self.generator_names})
@@ -258,7 +259,7 @@ class SGMModule(L.LightningModule):
 
     def _context_frames(self) -> Tensor | None:
         """Evenly spaced frames (random phase) for the context critic, or None for all T frames."""
-        k = (self.hparams.loss or {}).get("context_frames")
+        k = self.hparams.loss["context_frames"]
         if not k or int(k) >= self.T:
             return None
         stride = self.T // int(k)
@@ -290,7 +291,7 @@ class SGMModule(L.LightningModule):
         o = self.hparams.optim
         betas = tuple(o["betas"])
         gen_params = [p for n, p in self.named_parameters() if not n.startswith(("critics.", "ema."))]
-        lr_c = o.get("lr_critic")
+        lr_c = o["lr_critic"]
         opt_g = torch.optim.Adam(gen_params, lr=float(o["lr"]), betas=betas)
         opt_d = torch.optim.Adam(self.critics.parameters(), lr=float(o["lr"] if lr_c is None else lr_c), betas=betas)
         return [opt_g, opt_d]
@@ -324,7 +325,7 @@ class SGMModule(L.LightningModule):
             fake = self.generate(ctx["feature"], batch["init_pose"])
         ctx = dict(ctx, context_frames=self._context_frames())
         # lazy regularisation (StyleGAN2): the penalty every k-th critic step, weighted by k
-        every = max(1, int(lcfg.get("gp_every", 1)))
+        every = max(1, int(lcfg["gp_every"]))
         with_gp = self._critic_steps % every == 0
         self._critic_steps += 1
         total = torch.zeros((), device=self.device)
@@ -348,7 +349,7 @@ class SGMModule(L.LightningModule):
                             logs: dict[str, Tensor]) -> Tensor:
         """Weighted -E[D(fake)] over enabled critics (+ berHu depth loss with D)."""
         lcfg = self.hparams.loss
-        div_w = float(lcfg.get("diversity_weight", 0.0))
+        div_w = float(lcfg["diversity_weight"])
         gctx = dict(ctx, feature=enc.feature, context_frames=self._context_frames())  # critics detach f
         if div_w > 0:
             # two samples for each of the first half of the conditions: as many rows (and as much
@@ -363,10 +364,10 @@ class SGMModule(L.LightningModule):
         total = torch.zeros((), device=self.device)
         for name, s in scores.items():
             lg = generator_loss(s.float())
-            total = total + float(lcfg["weights"].get(name, 1.0)) * lg
+            total = total + float(lcfg["weights"][name]) * lg
             logs[f"gen/{name}"] = lg.detach()
         if div_w > 0:
-            ld = diversity_loss(fake, tau=float(lcfg.get("diversity_tau", 1.0)))
+            ld = diversity_loss(fake, tau=float(lcfg["diversity_tau"]))
             total = total + div_w * ld
             logs["gen/diversity"] = -ld.detach()
         if self.flags["depth"]:

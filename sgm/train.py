@@ -94,7 +94,8 @@ def make_module(cfg: DictConfig, dm: SceneMotionDataModule, sample_dir: Path | N
         model=m, ablation=OmegaConf.to_container(cfg.ablation, resolve=True), loss=m["loss"], optim=m["optim"],
         joint_set=dm.joint_set, window_length=int(cfg.data.window_length), crop_size=int(cfg.data.crop_size),
         fps=dm.fps, seed=int(cfg.seed), val_samples=int(cfg.val_samples),
-        sample_dir=None if sample_dir is None else str(sample_dir))
+        sample_dir=None if sample_dir is None else str(sample_dir),
+        data={"window_step": int(cfg.data.window_step), "crop_px": None if cfg.data.crop_px is None else int(cfg.data.crop_px)})
 
 
 def make_loggers(cfg: DictConfig, run_dir: Path):
@@ -205,7 +206,7 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
     if ckpt == "last":
         ckpt = str(run_dir / "checkpoints" / "last.ckpt")
     result: dict[str, Any] = {"run_dir": str(run_dir), "ablation": cfg.ablation.name}
-    evidence = not fast and bool(cfg.get("sample_sheet", True)) and dm.val_set is not None
+    evidence = not fast and bool(cfg.sample_sheet) and dm.val_set is not None
     if evidence and ckpt is None:
         result["stats_at_init"] = statistics_on(module, dm.val_dataloader(), seed=int(cfg.seed))
     t0 = time.time()

@@ -219,3 +219,27 @@ def test_a_malicious_checkpoint_runs_no_code(tmp_path):
     with pytest.raises(ValueError, match="not a loadable SGM checkpoint"):
         load_model(raw)
     assert not marker.exists()
+
+
+def test_windows_are_cut_as_the_checkpoint_was_trained(tiny_synth, tiny_erd, tmp_path):
+    """A model trained with another window step and source crop is evaluated on windows cut the
+    same way; a different value is used only when given on purpose (and then recorded)."""
+    from sgm.data.datamodule import WindowDataset
+    from sgm.data.windows import WindowSpec
+
+    res = train(compose_cfg(tiny_synth, tmp_path, "ablation=m", "data.window_step=16", "data.crop_px=40",
+                            "max_batches=1", "trainer.limit_val_batches=0", "sample_sheet=false",
+                            "quick_eval.windows=0", "checkpoint_every=null"))
+    quick = ["splits=[test]", "num_samples=1", "max_windows=100000", "reference_windows=30", "progress=false",
+             "collision.stride=4", "multimodal.enabled=false", "references.rows=[]", f"erd.path={tiny_erd}",
+             f"data.root={tiny_synth}", f"ckpt={res['checkpoint']}"]
+    n = {step: len(WindowDataset(tiny_synth, "test", WindowSpec(65, step, 40, 32))) for step in (5, 16)}
+    assert n[5] > n[16]
+    got = evaluate(eval_cfg(*quick, f"out={tmp_path}/e1"))
+    assert got["windows"] == {"window_length": 65, "crop_size": 32, "window_step": 16, "window_step_from": "ckpt",
+                              "crop_px": 40, "crop_px_from": "ckpt"}
+    assert got["splits"]["test"]["windows"] == n[16]
+    over = evaluate(eval_cfg(*quick, f"out={tmp_path}/e2", "data.window_step=5", "data.crop_px=null"))
+    assert over["windows"]["window_step"] == 5 and over["windows"]["window_step_from"] == "override"
+    assert over["windows"]["crop_px"] is None and over["windows"]["crop_px_from"] == "override"
+    assert over["splits"]["test"]["windows"] == len(WindowDataset(tiny_synth, "test", WindowSpec(65, 5, None, 32)))
