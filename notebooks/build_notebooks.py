@@ -1,6 +1,6 @@
 """Writes the three notebooks (with no outputs) from the cell sources below.
 
-    python notebooks/build_notebooks.py
+    python notebooks/build_notebooks.py [out_dir]     # default: next to this file
 
 Edit the cells here rather than in Jupyter, so that the notebooks stay reviewable and their outputs
 never reach git (tests/test_notebooks.py checks both and executes them on the tiny benchmark).
@@ -182,10 +182,12 @@ def build(cells: list[tuple[str, str]]) -> nbformat.NotebookNode:
     return nb
 
 
-def main() -> None:
+def main(out: Path = HERE) -> None:
     for name, cells in (("explore_data", EXPLORE), ("samples", SAMPLES), ("results", RESULTS)):
-        nbformat.write(build(cells), HERE / f"{name}.ipynb")
+        nbformat.write(build(cells), Path(out) / f"{name}.ipynb")
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    main(Path(sys.argv[1]) if len(sys.argv) > 1 else HERE)

@@ -9,9 +9,7 @@ def git_revision() -> str:
     """The checkout's commit (short), with "+uncommitted" when tracked files differ from it."""
     import subprocess
 
-    from sgm import CONFIG_DIR
-
-    cwd = Path(CONFIG_DIR).parent
+    cwd = Path(__file__).resolve().parent  # the package's folder: inside the checkout unless installed
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10,
                              cwd=cwd)

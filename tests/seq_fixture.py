@@ -107,7 +107,6 @@ def make_sequence(name: str, joints_world: np.ndarray, *, scene_id: str = "roomA
 
     ``world2cam`` may be (4, 4) or (T, 4, 4). Person pixels get depth 1 m nearer than the scene.
     """
-    T = joints_world.shape[0]
     world2cam = default_camera() if world2cam is None else np.asarray(world2cam, dtype=np.float64)
     K = default_intrinsics(h, w) if intrinsics is None else np.asarray(intrinsics, dtype=np.float64)
     frames = np.array([-1], np.int32) if image_frames is None else np.asarray(image_frames, np.int32)

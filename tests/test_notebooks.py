@@ -43,12 +43,14 @@ def test_committed_notebooks_have_no_outputs(name):
 
 
 def test_notebooks_match_their_builder(tmp_path):
+    """The builder writes into a temporary folder (a test never rewrites tracked files)."""
     import subprocess
     import sys
 
-    before = {p.name: p.read_text() for p in NB.glob("*.ipynb")}
-    subprocess.run([sys.executable, str(NB / "build_notebooks.py")], check=True)
-    assert {p.name: p.read_text() for p in NB.glob("*.ipynb")} == before
+    committed = {p.name: p.read_text() for p in NB.glob("*.ipynb")}
+    subprocess.run([sys.executable, str(NB / "build_notebooks.py"), str(tmp_path)], check=True)
+    built = {p.name: p.read_text() for p in tmp_path.glob("*.ipynb")}
+    assert len(built) == 3 and built == committed
 
 
 def test_explore_data_runs(tiny_synth, tmp_path):

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from seq_fixture import (
-    body,
     circle_motion,
     default_camera,
     line_motion,

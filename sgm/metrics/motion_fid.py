@@ -25,7 +25,6 @@ covariance estimate is singular (the distance stays finite but is biased; report
 
 from __future__ import annotations
 
-import math
 import warnings
 from typing import Any, Iterable, Mapping, Sequence
 

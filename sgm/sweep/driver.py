@@ -27,7 +27,7 @@ from typing import Any, Callable
 
 import lightning as L
 import optuna
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from sgm.provenance import git_revision
 from sgm.sweep.spec import Sweep, SweepError, trial_overrides
