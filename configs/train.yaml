@@ -28,6 +28,9 @@ group: null              # wandb group (sweeps set it)
 hydra:
   run:
     dir: ${run_dir}
+  sweep:                 # sgm-train -m ablation=md,mdp: one run dir per job, <dir>/<job number>_<name>
+    dir: runs/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${name}
   output_subdir: .hydra
   job:
     chdir: false

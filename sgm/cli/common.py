@@ -34,18 +34,22 @@ def one_line_errors(prog: str):
 
 def check_group_overrides(prog: str, argv: list[str]) -> None:
     """Fail in one line on ``group=option`` overrides naming an option that has no config file
-    (Hydra's own message spans many lines)."""
+    (Hydra's own message spans many lines). With ``-m`` / ``--multirun`` a comma-separated list
+    (``ablation=md,mdp``) is a sweep: each of its options must exist; Hydra's sweep functions
+    (``choice(...)``, ``glob(...)``) are left to Hydra."""
     from sgm import CONFIG_DIR
 
+    multirun = any(a in ("-m", "--multirun") for a in argv)
     for arg in argv:
         if "=" not in arg or arg.startswith(("-", "+", "~", "hydra")):
             continue
         key, value = arg.split("=", 1)
         group = CONFIG_DIR / key
-        if "." in key or not group.is_dir() or value in ("null", ""):
+        if "." in key or not group.is_dir() or value in ("null", "") or (multirun and "(" in value):
             continue
-        if not (group / f"{value}.yaml").is_file():
-            options = ", ".join(sorted(p.stem for p in group.glob("*.yaml")))
-            print(f"{prog}: error: {key}={value!r} is not a known {key} option; choose one of {options}",
-                  file=sys.stderr)
-            sys.exit(2)
+        for v in value.split(",") if multirun else [value]:
+            if v != "null" and not (group / f"{v}.yaml").is_file():
+                options = ", ".join(sorted(p.stem for p in group.glob("*.yaml")))
+                print(f"{prog}: error: {key}={v!r} is not a known {key} option; choose one of {options}",
+                      file=sys.stderr)
+                sys.exit(2)

@@ -21,6 +21,7 @@ def _main(cfg: DictConfig) -> None:
     from sgm.module import DivergenceError
     from sgm.train import train
 
+    _multirun_job_dir(cfg)
     try:
         result = train(cfg)
     except DivergenceError as e:
@@ -28,6 +29,17 @@ def _main(cfg: DictConfig) -> None:
         sys.exit(3)
     keep = ("run_dir", "checkpoint", "sample_sheet", "fit_seconds", "batches_seen")
     print(json.dumps({k: result[k] for k in keep if k in result}, default=str))
+
+
+def _multirun_job_dir(cfg: DictConfig) -> None:
+    """Under ``-m`` every job trains in its own folder, Hydra's job folder
+    (``hydra.sweep.dir/<job number>_<name>``), unless the sweep sets ``run_dir`` itself."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    hc = HydraConfig.get()
+    if hc.mode == RunMode.MULTIRUN and not any(o.split("=", 1)[0] == "run_dir" for o in hc.overrides.task):
+        cfg.run_dir = hc.runtime.output_dir
 
 
 def main() -> None:
