@@ -177,6 +177,9 @@ class SGMModule(L.LightningModule):
         checkpoint["sgm_state"] = {"batches_seen": self.batches_seen, "noise": self.noise.get_state(),
                                    "flags": self.flags, "joint_set": self.js.name,
                                    "critic_steps": self._critic_steps}
+        for lg in self.loggers if self._trainer is not None else []:
+            if type(lg).__name__ == "WandbLogger":  # a resumed run continues this wandb run
+                checkpoint["sgm_state"]["wandb_id"] = str(lg.version)
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         s = checkpoint.get("sgm_state")

@@ -98,7 +98,20 @@ def make_module(cfg: DictConfig, dm: SceneMotionDataModule, sample_dir: Path | N
         data={"window_step": int(cfg.data.window_step), "crop_px": None if cfg.data.crop_px is None else int(cfg.data.crop_px)})
 
 
-def make_loggers(cfg: DictConfig, run_dir: Path):
+def wandb_id_of(ckpt: str | Path | None) -> str | None:
+    """The wandb run id a checkpoint was logged under (None: no checkpoint, or none recorded)."""
+    if ckpt is None or not Path(str(ckpt)).is_file():
+        return None
+    try:
+        state = torch.load(str(ckpt), map_location="cpu", weights_only=True, mmap=True).get("sgm_state") or {}
+    except Exception:  # an unreadable checkpoint fails with its own message when Lightning loads it
+        return None
+    return state.get("wandb_id")
+
+
+def make_loggers(cfg: DictConfig, run_dir: Path, resume_id: str | None = None):
+    """The loggers of ``cfg.logger``. A resumed run (``resume_id``: the id its checkpoint
+    recorded) continues the same wandb run (resume="allow")."""
     kind = cfg.logger.kind
     if kind == "none":
         return False
@@ -111,9 +124,13 @@ def make_loggers(cfg: DictConfig, run_dir: Path):
         os.environ.setdefault("WANDB_DISABLE_GIT", "true")
         from lightning.pytorch.loggers import WandbLogger
 
+        tags = [str(cfg.ablation.name), Path(str(cfg.data.root)).name, *map(str, cfg.logger.tags)]
+        if cfg.get("group"):
+            tags.append(str(cfg.group))
+        kw: dict[str, Any] = {"id": resume_id, "resume": "allow"} if resume_id else {}
         return [WandbLogger(project=cfg.logger.project, save_dir=str(run_dir), offline=bool(cfg.logger.offline),
-                            name=str(cfg.name), group=cfg.get("group"),
-                            config=OmegaConf.to_container(cfg, resolve=True))]
+                            name=str(cfg.name), group=cfg.get("group"), job_type=str(cfg.logger.job_type),
+                            tags=list(dict.fromkeys(tags)), config=OmegaConf.to_container(cfg, resolve=True), **kw)]
     raise ConfigError(f"logger.kind={kind!r} is not one of wandb, csv, none")
 
 
@@ -180,7 +197,10 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
     fast = bool(cfg.trainer.get("fast_dev_run"))
     module = make_module(cfg, dm, None if fast else run_dir / "samples")
     log.info("SGM %s: %s parameters %s", cfg.ablation.name, dm.joint_set, describe(module))
-    loggers = make_loggers(cfg, run_dir)
+    ckpt = cfg.get("ckpt_path")
+    if ckpt == "last":
+        ckpt = str(run_dir / "checkpoints" / "last.ckpt")
+    loggers = make_loggers(cfg, run_dir, resume_id=wandb_id_of(ckpt) if cfg.logger.kind == "wandb" else None)
     callbacks = list(callbacks or [])
     if cfg.get("max_batches"):
         callbacks.append(StopAfterBatches(int(cfg.max_batches)))
@@ -202,9 +222,6 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
             callbacks.append(quick)
     trainer = L.Trainer(default_root_dir=str(run_dir), logger=loggers, callbacks=callbacks,
                         enable_checkpointing=not fast, **_trainer_kwargs(cfg))
-    ckpt = cfg.get("ckpt_path")
-    if ckpt == "last":
-        ckpt = str(run_dir / "checkpoints" / "last.ckpt")
     result: dict[str, Any] = {"run_dir": str(run_dir), "ablation": cfg.ablation.name}
     evidence = not fast and bool(cfg.sample_sheet) and dm.val_set is not None
     if evidence and ckpt is None:

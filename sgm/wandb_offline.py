@@ -1,15 +1,21 @@
 """Read an offline wandb run (``run-<id>.wandb``) back without a server: history, config, summary.
 
 The file is a LevelDB-style log: a 7-byte header (``:W&B``, magic 0xBEE1, version 0), then 32 KiB
-blocks of records, each with a 7-byte header ``<I H B>`` (CRC32, length, type FULL=1 FIRST=2
+blocks of records, each with a 7-byte header ``<I H B>`` (checksum, length, type FULL=1 FIRST=2
 MIDDLE=3 LAST=4); a block's tail shorter than a record header is zero padding. Each reassembled
 payload is a ``wandb.proto.wandb_internal_pb2.Record``. Used by the tests and the results notebook.
+
+The checksum is checked for every record: wandb's writer stores the CRC-32 (zlib's, IEEE) of the
+record's data continued from the CRC-32 of its one type byte (LevelDB itself uses CRC-32C and masks
+it; wandb does neither). A record that fails it (a torn or corrupted file) is an error naming the
+file and the byte offset, never a silently wrong history.
 """
 
 from __future__ import annotations
 
 import json
 import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
@@ -17,6 +23,13 @@ from typing import Any, Iterator
 BLOCK = 32 * 1024
 HEADER = 7
 FULL, FIRST, MIDDLE, LAST = 1, 2, 3, 4
+#: CRC-32 of each record type byte: the seed of that record's checksum
+_TYPE_CRC = [zlib.crc32(bytes([t])) for t in range(LAST + 1)]
+
+
+def record_crc(kind: int, chunk: bytes) -> int:
+    """The checksum wandb writes for a record of type ``kind`` holding ``chunk``."""
+    return zlib.crc32(chunk, _TYPE_CRC[kind]) & 0xFFFFFFFF
 
 
 def _payloads(path: Path) -> Iterator[bytes]:
@@ -32,11 +45,17 @@ def _payloads(path: Path) -> Iterator[bytes]:
         if left < HEADER:  # padding at the end of a block
             pos += left
             continue
-        _crc, length, kind = struct.unpack("<IHB", data[pos:pos + HEADER])
+        crc, length, kind = struct.unpack("<IHB", data[pos:pos + HEADER])
         if kind == 0 and length == 0:  # zero-filled tail of a block (or of the file)
             pos += left
             continue
+        if kind not in (FULL, FIRST, MIDDLE, LAST):
+            raise ValueError(f"{path}: unknown record type {kind} at byte {pos}")
         chunk = data[pos + HEADER:pos + HEADER + length]
+        if len(chunk) != length:
+            raise ValueError(f"{path}: record at byte {pos} is truncated ({len(chunk)} of {length} bytes)")
+        if record_crc(kind, chunk) != crc:
+            raise ValueError(f"{path}: record at byte {pos} fails its CRC check (corrupted file)")
         pos += HEADER + length
         if kind == FULL:
             yield chunk
@@ -44,11 +63,9 @@ def _payloads(path: Path) -> Iterator[bytes]:
             pending = chunk
         elif kind == MIDDLE:
             pending += chunk
-        elif kind == LAST:
+        else:
             yield pending + chunk
             pending = b""
-        else:
-            raise ValueError(f"{path}: unknown record type {kind} at byte {pos}")
 
 
 def _item_value(item) -> Any:
@@ -72,6 +89,9 @@ class OfflineRun:
     summary: dict[str, Any] = field(default_factory=dict)
     group: str | None = None
     name: str | None = None
+    id: str | None = None
+    job_type: str | None = None
+    tags: list[str] = field(default_factory=list)
 
     @property
     def keys(self) -> set[str]:
@@ -121,6 +141,7 @@ def read_run(path: str | Path) -> OfflineRun:
         elif kind == "run":
             run.group = rec.run.run_group or None
             run.name = rec.run.display_name or None
+            run.id, run.job_type, run.tags = rec.run.run_id or None, rec.run.job_type or None, list(rec.run.tags)
             for it in rec.run.config.update:
                 run.config[_key(it)] = _item_value(it)
     return run

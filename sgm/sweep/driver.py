@@ -194,8 +194,11 @@ def trial_label(number: int, params: dict[str, Any]) -> str:
 
 
 def train_config(sweep: Sweep, params: dict[str, Any], run_dir: Path, label: str) -> DictConfig:
-    return compose("train", sweep.train + trial_overrides(params)
-                   + [f"run_dir={run_dir}", f"group={sweep.name}", f"name={label}"])
+    cfg = compose("train", sweep.train + trial_overrides(params)
+                  + [f"run_dir={run_dir}", f"group={sweep.name}", f"name={label}"])
+    if cfg.logger.kind == "wandb":
+        cfg.logger.job_type = "sweep-trial"
+    return cfg
 
 
 def eval_config(sweep: Sweep, cfg: DictConfig, ckpt: Path, out: Path) -> DictConfig:
