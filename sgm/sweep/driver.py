@@ -21,7 +21,9 @@ import logging
 import math
 import os
 import socket
+import threading
 import time
+import warnings
 from pathlib import Path
 from typing import Any, Callable
 
@@ -91,11 +93,58 @@ def make_pruner(sweep: Sweep) -> optuna.pruners.BasePruner:
     return optuna.pruners.NopPruner()
 
 
-def make_storage(url: str) -> optuna.storages.BaseStorage:
+def requeue_stale(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+    """Optuna's callback for a trial failed for a stale heartbeat (its worker was killed): a grid
+    point goes back to the queue; a search space samples a new trial anyway."""
+    point = trial.params or trial.system_attrs.get("fixed_params")
+    if trial.user_attrs.get("grid_point") and point:
+        study.enqueue_trial(point, user_attrs={"grid_point": True, "retry_of": trial.number})
+        log.warning("trial %d had no heartbeat (worker killed?): failed, and its grid point %s queued again",
+                    trial.number, point)
+    else:
+        log.warning("trial %d had no heartbeat (worker killed?): failed", trial.number)
+
+
+class Heartbeat:
+    """While a trial runs, record its heartbeat in the storage every ``interval`` seconds (a
+    daemon thread), so that other workers can tell a live trial from one whose worker died."""
+
+    def __init__(self, study: optuna.Study, trial: optuna.Trial):
+        self.storage, self.trial_id = study._storage, trial._trial_id
+        interval = getattr(self.storage, "get_heartbeat_interval", lambda: None)()
+        self.interval = None if interval is None else float(interval)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _run(self) -> None:
+        while True:
+            try:
+                self.storage.record_heartbeat(self.trial_id)
+            except Exception as e:  # a database hiccup must not kill the trial; the next beat retries
+                log.warning("heartbeat of trial %s not recorded: %s", self.trial_id, e)
+            if self._stop.wait(self.interval):
+                return
+
+    def __enter__(self) -> "Heartbeat":
+        if self.interval is not None:
+            self._thread = threading.Thread(target=self._run, name="sgm-heartbeat", daemon=True)
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+
+
+def make_storage(url: str, heartbeat: dict[str, int] | None = None) -> optuna.storages.BaseStorage:
     """An Optuna storage from a URL. ``sqlite:///...`` waits up to 60 s for a lock held by another
     worker (sqlite3's default 5 s fails under load) and retries the first schema creation, which
     two workers starting at once can race on; ``journal:///<file>`` is a JournalStorage file (for
-    shared disks without a database server); anything else is handed to SQLAlchemy as it is."""
+    shared disks without a database server; no heartbeat); anything else (``postgresql://...``)
+    is handed to SQLAlchemy as it is. ``heartbeat`` ({"interval", "grace_period"} seconds) turns
+    on Optuna's heartbeat: a running trial without one for grace_period is failed by the next
+    worker that looks (``requeue_stale`` queues a grid point again)."""
     if url.startswith("journal://"):
         from optuna.storages.journal import JournalFileBackend
 
@@ -103,11 +152,16 @@ def make_storage(url: str) -> optuna.storages.BaseStorage:
         path.parent.mkdir(parents=True, exist_ok=True)
         return optuna.storages.JournalStorage(JournalFileBackend(str(path)))
     kw: dict[str, Any] = {}
+    if heartbeat is not None:
+        kw.update(heartbeat_interval=int(heartbeat["interval"]), grace_period=int(heartbeat["grace_period"]),
+                  heartbeat_stale_trial_callback=requeue_stale)
     if url.startswith("sqlite:"):
         kw["engine_kwargs"] = {"connect_args": {"timeout": 60}}
     for attempt in range(5):
         try:
-            return optuna.storages.RDBStorage(url, **kw)
+            with warnings.catch_warnings():  # the heartbeat options are "experimental" since Optuna 2.9
+                warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                return optuna.storages.RDBStorage(url, **kw)
         except Exception as e:  # sqlalchemy's OperationalError ("table ... already exists", "locked")
             if attempt == 4 or "sqlite" not in url:
                 raise
@@ -119,7 +173,10 @@ def make_storage(url: str) -> optuna.storages.BaseStorage:
 def open_study(sweep: Sweep) -> optuna.Study:
     """Create or load the study; the creating worker enqueues the grid, the others wait for it."""
     sweep.dir.mkdir(parents=True, exist_ok=True)
-    kw = dict(storage=make_storage(sweep.storage), study_name=sweep.name, sampler=make_sampler(sweep),
+    if sweep.heartbeat is not None and sweep.storage.startswith("journal://"):
+        log.warning("heartbeat: a JournalStorage has none; a killed worker's trial stays RUNNING (use SQLite or "
+                    "PostgreSQL, or fail it by hand)")
+    kw = dict(storage=make_storage(sweep.storage, sweep.heartbeat), study_name=sweep.name, sampler=make_sampler(sweep),
               pruner=make_pruner(sweep))
     try:
         study = optuna.create_study(direction=sweep.direction, load_if_exists=False, **kw)
@@ -350,6 +407,9 @@ def run_sweep(sweep: Sweep, max_trials: int | None = None) -> optuna.Study:
     done_here, failures = 0, 0
     TS = optuna.trial.TrialState
     while max_trials is None or done_here < max_trials:
+        with warnings.catch_warnings():  # trials of killed workers: failed, grid points queued again
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            optuna.storages.fail_stale_trials(study)
         c = _counts(study)
         if sweep.is_grid:
             if c.get("WAITING", 0) == 0:
@@ -365,7 +425,8 @@ def run_sweep(sweep: Sweep, max_trials: int | None = None) -> optuna.Study:
             study.tell(trial, state=TS.FAIL)
             break
         try:
-            value = run_trial(trial, sweep, on_params=current.update, revision=revision)
+            with Heartbeat(study, trial):
+                value = run_trial(trial, sweep, on_params=current.update, revision=revision)
         except optuna.TrialPruned as e:
             trial.set_user_attr("prune_reason", str(e))
             study.tell(trial, state=TS.PRUNED)

@@ -19,6 +19,9 @@ A sweep file is plain YAML (not a Hydra config) with these keys::
     storage: null                    # default sqlite:///<dir>/study.db; any Optuna storage URL
     dir: null                        # default runs/sweeps/<name>
     trial_budget_s: 1800             # a trial (training + evaluation) running longer fails
+    heartbeat: {interval: 60, grace_period: 300}   # (the defaults) a RUNNING trial whose worker
+                                     # wrote no heartbeat for grace_period s is failed, its grid
+                                     # point queued again; null: off. SQLite / PostgreSQL only
     report: {group_by: [ablation], out: docs/results/x.md, notes: docs/results/x_notes.md}
 
 Metric names are the flat keys of :func:`sgm.evaluate.flat_metrics` (``<split>/fid_ave``,
@@ -36,7 +39,10 @@ from typing import Any
 import yaml
 
 KNOWN_KEYS = {"name", "description", "base", "protocol", "protocols", "grid", "space", "objective", "trials",
-              "sampler", "pruner", "storage", "dir", "trial_budget_s", "report", "eval", "train", "max_failures"}
+              "sampler", "pruner", "storage", "dir", "trial_budget_s", "report", "eval", "train", "max_failures",
+              "heartbeat"}
+#: Optuna heartbeat of a running trial (seconds); a sweep file's ``heartbeat`` keys replace these
+HEARTBEAT = {"interval": 60, "grace_period": 300}
 SPACE_TYPES = {"float", "int", "categorical"}
 
 
@@ -64,6 +70,7 @@ class Sweep:
     report: dict[str, Any]
     protocol: str | None
     max_failures: int
+    heartbeat: dict[str, int] | None = None  # {"interval": s, "grace_period": s}; None: off
     raw: dict[str, Any] = field(repr=False, default_factory=dict)
 
     @property
@@ -232,8 +239,24 @@ def load_sweep(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
     budget = proto.get("trial_budget_s", raw.get("trial_budget_s"))
     if budget is not None and not float(budget) > 0:
         raise SweepError(f"{path}: trial_budget_s must be > 0 seconds, got {budget!r}")
+    heartbeat = _check_heartbeat(path, raw.get("heartbeat", HEARTBEAT))
     return Sweep(name=name, path=path, train=train, eval=ev, grid=grid, space=space, metric=metric,
                  direction=direction, constraints=constraints, trials=int(trials), sampler=sampler, pruner=pruner,
                  storage=str(storage), dir=sweep_dir, trial_budget_s=None if budget is None else float(budget),
                  report=dict(raw.get("report") or {}), protocol=protocol,
-                 max_failures=int(raw.get("max_failures", 5)), raw=raw)
+                 max_failures=int(raw.get("max_failures", 5)), heartbeat=heartbeat, raw=raw)
+
+
+def _check_heartbeat(path: Path, hb: Any) -> dict[str, int] | None:
+    if hb is None:
+        return None
+    if not isinstance(hb, dict) or set(hb) - set(HEARTBEAT):
+        raise SweepError(f"{path}: heartbeat must be null or a mapping with keys interval, grace_period, got {hb!r}")
+    out = dict(HEARTBEAT, **hb)
+    for k, v in out.items():
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise SweepError(f"{path}: heartbeat.{k} must be a positive integer (seconds), got {v!r}")
+    if out["grace_period"] <= out["interval"]:
+        raise SweepError(f"{path}: heartbeat.grace_period={out['grace_period']} must exceed "
+                         f"heartbeat.interval={out['interval']}")
+    return out
