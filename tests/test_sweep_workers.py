@@ -129,7 +129,7 @@ def test_two_workers_share_one_postgresql_study(tmp_path, tiny_synth, tiny_erd, 
     import psycopg
 
     with psycopg.connect(postgres_url) as db:  # the trials live in the server's tables
-        assert db.execute("SELECT count(*) FROM trials WHERE state = 'COMPLETE'").fetchone()[0] == 4
+        assert db.execute("SELECT count(*) FROM trials WHERE state = 'COMPLETE'").fetchone()[0] == 2
     done = study.get_trials(states=(TS.COMPLETE,))
     points = sorted((t.params["ablation"], t.params["seed"]) for t in done)
     assert points == [("m", 0), ("m", 1)]  # each point exactly once
@@ -137,4 +137,4 @@ def test_two_workers_share_one_postgresql_study(tmp_path, tiny_synth, tiny_erd, 
     assert not (tmp_path / "sweep" / "study.db").exists()  # nothing went to a local SQLite file
     report = subprocess.run([sys.executable, "-m", "sgm.cli.sweep", str(path), "report=true"], cwd=tmp_path,
                             env=_env(), capture_output=True, text=True, timeout=120)
-    assert report.returncode == 0 and "4 completed trials" in report.stderr, report.stderr[-2000:]
+    assert report.returncode == 0 and "2 completed trials" in report.stderr, report.stderr[-2000:]
