@@ -432,14 +432,22 @@ class SGMModule(L.LightningModule):
         if not self._val.get("fake"):
             return
         js, fps = self.js.name, self.fps
-        fs = motion_statistics(torch.cat(self._val["fake"]), js, fps)
-        rs = motion_statistics(torch.cat(self._val["real"]), js, fps)
+        fake, real = torch.cat(self._val["fake"]), torch.cat(self._val["real"])
+        apds = torch.stack(self._val["apd"]) if self._val["apd"] else None
+        if self._trainer is not None and self.trainer.world_size > 1:
+            # under DDP each rank validated its own shard (DistributedSampler pads them to one
+            # size): every rank computes the statistics of all shards, so all log the same numbers
+            fake, real = (self.all_gather(x.to(self.device)).flatten(0, 1).cpu() for x in (fake, real))
+            if apds is not None:
+                apds = self.all_gather(apds.to(self.device)).flatten().cpu()
+        fs = motion_statistics(fake, js, fps)
+        rs = motion_statistics(real, js, fps)
         cmp = compare_statistics(fs, rs)
         gaps = [cmp[f"gap_{k}"] for k in ("speed", "turn_rate", "displacement", "bone_len", "jitter")]
         metrics = {f"val/{k}": v for k, v in cmp.items()}
         metrics["val/stat_gap"] = float(np.mean(gaps))
-        if self._val["apd"]:
-            metrics["val/apd"] = float(torch.stack(self._val["apd"]).mean())
+        if apds is not None:
+            metrics["val/apd"] = float(apds.mean())
         gap = metrics.pop("val/stat_gap")
         self.log_dict(metrics, prog_bar=False)
         self.log("val/stat_gap", gap, prog_bar=True)

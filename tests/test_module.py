@@ -3,6 +3,7 @@
 import subprocess
 import sys
 
+import lightning as L
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -232,3 +233,34 @@ def test_ddp_two_cpu_processes_gloo(tiny_synth, tmp_path):
     ck = torch.load(run / "checkpoints" / "final.ckpt", weights_only=False)
     # max_steps counts optimizer steps: (n_critic + 1) per batch -> 2 batches per rank
     assert ck["sgm_state"]["batches_seen"] == 2
+
+
+class RecordValidation(L.Callback):
+    """Writes each rank's logged validation statistics to <dir>/rank<r>.json (after the module's
+    epoch-end hook has logged them)."""
+
+    def __init__(self, out):
+        self.out = str(out)
+
+    def on_validation_end(self, trainer, pl_module):
+        import json
+        from pathlib import Path
+
+        vals = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("val/")}
+        Path(self.out, f"rank{trainer.global_rank}.json").write_text(json.dumps(vals))
+
+
+@pytest.mark.slow
+def test_ddp_ranks_log_the_same_validation_statistics(tiny_synth, tmp_path):
+    """2 gloo ranks validate different shards of the val split; the statistics they log are those
+    of all shards, identical on both ranks."""
+    import json
+
+    cfg = compose_cfg(tiny_synth, tmp_path, "trainer=ddp_cpu", "trainer.strategy=ddp_spawn_find_unused_parameters_true",
+                      "ablation=m", "trainer.limit_train_batches=1", "trainer.max_epochs=1",
+                      "trainer.limit_val_batches=2", "data.batch_size=3", "sample_sheet=false", "quick_eval.windows=0",
+                      "checkpoint_every=null", "model.optim.n_critic=1", "val_samples=2")
+    train(cfg, callbacks=[RecordValidation(tmp_path)])
+    ranks = [json.loads((tmp_path / f"rank{r}.json").read_text()) for r in (0, 1)]
+    assert {"val/stat_gap", "val/real_speed", "val/fake_speed", "val/apd"} <= set(ranks[0]), ranks[0]
+    assert ranks[0] == ranks[1]
