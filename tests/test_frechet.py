@@ -6,7 +6,6 @@ import scipy.linalg
 import torch
 
 from sgm.metrics.frechet import (
-    FrechetStats,
     frechet_distance,
     frechet_from_features,
     gaussian_from_features,
@@ -45,7 +44,6 @@ def test_matches_scipy_sqrtm(dim):
 def test_fid_of_a_set_with_itself_is_zero():
     x = torch.randn(500, 24, generator=torch.Generator().manual_seed(0))
     st = frechet_from_features(x, x)
-    assert isinstance(st, FrechetStats)
     assert abs(st.fid) < 1e-8
     assert (st.n1, st.n2, st.dim, st.rank_deficient) == (500, 500, 24, False)
 

@@ -76,10 +76,6 @@ class _Recorder(torch.optim.Adam):
 
 @pytest.mark.parametrize("ablation", ["m", "mdpc"])
 def test_critic_steps_touch_only_critics_and_generator_steps_never_critics(tiny_synth, tmp_path, ablation):
-    import lightning as L
-
-    from sgm.module import SGMModule
-
     # random output heads: zero-initialised ones (the default) pass no gradient beyond themselves
     # in the first generator step, by design
     cfg = compose_cfg(tiny_synth, tmp_path, f"ablation={ablation}", "trainer.max_steps=3",
@@ -108,7 +104,6 @@ def test_critic_steps_touch_only_critics_and_generator_steps_never_critics(tiny_
             assert any(n.startswith("encoder.trunk") for n in changed)
             if ablation == "mdpc":
                 assert any(n.startswith("encoder.depth_decoder") for n in changed)
-    assert isinstance(module, SGMModule)
 
 
 def test_depth_head_gets_gradient_only_from_berhu_with_d(tiny_synth, tmp_path):
@@ -264,3 +259,52 @@ def test_ddp_ranks_log_the_same_validation_statistics(tiny_synth, tmp_path):
     ranks = [json.loads((tmp_path / f"rank{r}.json").read_text()) for r in (0, 1)]
     assert {"val/stat_gap", "val/real_speed", "val/fake_speed", "val/apd"} <= set(ranks[0]), ranks[0]
     assert ranks[0] == ranks[1]
+
+
+def _twin_modules(tiny_synth, tmp_path, *variants):
+    """Modules built from configs that differ only by ``variants`` (one override list each), with
+    the same initial weights and noise, and one training batch."""
+    mods = []
+    for extra in variants:
+        cfg = compose_cfg(tiny_synth, tmp_path, "ablation=mdpc", "model.zero_out=false", *extra)
+        dm = make_datamodule(cfg)
+        dm.setup("fit")
+        L.seed_everything(0)
+        mods.append(make_module(cfg, dm, None))
+    return mods, next(iter(dm.train_dataloader()))
+
+
+def test_gp_scale_by_target_from_the_config_reaches_the_penalty(tiny_synth, tmp_path):
+    from sgm.module import real_motion
+
+    common = ["model.loss.gp_target=0.1", "model.loss.gp_every=1"]
+    mods, batch = _twin_modules(tiny_synth, tmp_path, [*common, "model.loss.gp_scale_by_target=false"],
+                                [*common, "model.loss.gp_scale_by_target=true"])
+    gps = []
+    for m in mods:
+        enc = m.encoder(batch["rgb"])
+        logs = {}
+        m.critic_objective(batch, m._context(batch, enc.feature.detach(), enc.depth.detach()), real_motion(batch),
+                           logs)
+        gps.append({k: float(v) for k, v in logs.items() if k.endswith("/gp")})
+    assert set(gps[0]) == {f"critic/{n}/gp" for n in ("traj", "pose", "proj", "context")}
+    for k, literal in gps[0].items():
+        assert literal > 0 and gps[1][k] == pytest.approx(literal / 0.1**2, rel=1e-4), k  # lambda / gamma^2
+
+
+def test_generator_objective_weights_each_critic_by_model_loss_weights(tiny_synth, tmp_path):
+    weights = {"traj": 0.5, "pose": 2.0, "proj": 0.25, "context": 3.0}
+    mods, batch = _twin_modules(tiny_synth, tmp_path, [],
+                                [f"model.loss.weights.{k}={v}" for k, v in weights.items()])
+    totals, terms = [], []
+    for m in mods:
+        enc = m.encoder(batch["rgb"])
+        logs = {}
+        totals.append(float(m.generator_objective(batch, enc, m._context(batch, enc.feature.detach(),
+                                                                          enc.depth.detach()), logs)))
+        terms.append({k: float(v) for k, v in logs.items()})
+    assert terms[0] == terms[1]  # the same critic scores, berHu and diversity terms in both
+    g = terms[0]
+    assert all(abs(g[f"gen/{k}"]) > 1e-6 for k in weights)
+    expected = sum((w - 1.0) * g[f"gen/{k}"] for k, w in weights.items())
+    assert totals[1] - totals[0] == pytest.approx(expected, rel=1e-4, abs=1e-6)
