@@ -74,3 +74,14 @@ def test_mean_speed_error():
     np.testing.assert_allclose(float(mean_speed_error(sj, gtj, fps)), 0.5)
     with pytest.raises(ValueError):
         mean_speed_error(gt[None, :1], gt[:1], fps)
+
+
+def test_fde_is_the_minimum_over_samples_on_its_own():
+    """The best final error need not come from the sample with the best average error."""
+    gt = np.zeros((3, 3))
+    samples = np.stack([
+        np.array([[0.0, 0, 0], [0, 0, 0], [2, 0, 0]]),  # errors 0, 0, 2 -> ade 2/3 (best), fde 2
+        np.array([[1.0, 0, 0], [1, 0, 0], [1, 0, 0]]),  # errors 1, 1, 1 -> ade 1, fde 1 (best)
+    ])
+    ade, fde = ade_fde(samples, gt)
+    np.testing.assert_allclose([float(ade), float(fde)], [2 / 3, 1.0])

@@ -243,3 +243,36 @@ def test_windows_are_cut_as_the_checkpoint_was_trained(tiny_synth, tiny_erd, tmp
     assert over["windows"]["window_step"] == 5 and over["windows"]["window_step_from"] == "override"
     assert over["windows"]["crop_px"] is None and over["windows"]["crop_px_from"] == "override"
     assert over["splits"]["test"]["windows"] == len(WindowDataset(tiny_synth, "test", WindowSpec(65, 5, None, 32)))
+
+
+def test_each_evaluation_batch_draws_its_own_latents(trained, tiny_synth, tmp_path, monkeypatch):
+    """Batches sampled with one seed would give window b of every batch the same GP latent
+    (correlated samples across the test set): every batch's latents must differ."""
+    import sgm.models.generators as G
+    from sgm.module import SGMModule
+
+    calls = []
+    sample, draw = SGMModule.sample, G.sample_gp_latent
+
+    def recording_sample(self, *a, **k):
+        calls.append([])
+        return sample(self, *a, **k)
+
+    def recording_draw(*a, **k):
+        z = draw(*a, **k)
+        if calls:
+            calls[-1].append(z.detach().clone())
+        return z
+
+    monkeypatch.setattr(SGMModule, "sample", recording_sample)
+    monkeypatch.setattr(G, "sample_gp_latent", recording_draw)
+    ckpt, bundle, _ = trained
+    evaluate(eval_cfg(f"ckpt={ckpt}", f"data.root={tiny_synth}", f"erd.path={bundle}", f"out={tmp_path}/e",
+                      "splits=[test]", "num_samples=2", "max_windows=6", "batch_size=2", "reference_windows=30",
+                      "progress=false", "collision.stride=4", "multimodal.enabled=false", "references.rows=[]"))
+    assert len(calls) == 3 and all(calls)
+    first = [c[0] for c in calls]
+    assert len({tuple(z.shape) for z in first}) == 1
+    for i in range(3):
+        for j in range(i + 1, 3):
+            assert not torch.equal(first[i], first[j]), (i, j)

@@ -229,3 +229,32 @@ def test_summary_and_contact_sheet(tiny_synth):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     stats = json.loads((tiny_synth / "stats.json").read_text())
     assert stats["split"] == "train" and stats["num_windows"] == tr["windows"]
+
+
+def test_a_motion_too_close_to_a_wall_is_rejected(monkeypatch):
+    """generate_motion retries a motion whose bones come within BONE_MARGIN of a wall (the tiny
+    preset's motions never come near one, so this is checked with a motion moved there)."""
+    import dataclasses
+
+    import sgm.data.synth.motion as motion
+    from sgm.data.format import SceneGeometry
+    from sgm.data.synth.checks import min_clearance
+
+    rng = np.random.default_rng(3)
+    scene = generate_scene(rng)
+    view = generate_views(rng, scene, 1, 48, 64)[0]
+    joints, actions, info = generate_motion(scene, view, rng, MotionSettings())
+    joints = joints.astype(np.float64)
+    # the room without furniture, so that only the walls can reject a motion
+    g = scene.geometry
+    empty = dataclasses.replace(scene, geometry=SceneGeometry(g.room_size, np.zeros((0, 6)), np.zeros(0, np.int16)))
+    near = joints.copy()
+    near[..., 0] += 0.02 - near[..., 0].min()  # the lowest-x joint 2 cm from the wall x = 0
+    c = min_clearance(near, empty.geometry)
+    assert c["walls"] < motion.BONE_MARGIN and c["boxes"] == np.inf and c["lowest_joint_z"] > 0
+    assert min_clearance(joints, empty.geometry)["walls"] >= motion.BONE_MARGIN
+    tries = [(near, actions, dict(info)), (joints, actions, dict(info))]
+    monkeypatch.setattr(motion, "_try_motion", lambda *a: tries.pop(0))
+    got, _, got_info = generate_motion(empty, view, rng, MotionSettings())
+    assert got_info["attempts"] == 2 and not tries
+    np.testing.assert_allclose(got, joints, atol=1e-6)

@@ -254,8 +254,19 @@ def test_padding_near_border():
     assert np.all(win2["depth"][0][:, cols >= 4] > 0) or v0 < 0
 
 
-def test_static_image_not_copied():
+def test_static_image_is_stored_once_and_serves_every_window(tmp_path):
+    """A sequence with one static image keeps one image on disk (not one per frame), and every
+    window, whatever its start frame, is cut from that image around its own start root."""
+    from sgm.data.format import load_sequence, save_sequence
+    from sgm.data.windows import crop_rgb
+
     seq = make_sequence("static", line_motion(30))
-    before = seq.rgb
-    extract_window(seq, 0, WindowSpec(9, 3, crop_size=16))
-    assert seq.rgb is before and seq.rgb.shape[0] == 1
+    assert seq.static_image and seq.rgb.shape[0] == 1
+    loaded = load_sequence(save_sequence(seq, tmp_path / "static.npz"))
+    assert loaded.static_image and loaded.rgb.shape == seq.rgb.shape and loaded.depth.shape[0] == 1
+    spec = WindowSpec(9, 3, crop_size=16)
+    wins = [extract_window(loaded, s, spec) for s in (0, 12, 21)]
+    assert len({tuple(w["crop_origin"]) for w in wins}) == 3  # the root moved: three different crops
+    for w in wins:
+        u0, v0 = (int(x) for x in w["crop_origin"])
+        np.testing.assert_array_equal(w["rgb"], crop_rgb(seq.rgb[0], u0, v0, spec.source_crop(seq.image_size[0]), 16))
