@@ -4,6 +4,7 @@ from pathlib import Path
 
 __version__ = "0.1.0"
 
-#: Repository root (the folder holding ``configs/``) for an editable install.
+#: Repository root for an editable install (the checkout).
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
-CONFIG_DIR = PROJECT_ROOT / "configs"
+#: The Hydra configs, shipped inside the package (package data): an installed sgm-train works anywhere.
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"

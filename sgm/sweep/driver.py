@@ -45,7 +45,7 @@ class TrialBudgetExceeded(RuntimeError):
 
 
 def compose(config_name: str, overrides: list[str]) -> DictConfig:
-    """A Hydra config from ``configs/`` (no Hydra runtime needed; safe to call repeatedly)."""
+    """A Hydra config from ``sgm/configs/`` (no Hydra runtime needed; safe to call repeatedly)."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
