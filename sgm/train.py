@@ -279,10 +279,24 @@ def make_module(cfg: DictConfig, dm: SceneMotionDataModule, sample_dir: Path | N
         model=m, ablation=OmegaConf.to_container(cfg.ablation, resolve=True), loss=m["loss"], optim=m["optim"],
         joint_set=dm.joint_set, window_length=int(cfg.data.window_length), crop_size=int(cfg.data.crop_size),
         fps=dm.fps, seed=int(cfg.seed), val_samples=int(cfg.val_samples),
-        sample_dir=None if sample_dir is None else str(sample_dir))
+        sample_dir=None if sample_dir is None else str(sample_dir),
+        data={"window_step": int(cfg.data.window_step), "crop_px": None if cfg.data.crop_px is None else int(cfg.data.crop_px)})
 
 
-def make_loggers(cfg: DictConfig, run_dir: Path):
+def wandb_id_of(ckpt: str | Path | None) -> str | None:
+    """The wandb run id a checkpoint was logged under (None: no checkpoint, or none recorded)."""
+    if ckpt is None or not Path(str(ckpt)).is_file():
+        return None
+    try:
+        state = torch.load(str(ckpt), map_location="cpu", weights_only=True, mmap=True).get("sgm_state") or {}
+    except Exception:  # an unreadable checkpoint fails with its own message when Lightning loads it
+        return None
+    return state.get("wandb_id")
+
+
+def make_loggers(cfg: DictConfig, run_dir: Path, resume_id: str | None = None):
+    """The loggers of ``cfg.logger``. A resumed run (``resume_id``: the id its checkpoint
+    recorded) continues the same wandb run (resume="allow")."""
     kind = cfg.logger.kind
     if kind == "none":
         return False
@@ -295,9 +309,13 @@ def make_loggers(cfg: DictConfig, run_dir: Path):
         os.environ.setdefault("WANDB_DISABLE_GIT", "true")
         from lightning.pytorch.loggers import WandbLogger
 
+        tags = [str(cfg.ablation.name), Path(str(cfg.data.root)).name, *map(str, cfg.logger.tags)]
+        if cfg.get("group"):
+            tags.append(str(cfg.group))
+        kw: dict[str, Any] = {"id": resume_id, "resume": "allow"} if resume_id else {}
         return [WandbLogger(project=cfg.logger.project, save_dir=str(run_dir), offline=bool(cfg.logger.offline),
-                            name=str(cfg.name), group=cfg.get("group"),
-                            config=OmegaConf.to_container(cfg, resolve=True))]
+                            name=str(cfg.name), group=cfg.get("group"), job_type=str(cfg.logger.job_type),
+                            tags=list(dict.fromkeys(tags)), config=OmegaConf.to_container(cfg, resolve=True), **kw)]
     raise ConfigError(f"logger.kind={kind!r} is not one of wandb, csv, none")
 
 
@@ -393,7 +411,10 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
         init_report = init_from_checkpoint(module, cfg.init_from)
     log.info("SGM %s (model.arch=%s): %s parameters %s", cfg.ablation.name, module.arch, dm.joint_set,
              describe(module))
-    loggers = make_loggers(cfg, run_dir)
+    ckpt = cfg.get("ckpt_path")
+    if ckpt == "last":
+        ckpt = str(run_dir / "checkpoints" / "last.ckpt")
+    loggers = make_loggers(cfg, run_dir, resume_id=wandb_id_of(ckpt) if cfg.logger.kind == "wandb" else None)
     callbacks = list(callbacks or [])
     if cfg.get("max_batches"):
         callbacks.append(StopAfterBatches(int(cfg.max_batches)))
@@ -415,15 +436,12 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
                               amp=q.get("amp"))
             callbacks.append(quick)
     trainer = make_trainer(cfg, run_dir, loggers, callbacks, fast)
-    ckpt = cfg.get("ckpt_path")
-    if ckpt == "last":
-        ckpt = str(run_dir / "checkpoints" / "last.ckpt")
     if ckpt is not None:
         check_resume(cfg, module, str(ckpt))
     result: dict[str, Any] = {"run_dir": str(run_dir), "ablation": cfg.ablation.name}
     if init_report is not None:
         result["init_from"] = init_report
-    evidence = not fast and bool(cfg.get("sample_sheet", True)) and dm.val_set is not None
+    evidence = not fast and bool(cfg.sample_sheet) and dm.val_set is not None
     if evidence and ckpt is None:
         result["stats_at_init"] = statistics_on(module, dm.val_dataloader(), seed=int(cfg.seed))
     t0 = time.time()

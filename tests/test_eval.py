@@ -222,3 +222,60 @@ def test_a_malicious_checkpoint_runs_no_code(tmp_path):
     with pytest.raises(ValueError, match="not a loadable SGM checkpoint"):
         load_model(raw)
     assert not marker.exists()
+
+
+def test_windows_are_cut_as_the_checkpoint_was_trained(tiny_synth, tiny_erd, tmp_path):
+    """A model trained with another window step and source crop is evaluated on windows cut the
+    same way; a different value is used only when given on purpose (and then recorded)."""
+    from sgm.data.datamodule import WindowDataset
+    from sgm.data.windows import WindowSpec
+
+    res = train(compose_cfg(tiny_synth, tmp_path, "ablation=m", "data.window_step=16", "data.crop_px=40",
+                            "max_batches=1", "trainer.limit_val_batches=0", "sample_sheet=false",
+                            "quick_eval.windows=0", "checkpoint_every=null"))
+    quick = ["splits=[test]", "num_samples=1", "max_windows=100000", "reference_windows=30", "progress=false",
+             "collision.stride=4", "multimodal.enabled=false", "references.rows=[]", f"erd.path={tiny_erd}",
+             f"data.root={tiny_synth}", f"ckpt={res['checkpoint']}"]
+    n = {step: len(WindowDataset(tiny_synth, "test", WindowSpec(65, step, 40, 32))) for step in (5, 16)}
+    assert n[5] > n[16]
+    got = evaluate(eval_cfg(*quick, f"out={tmp_path}/e1"))
+    assert got["windows"] == {"window_length": 65, "crop_size": 32, "window_step": 16, "window_step_from": "ckpt",
+                              "crop_px": 40, "crop_px_from": "ckpt"}
+    assert got["splits"]["test"]["windows"] == n[16]
+    over = evaluate(eval_cfg(*quick, f"out={tmp_path}/e2", "data.window_step=5", "data.crop_px=null"))
+    assert over["windows"]["window_step"] == 5 and over["windows"]["window_step_from"] == "override"
+    assert over["windows"]["crop_px"] is None and over["windows"]["crop_px_from"] == "override"
+    assert over["splits"]["test"]["windows"] == len(WindowDataset(tiny_synth, "test", WindowSpec(65, 5, None, 32)))
+
+
+def test_each_evaluation_batch_draws_its_own_latents(trained, tiny_synth, tmp_path, monkeypatch):
+    """Batches sampled with one seed would give window b of every batch the same GP latent
+    (correlated samples across the test set): every batch's latents must differ."""
+    import sgm.models.generators as G
+    from sgm.module import SGMModule
+
+    calls = []
+    sample, draw = SGMModule.sample, G.sample_gp_latent
+
+    def recording_sample(self, *a, **k):
+        calls.append([])
+        return sample(self, *a, **k)
+
+    def recording_draw(*a, **k):
+        z = draw(*a, **k)
+        if calls:
+            calls[-1].append(z.detach().clone())
+        return z
+
+    monkeypatch.setattr(SGMModule, "sample", recording_sample)
+    monkeypatch.setattr(G, "sample_gp_latent", recording_draw)
+    ckpt, bundle, _ = trained
+    evaluate(eval_cfg(f"ckpt={ckpt}", f"data.root={tiny_synth}", f"erd.path={bundle}", f"out={tmp_path}/e",
+                      "splits=[test]", "num_samples=2", "max_windows=6", "batch_size=2", "reference_windows=30",
+                      "progress=false", "collision.stride=4", "multimodal.enabled=false", "references.rows=[]"))
+    assert len(calls) == 3 and all(calls)
+    first = [c[0] for c in calls]
+    assert len({tuple(z.shape) for z in first}) == 1
+    for i in range(3):
+        for j in range(i + 1, 3):
+            assert not torch.equal(first[i], first[j]), (i, j)

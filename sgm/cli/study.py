@@ -2,7 +2,7 @@
 
   sgm-study build ckpts=[a.ckpt,b.ckpt] names=[CSGN,CSGN+M+G] data.root=DIR n=10 out=STUDY
       samples the same n test conditions for every checkpoint plus the ground truth, renders
-      blinded clips and writes the study folder (keys: configs/study.yaml)
+      blinded clips and writes the study folder (keys: sgm/configs/study.yaml)
   sgm-study serve STUDY [--host 127.0.0.1] [--port 8000]
       the rating page at http://HOST:PORT/ (ratings go to STUDY/ratings.sqlite)
   sgm-study report STUDY [--out DIR]
@@ -32,7 +32,7 @@ def _compose(overrides: list[str]):
 
     bad = [a for a in overrides if "=" not in a]
     if bad:
-        raise ValueError(f"{bad[0]!r}: give key=value (keys: configs/study.yaml)")
+        raise ValueError(f"{bad[0]!r}: give key=value (keys: sgm/configs/study.yaml)")
     GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(version_base="1.3", config_dir=str(CONFIG_DIR)):

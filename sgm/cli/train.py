@@ -1,4 +1,4 @@
-"""``sgm-train``: train SGM with Hydra configs (``configs/train.yaml``)."""
+"""``sgm-train``: train SGM with Hydra configs (``sgm/configs/train.yaml``)."""
 
 from __future__ import annotations
 
@@ -32,6 +32,7 @@ def _main(cfg: DictConfig) -> None:
     from sgm.train import train
 
     check_composed("train", cfg, _choices())  # again per job (a multirun skips the precheck)
+    _multirun_job_dir(cfg)
     try:
         result = train(cfg)
     except DivergenceError as e:
@@ -46,6 +47,17 @@ def _choices() -> dict:
     from omegaconf import OmegaConf
 
     return OmegaConf.to_container(HydraConfig.get().runtime.choices)
+
+
+def _multirun_job_dir(cfg: DictConfig) -> None:
+    """Under ``-m`` every job trains in its own folder, Hydra's job folder
+    (``hydra.sweep.dir/<job number>_<name>``), unless the sweep sets ``run_dir`` itself."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    hc = HydraConfig.get()
+    if hc.mode == RunMode.MULTIRUN and not any(o.split("=", 1)[0] == "run_dir" for o in hc.overrides.task):
+        cfg.run_dir = hc.runtime.output_dir
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -45,7 +45,7 @@ def _token(used: set[str]) -> str:
 
 
 def build_study(cfg: DictConfig) -> dict[str, Any]:
-    """Sample, render, shuffle and blind as ``cfg`` (configs/study.yaml) says; returns a summary."""
+    """Sample, render, shuffle and blind as ``cfg`` (sgm/configs/study.yaml) says; returns a summary."""
     if cfg.out is None:
         raise ValueError("out is required: the study folder to write")
     ckpts = [str(c) for c in (cfg.ckpts or [])]
