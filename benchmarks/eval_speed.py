@@ -177,6 +177,9 @@ def main(argv=None) -> None:
     ap.add_argument("--ckpt", default="runs/main_job/checkpoints/final.ckpt", help="checkpoint for the eval part")
     ap.add_argument("--motions", type=int, default=10_000)
     ap.add_argument("--eval-windows", type=int, default=500)
+    ap.add_argument("--old-eval-windows", type=int, default=None,
+                    help="windows of the old revision's sgm-eval (default --eval-windows; fewer to save time: "
+                         "the per-window ratio is then what compares)")
     ap.add_argument("--part", help=argparse.SUPPRESS)
     ap.add_argument("--bundle", help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
@@ -215,8 +218,9 @@ def main(argv=None) -> None:
                     b = work / f"eval_{name}" / "erd_bundle.pt"
                     b.parent.mkdir(parents=True, exist_ok=True)
                     shutil.copy2(bundle, b)
+                    nw = args.old_eval_windows if name == "old" and args.old_eval_windows else args.eval_windows
                     extra = ["--root", root, "--ckpt", str((REPO / args.ckpt).resolve()), "--bundle", str(b),
-                             "--eval-windows", str(args.eval_windows), "--out", str(work / f"eval_{name}" / "out")]
+                             "--eval-windows", str(nw), "--out", str(work / f"eval_{name}" / "out")]
                     if name == "new":
                         r = _spawn(tree, part, extra + ["--cold"], env)
                         print(json.dumps({"revision": name, **r}))
@@ -228,7 +232,8 @@ def main(argv=None) -> None:
             o, n = rr.get("old", {}), rr.get("new", {})
             line = {"part": part, "old_s": o.get("total_s"), "new_s": n.get("total_s")}
             if o.get("total_s") and n.get("total_s"):
-                line["speedup"] = round(o["total_s"] / n["total_s"], 2)
+                scale = (n["windows"] / o["windows"]) if part.startswith("eval") and o.get("windows") else 1.0
+                line["speedup"] = round(scale * o["total_s"] / n["total_s"], 2)  # per window for eval
             if part == "fid" and "fid_ave" in o and "fid_ave" in n:
                 line["fid_ave_rel_diff"] = round(abs(n["fid_ave"] - o["fid_ave"]) / o["fid_ave"], 5)
                 line["compute_s"] = [o.get("compute_s"), n.get("compute_s")]
