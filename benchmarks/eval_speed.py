@@ -14,8 +14,10 @@ JSON. Parts:
 - ``collision``: the non-collision ratio of 10,000 walkers against 320x180-point clouds
   (``benchmarks/collision_speed.py``'s scene; new: two threads over chunks), with the counts;
 - ``erd``: training the ERD bundle of ``--root`` (not saved; new: two extractors at once);
-- ``eval``: ``sgm-eval`` of ``--ckpt`` with ``--eval-windows`` windows x K = 5 on both test splits
-  (new: once with an empty reference cache, once with it filled);
+- ``eval``: ``sgm-eval`` of ``--ckpt`` with ``--eval-windows`` windows x K = 5 on both test splits,
+  this checkout both times: "old" with the speed options off (``SLOW_EVAL``: no feature thread,
+  float32 features, no reference cache; the old revision cannot load today's checkpoints), "new"
+  once with an empty reference cache and once with it filled;
 - ``anchors``: the README's Motion FID sanity anchors (750 real test windows, 750 other training
   windows, those with shuffled joints and with joint noise of 1 / 2 / 5 / 15 cm, against 2000
   training windows) for the bundle each revision trained in ``erd`` (both measured by this
@@ -125,7 +127,12 @@ def _anchors_part(root: str, bundle_path: str) -> dict:
     return {"part": "anchors", "bundle": bundle_path, "fid_ave": out}
 
 
-def _eval_part(root: str, ckpt: str, windows: int, out: str, bundle_path: str, cold: bool) -> dict:
+#: sgm-eval with the speed options off: the evaluation path of the old revision (which cannot load
+#: today's checkpoints: it predates the EMA and the recipe options), except the skipped depth decoder.
+SLOW_EVAL = ["feature_thread=false", "erd.amp=null", "cache_reference=false", "threads=null"]
+
+
+def _eval_part(root: str, ckpt: str, windows: int, out: str, bundle_path: str, cold: bool, slow: bool) -> dict:
     from hydra import compose, initialize_config_dir
 
     from sgm import CONFIG_DIR
@@ -136,10 +143,12 @@ def _eval_part(root: str, ckpt: str, windows: int, out: str, bundle_path: str, c
             p.unlink()
     with initialize_config_dir(version_base="1.3", config_dir=str(CONFIG_DIR)):
         cfg = compose("eval", overrides=[f"ckpt={ckpt}", f"data.root={root}", f"erd.path={bundle_path}",
-                                         f"out={out}", f"max_windows={windows}", "progress=false"])
+                                         f"out={out}", f"max_windows={windows}", "progress=false"]
+                      + (SLOW_EVAL if slow else []))
     t0 = time.perf_counter()
     res = evaluate(cfg)
     return {"part": "eval", "windows": windows, "total_s": round(time.perf_counter() - t0, 1), "cold": cold,
+            "speed_options": not slow,
             "fid_ave": {s: r["generated"]["motion_fid"]["ave"] for s, r in res["splits"].items()},
             "seconds": {s: r.get("seconds") for s, r in res["splits"].items()}}
 
@@ -154,7 +163,7 @@ def _run_part(args: argparse.Namespace) -> dict:
     if args.part == "anchors":
         return _anchors_part(args.root, args.bundle)
     if args.part == "eval":
-        return _eval_part(args.root, args.ckpt, args.eval_windows, args.out, args.bundle, args.cold)
+        return _eval_part(args.root, args.ckpt, args.eval_windows, args.out, args.bundle, args.cold, args.slow)
     raise SystemExit(f"eval_speed.py: error: unknown part {args.part!r}")
 
 
@@ -184,6 +193,7 @@ def main(argv=None) -> None:
     ap.add_argument("--bundle", help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
     ap.add_argument("--cold", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--slow", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.part:
         print(json.dumps(_run_part(args)))
@@ -205,8 +215,8 @@ def main(argv=None) -> None:
         parts = args.parts.split(",")
         for part in parts:
             for name, tree in (("old", old_tree), ("new", REPO)):
-                if part == "anchors":  # the bundles differ; the code that measures them does not
-                    tree = REPO
+                if part in ("anchors", "eval"):  # anchors: the bundles differ, not the code measuring them;
+                    tree = REPO                    # eval: the old revision cannot load today's checkpoints
                 extra = ["--root", root, "--motions", str(args.motions), "--bundle", bundle]
                 if part == "erd":
                     extra += ["--out", str(work / f"erd_{name}.pt")]
@@ -221,6 +231,8 @@ def main(argv=None) -> None:
                     nw = args.old_eval_windows if name == "old" and args.old_eval_windows else args.eval_windows
                     extra = ["--root", root, "--ckpt", str((REPO / args.ckpt).resolve()), "--bundle", str(b),
                              "--eval-windows", str(nw), "--out", str(work / f"eval_{name}" / "out")]
+                    if name == "old":
+                        extra.append("--slow")
                     if name == "new":
                         r = _spawn(tree, part, extra + ["--cold"], env)
                         print(json.dumps({"revision": name, **r}))
