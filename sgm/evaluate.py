@@ -247,8 +247,10 @@ def validate_eval_config(cfg: DictConfig, files: bool = True) -> None:
     from sgm.data.format import SPLITS
     from sgm.errors import ConfigError
 
-    for key, kind, low, nullable in (("data.window_step", int, 1, True), ("data.crop_px", int, 1, True),
-                                     ("num_samples", int, 1, False), ("max_windows", int, 1, False),
+    for key in ("data.window_step", "data.crop_px"):  # "ckpt" (the training value), or a number
+        if OmegaConf.select(cfg, key) != FROM_CKPT:
+            get_checked(cfg, key, int, 1, nullable=key == "data.crop_px")
+    for key, kind, low, nullable in (("num_samples", int, 1, False), ("max_windows", int, 1, False),
                                      ("reference_windows", int, 1, False), ("batch_size", int, 1, False),
                                      ("seed", int, None, False), ("collision.stride", int, 1, False),
                                      ("erd.epochs", int, 1, False)):
