@@ -26,7 +26,7 @@ from sgm.errors import ConfigError, first_line
 from sgm.safe_load import load as safe_load
 from sgm.safe_load import safe_globals
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
-from sgm.module import SGMModule, absolute, describe, real_motion
+from sgm.module import SGMModule, absolute, check_arch, describe, real_motion
 
 log = logging.getLogger("sgm.train")
 
@@ -145,7 +145,12 @@ def validate_config(cfg: DictConfig) -> None:
     m, a, d = cfg.model, cfg.ablation, cfg.data
     for k in ABLATION_KEYS:
         if k not in a:
-            raise ConfigError(f"ablation.{k} is missing (ablation options: csgn, csgn_split, m, md, mdp, mdc, mdpc)")
+            raise ConfigError(f"ablation.{k} is missing (ablation options: csgn, csgn_split, m, md, mdp, mdc, mdpc, "
+                              f"hp_gan, two_stage, deterministic)")
+    try:
+        arch = check_arch(OmegaConf.to_container(m, resolve=True), OmegaConf.to_container(a, resolve=True))
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     if a.context and not a.depth:
         raise ConfigError("ablation.context=true needs ablation.depth=true: the context critic reads the "
                           "encoder's estimated depth map (C without D is not a valid row)")
@@ -163,7 +168,7 @@ def validate_config(cfg: DictConfig) -> None:
     if m.sigma_min > m.sigma_max:
         raise ConfigError(f"model.sigma_min={m.sigma_min} is larger than model.sigma_max={m.sigma_max}")
     T = int(d.window_length) - 1
-    if T != int(m.T0) * 2 ** int(m.K):
+    if arch in ("sgm", "deterministic") and T != int(m.T0) * 2 ** int(m.K):  # the recurrent baselines run any T
         raise ConfigError(f"data.window_length - 1 = {T} generated frames must equal model.T0 * 2^model.K = "
                           f"{m.T0} * 2^{m.K} = {int(m.T0) * 2 ** int(m.K)}")
     if int(d.crop_size) < 16:
@@ -379,7 +384,8 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
                           f"{cfg.data.train_split!r} split of data.root={cfg.data.root}")
     fast = bool(cfg.trainer.get("fast_dev_run"))
     module = make_module(cfg, dm, None if fast else run_dir / "samples")
-    log.info("SGM %s: %s parameters %s", cfg.ablation.name, dm.joint_set, describe(module))
+    log.info("SGM %s (model.arch=%s): %s parameters %s", cfg.ablation.name, module.arch, dm.joint_set,
+             describe(module))
     loggers = make_loggers(cfg, run_dir)
     callbacks = list(callbacks or [])
     if cfg.get("max_batches"):
@@ -398,7 +404,8 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
 
             quick = QuickEval(windows=int(q.windows), num_samples=int(q.num_samples),
                               reference_windows=int(q.reference_windows), batch_size=int(cfg.data.batch_size),
-                              bundle_path=q.bundle_path or default_bundle_path(cfg.data.root), seed=int(cfg.seed))
+                              bundle_path=q.bundle_path or default_bundle_path(cfg.data.root), seed=int(cfg.seed),
+                              amp=q.get("amp"))
             callbacks.append(quick)
     trainer = make_trainer(cfg, run_dir, loggers, callbacks, fast)
     ckpt = cfg.get("ckpt_path")

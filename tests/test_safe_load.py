@@ -10,7 +10,6 @@ import pickle
 import re
 import shutil
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -127,27 +126,24 @@ def test_lightning_resume_path_is_weights_only(tiny_synth, tmp_path, monkeypatch
     assert not marker.exists()
 
 
-def test_quick_eval_cache_beside_the_bundle(tiny_synth, tiny_erd, tmp_path):
-    """A malicious reference-statistics cache beside the ERD bundle runs nothing: it is ignored
-    and recomputed (a cache is not worth failing a training run for)."""
+def test_reference_statistics_cache_beside_the_bundle(tiny_synth, tiny_erd, tmp_path):
+    """A malicious Motion FID reference cache beside the ERD bundle (read by sgm-eval and the
+    quick validation) runs nothing: it is not trusted, and rebuilt with real statistics."""
+    from sgm.data.windows import WindowSpec
+    from sgm.metrics.erd import load_erd_bundle
+    from sgm.metrics.motion_fid import reference_cache_path, reference_fid
     from sgm.safe_load import load
-    from sgm.train import make_datamodule, make_module
-    from sgm.val_metrics import QuickEval
 
-    bundle = tmp_path / "erd" / "erd_bundle.pt"
-    bundle.parent.mkdir()
-    shutil.copy2(tiny_erd, bundle)
-    cfg = compose_cfg(tiny_synth, tmp_path, "ablation=m")
-    dm = make_datamodule(cfg)
-    dm.setup("fit")
-    module = make_module(cfg, dm, None).eval()
-    qe = QuickEval(windows=4, num_samples=2, reference_windows=48, bundle_path=bundle, batch_size=4)
-    cache = qe._cache_path(dm.val_set)
+    bundle_path = tmp_path / "erd" / "erd_bundle.pt"
+    bundle_path.parent.mkdir()
+    shutil.copy2(tiny_erd, bundle_path)
+    spec = WindowSpec()
+    cache = reference_cache_path(bundle_path, tiny_synth, spec, 48, 0, None)
     marker = tmp_path / "ran"
     evil_torch(cache, marker)
-    qe._prepare(SimpleNamespace(datamodule=dm), module)
-    assert not marker.exists()
-    assert set(load(cache)) == set(qe._fid_ref._defaults), "the cache is rewritten with real statistics"
+    fid, info = reference_fid(load_erd_bundle(bundle_path), bundle_path, tiny_synth, spec, 48, 0)
+    assert not marker.exists() and not info["cached"]
+    assert set(load(cache)) == set(fid._defaults), "the cache is rewritten with real statistics"
 
 
 def test_sequence_npz_with_an_object_array(tmp_path):
