@@ -102,7 +102,9 @@ def test_a_stopped_build_leaves_no_temporary_folder(tmp_path, sig):
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     p = subprocess.Popen([sys.executable, "-m", "sgm.cli.data", "preset=tiny", f"out={out}", "workers=2",
                           "progress=false", "summary=false"], cwd=tmp_path, env=env,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         # a shell's background job ignores SIGINT, and Python keeps an inherited SIG_IGN
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.time() + 300
         while not list(tmp_path.glob(".built.tmp-*")):
