@@ -253,12 +253,17 @@ def validate_eval_config(cfg: DictConfig, files: bool = True) -> None:
     for key, kind, low, nullable in (("num_samples", int, 1, False), ("max_windows", int, 1, False),
                                      ("reference_windows", int, 1, False), ("batch_size", int, 1, False),
                                      ("seed", int, None, False), ("collision.stride", int, 1, False),
-                                     ("erd.epochs", int, 1, False)):
+                                     ("erd.epochs", int, 1, False), ("threads", int, 1, True),
+                                     ("erd.workers", int, 1, True), ("bootstrap.replicates", int, 0, True),
+                                     ("bootstrap.folds", int, 2, True)):
         get_checked(cfg, key, kind, low, nullable=nullable)
     for key in ("quality", "multimodal"):
         for k, v in (cfg.get(key) or {}).items():
             if isinstance(v, (int, float)) and not isinstance(v, bool) and v < 0:
                 raise ConfigError(f"{key}.{k} must be >= 0, got {v}")
+    level = OmegaConf.select(cfg, "bootstrap.level")
+    if level is not None and not (isinstance(level, (int, float)) and 0 < level < 1):
+        raise ConfigError(f"bootstrap.level must lie in (0, 1), got {level!r}")
     if not list(cfg.splits):
         raise ConfigError("splits is empty: name the test splits to evaluate (e.g. [test, test_view])")
     for s in cfg.splits:

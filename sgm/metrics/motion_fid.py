@@ -36,6 +36,7 @@ from torchmetrics import Metric
 
 from sgm.metrics.erd import ERDBundle, motion_frame_features, torch_threads
 from sgm.metrics.frechet import frechet_distance, gaussian_from_features, gaussian_from_sums
+from sgm.safe_load import load as safe_load
 
 __all__ = [
     "CLIP_LENGTHS",
@@ -431,9 +432,7 @@ def reference_fid(bundle: ERDBundle, bundle_path: str | Path, root: str | Path, 
     path = reference_cache_path(bundle_path, root, spec, windows, seed, amp) if cache else None
     if path is not None and path.is_file():
         try:
-            from sgm.safe_load import load as safe_load
-
-            states = safe_load(path)  # weights only: a cache from elsewhere runs no code
+            states = safe_load(path)  # weights only (sgm.safe_load): a cache from elsewhere runs no code
             if isinstance(states, dict) and set(states) == set(fid._defaults):
                 for k, v in states.items():
                     setattr(fid, k, v.to(fid.device))
