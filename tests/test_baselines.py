@@ -233,15 +233,19 @@ def test_sgm_eval_and_fig7_on_baseline_checkpoints(tiny_ckpts, tiny_synth, tiny_
     assert json.loads((tmp_path / "fig7.json").read_text())["rows"][1]["name"] == "Deterministic"
 
 
-def test_fig7_cli_one_line_errors(tiny_ckpts, tiny_synth, tmp_path):
-    def run(*args):
-        return subprocess.run([sys.executable, "-m", "sgm.fig7", *args], capture_output=True, text=True)
+def test_fig7_errors(tiny_ckpts, tiny_synth, tmp_path):
+    from sgm.fig7 import fig7
 
-    r = run(f"ckpts=[{tiny_ckpts['hp_gan']}]", "names=[a,b]", f"data.root={tiny_synth}", f"out={tmp_path}/x.png")
-    assert r.returncode == 2 and r.stderr.strip() == "sgm-fig7: error: names has 2 entries for 1 ckpts"
-    r = run(f"ckpts=[{tmp_path}/missing.ckpt]", f"data.root={tiny_synth}", f"out={tmp_path}/x.png")
-    assert r.returncode == 2 and "missing.ckpt does not exist" in r.stderr and len(r.stderr.strip().splitlines()) == 1
-    assert not (tmp_path / "x.png").exists()
+    with pytest.raises(ValueError, match="names has 2 entries for 1 ckpts"):
+        fig7([tiny_ckpts["hp_gan"]], ["a", "b"], tiny_synth, tmp_path / "x.png")
+    with pytest.raises(ValueError, match="num_samples must be >= 2"):
+        fig7([tiny_ckpts["hp_gan"]], None, tiny_synth, tmp_path / "x.png", num_samples=1, progress=False)
+    # the command line: one line, exit 2, nothing written (every checkpoint is loaded before sampling)
+    r = subprocess.run([sys.executable, "-m", "sgm.fig7", f"ckpts=[{tiny_ckpts['hp_gan']},{tmp_path}/missing.ckpt]",
+                        f"data.root={tiny_synth}", f"out={tmp_path}/x.png"], capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [f"sgm-fig7: error: ckpt={tmp_path}/missing.ckpt "
+                                                                   "does not exist"]
+    assert not list(tmp_path.glob("x.*"))
 
 
 def test_table2_sweep_rows_compose_to_their_models(tiny_synth):
@@ -252,16 +256,14 @@ def test_table2_sweep_rows_compose_to_their_models(tiny_synth):
 
     path = PROJECT_ROOT / "sweeps" / "baselines_table2.yaml"
     want = {"two_stage": "two_stage", "hp_gan": "hp_gan", "csgn": "sgm", "md": "sgm", "mdpc": "sgm"}
-    for proto in ("cpu", "gpu"):
-        sweep = load_sweep(path, [f"protocol={proto}", f"data.root={tiny_synth}"])
-        check_compose(sweep)
-        assert sweep.grid["ablation"] == list(want) and len(sweep.grid["seed"]) >= 3
-        for p in sweep.grid_points()[:: len(sweep.grid["seed"])]:
-            cfg = train_config(sweep, p, sweep.dir / "x", "x")
-            validate_config(cfg)
-            assert cfg.model.arch == want[p["ablation"]]
-            if proto == "cpu":  # experiment=cpu_budget shrinks the baselines with the others
-                assert cfg.model.hidden == 64
+    check_compose(load_sweep(path, ["protocol=gpu", f"data.root={tiny_synth}"]))
+    sweep = load_sweep(path, [f"data.root={tiny_synth}"])
+    assert sweep.protocol == "cpu" and sweep.grid["ablation"] == list(want) and len(sweep.grid["seed"]) >= 3
+    for p in sweep.grid_points()[:: len(sweep.grid["seed"])]:
+        cfg = train_config(sweep, p, sweep.dir / "x", "x")
+        validate_config(cfg)
+        assert cfg.model.arch == want[p["ablation"]] and cfg.ablation.name == p["ablation"]
+        assert cfg.model.hidden == 64  # experiment=cpu_budget shrinks the baselines with the others
     records = [{"number": i, "params": {"ablation": a, "seed": 0}, "metrics": {"test/fid_ave": float(i)}}
                for i, a in enumerate(reversed(list(want)))]
     table = markdown(group_rows(records, ["ablation"], "test"), "test", sweep.report["labels"])

@@ -195,7 +195,8 @@ def test_data_root_errors(tmp_path):
 
 
 @pytest.mark.parametrize("args, needle", [
-    (["ablation=mdx"], "ablation='mdx' is not a known ablation option; choose one of csgn, csgn_split, m, md, mdc, mdp, mdpc"),
+    (["ablation=mdx"], "ablation='mdx' is not a known ablation option; choose one of csgn, csgn_split, deterministic, "
+                       "hp_gan, m, md, mdc, mdp, mdpc, two_stage"),
     (["data=prox"], "data='prox' is not a known data option"),
     (["model.alpha=0", "data.root=/nonexistent"], "model.alpha must be > 0"),
     (["data.root=/nonexistent"], "data.root=/nonexistent does not exist"),
