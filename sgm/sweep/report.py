@@ -198,6 +198,8 @@ def interval_section(records: list[dict[str, Any]], group_by: list[str], split: 
             d, lo, hi, n = paired_interval(units[a], units[b], m, level)
             va, vb = row_interval(units[a], m, level)[0], row_interval(units[b], m, level)[0]
             v = verdict(lo, hi, claimed_direction(m, paper))
+            if n == 1 and v in ("reproduced", "refuted"):
+                v += " (one seed: test windows only)"
             lines.append(f"| {c['name']} | {METRICS[m][0]} | {ptxt} | {va:.{nd}f} | {vb:.{nd}f} | "
                          f"{_ci(d, lo, hi, nd)} | {n} | {v} |")
         lines.append("")
