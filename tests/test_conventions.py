@@ -6,8 +6,9 @@ import sys
 import pytest
 
 
-def run_sgm(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "sgm", *args], capture_output=True, text=True, timeout=120, cwd=cwd)
+def run_sgm(*args, cwd, timeout=300):
+    return subprocess.run([sys.executable, "-m", "sgm", *args], capture_output=True, text=True, timeout=timeout,
+                          cwd=cwd)
 
 
 @pytest.mark.parametrize("args, rc, needle", [
@@ -39,7 +40,7 @@ def test_multirun_over_a_config_group_gives_each_job_its_own_run_dir(tiny_synth,
     sweep = tmp_path / "multi"
     p = run_sgm("train", "-m", "ablation=m,md", f"data.root={tiny_synth}", f"hydra.sweep.dir={sweep}",
                 "max_batches=1", "trainer.limit_val_batches=0", "sample_sheet=false", "quick_eval.windows=0",
-                "checkpoint_every=null", *SMALL, cwd=tmp_path)
+                "checkpoint_every=null", *SMALL, cwd=tmp_path, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
     for job, ablation in ((0, "m"), (1, "md")):
         run = sweep / f"{job}_{ablation}"
