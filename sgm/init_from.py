@@ -4,7 +4,7 @@ The paper pre-trains on GTA-IM and fine-tunes on PROX (Sec. 4.1, Tables 3 and 4)
 weights are taken: the optimisers, the step counters and the noise generator start fresh, so
 the fine-tuning run is a new run that happens to begin at the pre-trained weights.
 
-* The file is read with ``torch.load(weights_only=True)``: nothing in it can run code. A glob
+* The file is read weights-only (``sgm.safe_load``): nothing in it can run code. A glob
   pattern naming exactly one file is accepted (the sweep's way to find a pre-training trial).
 * Same joint set: every tensor is copied; a shape that differs (a different model config) is a
   one-line error naming the tensor.
@@ -27,6 +27,7 @@ from typing import Any
 
 import torch
 
+from sgm.safe_load import load as safe_load
 from sgm.skeleton import get_joint_set
 
 log = logging.getLogger(__name__)
@@ -61,7 +62,7 @@ def _read(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise InitFromError(f"init_from={path} does not exist")
     try:
-        ck = torch.load(str(path), map_location="cpu", weights_only=True)  # runs no code from the file
+        ck = safe_load(path)  # weights only (sgm.safe_load): runs no code from the file
     except (pickle.UnpicklingError, RuntimeError, ValueError, EOFError, OSError, AttributeError) as e:
         raise InitFromError(f"init_from={path} is not a loadable SGM checkpoint "
                             f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None

@@ -34,7 +34,8 @@ def safe_globals() -> Iterator[None]:
         yield
 
 
-def load(path: str | os.PathLike, map_location: Any = "cpu") -> Any:
-    """``torch.load`` that runs no code from the file (raises on anything not allow-listed)."""
+def load(path: str | os.PathLike, map_location: Any = "cpu", mmap: bool | None = None) -> Any:
+    """``torch.load`` that runs no code from the file (raises on anything not allow-listed);
+    ``mmap`` maps the tensors instead of reading them (a quick look into a large checkpoint)."""
     with safe_globals():
-        return torch.load(path, map_location=map_location, weights_only=True)
+        return torch.load(path, map_location=map_location, weights_only=True, mmap=mmap)

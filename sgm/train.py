@@ -288,7 +288,7 @@ def wandb_id_of(ckpt: str | Path | None) -> str | None:
     if ckpt is None or not Path(str(ckpt)).is_file():
         return None
     try:
-        state = torch.load(str(ckpt), map_location="cpu", weights_only=True, mmap=True).get("sgm_state") or {}
+        state = safe_load(str(ckpt), mmap=True).get("sgm_state") or {}
     except Exception:  # an unreadable checkpoint fails with its own message when Lightning loads it
         return None
     return state.get("wandb_id")

@@ -256,14 +256,22 @@ def test_table2_sweep_rows_compose_to_their_models(tiny_synth):
 
     path = PROJECT_ROOT / "sweeps" / "baselines_table2.yaml"
     want = {"two_stage": "two_stage", "hp_gan": "hp_gan", "csgn": "sgm", "md": "sgm", "mdpc": "sgm"}
-    check_compose(load_sweep(path, ["protocol=gpu", f"data.root={tiny_synth}"]))
+    gpu = load_sweep(path, ["protocol=gpu", f"data.root={tiny_synth}"])  # composes (this machine cannot run it)
+    cfg = train_config(gpu, gpu.grid_points()[0], gpu.dir / "x", "x")
+    assert cfg.trainer.accelerator == "gpu" and cfg.model.hidden != 64  # the CPU experiment is dropped
     sweep = load_sweep(path, [f"data.root={tiny_synth}"])
-    assert sweep.protocol == "cpu" and sweep.grid["ablation"] == list(want) and len(sweep.grid["seed"]) >= 3
-    for p in sweep.grid_points()[:: len(sweep.grid["seed"])]:
-        cfg = train_config(sweep, p, sweep.dir / "x", "x")
-        validate_config(cfg)
-        assert cfg.model.arch == want[p["ablation"]] and cfg.ablation.name == p["ablation"]
-        assert cfg.model.hidden == 64  # experiment=cpu_budget shrinks the baselines with the others
+    check_compose(sweep)
+    # the two baselines are trained here; CSGN, M+D and M+D+P+C are Table 1's trials (report.include)
+    assert sweep.protocol == "cpu" and sweep.grid["ablation"] == ["two_stage", "hp_gan"]
+    assert len(sweep.grid["seed"]) >= 3 and sweep.report["include"][0]["rows"] == ["csgn", "md", "mdpc"]
+    table1 = load_sweep(PROJECT_ROOT / sweep.report["include"][0]["sweep"], [f"data.root={tiny_synth}"])
+    assert table1.train == sweep.train and table1.eval == sweep.eval
+    for sw, rows in ((sweep, ["two_stage", "hp_gan"]), (table1, ["csgn", "md", "mdpc"])):
+        for row in rows:
+            cfg = train_config(sw, {"ablation": row, "seed": 0}, sw.dir / "x", "x")
+            validate_config(cfg)
+            assert cfg.model.arch == want[row] and cfg.ablation.name == row
+            assert cfg.model.hidden == 64  # experiment=cpu_budget shrinks the baselines with the others
     records = [{"number": i, "params": {"ablation": a, "seed": 0}, "metrics": {"test/fid_ave": float(i)}}
                for i, a in enumerate(reversed(list(want)))]
     table = markdown(group_rows(records, ["ablation"], "test"), "test", sweep.report["labels"])

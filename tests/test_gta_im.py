@@ -270,8 +270,15 @@ def test_existing_out_needs_overwrite(tmp_path):
     with pytest.raises(FileExistsError):
         convert_gta_im(tmp_path / "raw", out, height=HEIGHT, progress=False)
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"] and (out / "keep.txt").read_text() == "mine"
-    convert_gta_im(tmp_path / "raw", out, height=HEIGHT, progress=False, overwrite=True)
-    assert not (out / "keep.txt").exists() and (out / "index.json").is_file()
+    # overwrite replaces only a processed root: a folder of other files is refused, then kept
+    with pytest.raises(FileExistsError, match="not a processed dataset"):
+        convert_gta_im(tmp_path / "raw", out, height=HEIGHT, progress=False, overwrite=True)
+    assert (out / "keep.txt").read_text() == "mine"
+    (out / "keep.txt").unlink()
+    convert_gta_im(tmp_path / "raw", out, height=HEIGHT, progress=False, overwrite=True)  # an empty folder
+    first = (out / "index.json").read_bytes()
+    convert_gta_im(tmp_path / "raw", out, height=HEIGHT, progress=False, overwrite=True)  # a processed root
+    assert (out / "index.json").read_bytes() == first
     assert _no_tmp_left(tmp_path) == []
 
 

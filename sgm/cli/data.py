@@ -39,6 +39,11 @@ def check_data_config(cfg: DictConfig) -> Path:
 
         if cfg.preset not in PRESETS:
             raise ValueError(f"preset={cfg.preset!r} is not a synthetic preset; choose one of {', '.join(PRESETS)}")
+    elif cfg.source == "prox":
+        if cfg.raw is None:
+            raise ValueError("raw is required for source=prox: the PROX root (calibration/, recordings/, ...)")
+        if not Path(str(cfg.raw)).exists():
+            raise FileNotFoundError(f"raw={cfg.raw} does not exist")
     else:
         if cfg.raw is None:
             raise ValueError("raw is required for source=gta_im: the folder holding the GTA-IM sequences")

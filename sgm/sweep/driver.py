@@ -176,7 +176,10 @@ def make_storage(url: str, heartbeat: dict[str, int] | None = None) -> optuna.st
                 warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
                 return optuna.storages.RDBStorage(url, **kw)
         except Exception as e:  # sqlalchemy's OperationalError ("table ... already exists", "locked")
-            if attempt == 4 or "sqlite" not in url or "locked" not in str(e) and "already exists" not in str(e):
+            # two workers creating one schema at once race (a table that "already exists", a UNIQUE /
+            # duplicate-key violation on alembic_version, a locked SQLite file): retry those
+            race = ("locked", "already exists", "UNIQUE constraint", "duplicate key", "IntegrityError")
+            if attempt == 4 or not any(r in f"{type(e).__name__}: {e}" for r in race):
                 # a URL SQLAlchemy cannot parse, a missing driver, a server that does not answer
                 raise SweepError(f"storage={url} is not a usable Optuna storage URL "
                                  f"({type(e).__name__}: {first_line(e)[:200]})") from None
