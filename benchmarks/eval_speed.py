@@ -143,7 +143,9 @@ def _eval_part(root: str, ckpt: str, windows: int, out: str, bundle_path: str, c
             p.unlink()
     with initialize_config_dir(version_base="1.3", config_dir=str(CONFIG_DIR)):
         cfg = compose("eval", overrides=[f"ckpt={ckpt}", f"data.root={root}", f"erd.path={bundle_path}",
-                                         f"out={out}", f"max_windows={windows}", "progress=false"]
+                                         f"out={out}", f"max_windows={windows}", "progress=false",
+                                         # what the main job trains with (older checkpoints do not record it)
+                                         "data.window_step=5", "data.crop_px=null"]
                       + (SLOW_EVAL if slow else []))
     t0 = time.perf_counter()
     res = evaluate(cfg)
