@@ -56,7 +56,10 @@ def _fid_part(root: str, motions: int, bundle_path: str) -> dict:
     fake, _ = load_window_motions(root, "train", max_windows=motions, seed=1)
     fake = torch.from_numpy(fake)
     fake = fake + 0.02 * torch.randn(fake.shape, generator=torch.Generator().manual_seed(0))
-    kw = {"amp": "bf16"} if "amp" in inspect.signature(MotionFID).parameters else {}
+    params = inspect.signature(MotionFID).parameters
+    kw = {"amp": "bf16"} if "amp" in params else {}
+    if "workers" in params:
+        kw["workers"] = 2
     fid = MotionFID(bundle, **kw)
     for s in range(0, len(ref), 512):
         fid.update(torch.from_numpy(ref[s:s + 512]), real=True)
@@ -68,7 +71,8 @@ def _fid_part(root: str, motions: int, bundle_path: str) -> dict:
     res = fid.compute()
     t_comp = time.perf_counter() - t0
     return {"part": "fid", "motions": int(len(fake)), "features_s": round(t_feat, 2), "compute_s": round(t_comp, 3),
-            "total_s": round(t_feat + t_comp, 2), "amp": kw.get("amp"), "fid_ave": float(res["ave"]),
+            "total_s": round(t_feat + t_comp, 2), "amp": kw.get("amp"), "workers": kw.get("workers", 1),
+            "fid_ave": float(res["ave"]),
             "fid": {k: float(v) for k, v in res["fid"].items()}}
 
 

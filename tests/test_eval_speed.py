@@ -35,6 +35,10 @@ def test_bf16_features_keep_motion_fid_within_one_percent(tiny_erd, motions):
         assert float(vals["bf16"]["fid"][k]) == pytest.approx(float(v), rel=0.02, abs=1e-3), k
     with pytest.raises(ValueError, match="amp must be one of"):
         MotionFID(bundle, amp="fp8")
+    # two threads over halves of the batch: the same features, in the same (motion-major) order
+    one, two = MotionFID(bundle).features(fake[:24]), MotionFID(bundle, workers=2).features(fake[:24])
+    for k, v in one.items():
+        assert torch.equal(v, two[k]) if isinstance(v, torch.Tensor) else v == two[k], k
 
 
 def test_reference_cache_returns_the_fresh_sums(tiny_synth, tiny_erd, tmp_path):

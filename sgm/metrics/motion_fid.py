@@ -281,7 +281,8 @@ class MotionFID(Metric):
     (restored afterwards; None = as set): on the 2-core machines one thread was 4-5x faster while
     another process used a core (two threads of one ``eigh`` or LSTM wait on each other at every
     step when a neighbour holds a core). ``amp="bf16"`` runs the extractors under bf16 autocast
-    (``AMP_MODES``).
+    (``AMP_MODES``). ``workers`` > 1 splits each batch over that many Python threads with one torch
+    thread each (same features; for a lone metric on an otherwise idle machine).
 
     ``update(motions, real)``: motions (B, T, J, 3), ``real=True`` for real motions, False for
     generated ones (see the module docstring for the clip cutting). ``compute()`` returns a dict:
@@ -298,9 +299,12 @@ class MotionFID(Metric):
 
     def __init__(self, bundle: ERDBundle, clip_lengths: Sequence[int] = CLIP_LENGTHS,
                  extractor_lengths: Sequence[int] | None = None, num_threads: int | None = 1,
-                 amp: str | None = None, **kwargs: Any) -> None:
+                 amp: str | None = None, workers: int = 1, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.amp = _check_amp(amp)
+        if int(workers) < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        self.workers = int(workers)
         if not isinstance(bundle, ERDBundle):
             raise TypeError(f"MotionFID needs an ERDBundle, got {type(bundle).__name__}")
         ext = bundle.lengths if extractor_lengths is None else tuple(sorted({int(e) for e in extractor_lengths}))
@@ -355,7 +359,18 @@ class MotionFID(Metric):
         self._models_to(dev)
         x = x.detach().to(dev, torch.float32)
         with torch_threads(self.num_threads if dev.type == "cpu" else None):
-            feats = _features_amp(self._bundle, x, self.clip_lengths, self.extractor_lengths, self.amp)
+            if self.workers > 1 and dev.type == "cpu" and x.shape[0] >= 2 * self.workers:
+                # independent one-thread streams over parts of the batch (the LSTM kernels release the
+                # GIL): the cores are used without the barrier stalls of one multi-threaded LSTM
+                from concurrent.futures import ThreadPoolExecutor
+
+                parts = torch.tensor_split(x, self.workers)
+                with ThreadPoolExecutor(max_workers=self.workers) as pool:
+                    done = list(pool.map(lambda part: _features_amp(self._bundle, part, self.clip_lengths,
+                                                                    self.extractor_lengths, self.amp), parts))
+                feats = {k: torch.cat([d[k] for d in done]) for k in done[0]}  # motion-major, in order
+            else:
+                feats = _features_amp(self._bundle, x, self.clip_lengths, self.extractor_lengths, self.amp)
         feats["num_motions"] = x.shape[0]  # type: ignore[assignment]
         feats["num_frames"] = x.shape[1]  # type: ignore[assignment]
         return feats
