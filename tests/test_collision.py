@@ -58,8 +58,6 @@ def test_fast_counts_identical_to_dense(seed):
     # scalar radius, unbatched motion, small search chunks
     one = cylinder_point_counts(motions[0], cloud, "GTA19", 0.045, max_samples=50)
     np.testing.assert_array_equal(one, dense[1, 0])
-    # chunks on two threads
-    np.testing.assert_array_equal(cylinder_point_counts(motions, cloud, bones, RADII, workers=2), dense)
 
 
 def test_degenerate_bones_and_nan():

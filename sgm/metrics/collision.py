@@ -203,7 +203,7 @@ def _fast_chunk(a, ab, ab2, p, radii, spacing):
 
 
 def cylinder_point_counts(
-    motions, points, bones, radius, *, spacing: float = 1.5, max_samples: int = 400_000, workers: int = 1
+    motions, points, bones, radius, *, spacing: float = 1.5, max_samples: int = 400_000
 ) -> np.ndarray:
     """Per-frame number of scene points inside any bone cylinder (exact, KD-tree accelerated).
 
@@ -214,8 +214,6 @@ def cylinder_point_counts(
         radius: cylinder radius (scalar) or a 1-D sequence of R radii.
         spacing: bone sampling step as a fraction of the largest radius (speed knob only).
         max_samples: bone samples per KD-tree search (memory knob only).
-        workers: threads over chunks of motions (the KD-tree searches and the numpy passes release
-            the GIL); the counts do not depend on it.
     Returns:
         int64 counts of shape (..., T) for a scalar radius, (R, ..., T) for a sequence.
         Identical to :func:`dense_reference_counts`.
@@ -235,21 +233,9 @@ def cylinder_point_counts(
         r_max = max(float(radii.max()), 1e-12)
         per_motion = max(1.0, float((L / (spacing * r_max) + 2).sum(axis=(1, 2)).mean()))
         step = max(1, int(max_samples // per_motion))
-        if workers > 1:  # smaller chunks so that every thread gets some
-            step = max(1, min(step, math.ceil(m.shape[0] / workers)))
-        chunks = [slice(lo, lo + step) for lo in range(0, m.shape[0], step)]
-
-        def run(sl: slice) -> None:
+        for lo in range(0, m.shape[0], step):
+            sl = slice(lo, lo + step)
             out[:, sl] = _fast_chunk(a[sl], ab[sl], ab2[sl], p, radii, spacing)
-
-        if workers > 1 and len(chunks) > 1:
-            from concurrent.futures import ThreadPoolExecutor
-
-            with ThreadPoolExecutor(max_workers=int(workers)) as pool:
-                list(pool.map(run, chunks))
-        else:
-            for sl in chunks:
-                run(sl)
     out = out.reshape(len(radii), *batch_shape, T)
     return out[0] if scalar else out
 
@@ -300,11 +286,9 @@ class NonCollisionRatio(Metric):
         radii_mm: Sequence[float] = (30, 45, 60),
         thresholds: Sequence[int] = (40, 60, 80, 100),
         bones="GTA19",
-        workers: int = 1,
         **kwargs,
     ) -> None:
         super().__init__(**kwargs)
-        self.workers = int(workers)
         self.radii_mm = tuple(float(r) for r in radii_mm)
         self.thresholds = tuple(int(t) for t in thresholds)
         if not self.radii_mm or not self.thresholds:
@@ -342,8 +326,7 @@ class NonCollisionRatio(Metric):
         for i, pts in enumerate(scene_points):
             groups.setdefault(id(pts), []).append(i)
         for idx in groups.values():
-            counts[:, idx] = cylinder_point_counts(m[idx], scene_points[idx[0]], self.bones, radii,
-                                                   workers=self.workers)
+            counts[:, idx] = cylinder_point_counts(m[idx], scene_points[idx[0]], self.bones, radii)
         return counts
 
     def update(self, motions, scene_points) -> None:
