@@ -249,9 +249,10 @@ def main(argv=None) -> None:
         for part, rr in results.items():
             o, n = rr.get("old", {}), rr.get("new", {})
             line = {"part": part, "old_s": o.get("total_s"), "new_s": n.get("total_s")}
-            if o.get("total_s") and n.get("total_s"):
-                scale = (n["windows"] / o["windows"]) if part.startswith("eval") and o.get("windows") else 1.0
-                line["speedup"] = round(scale * o["total_s"] / n["total_s"], 2)  # per window for eval
+            if o.get("total_s") and n.get("total_s") and o.get("windows") == n.get("windows"):
+                line["speedup"] = round(o["total_s"] / n["total_s"], 2)
+            if part.startswith("eval"):  # the reference is a fixed cost: no per-window scaling
+                line["windows"] = [o.get("windows"), n.get("windows")]
             if part == "fid" and "fid_ave" in o and "fid_ave" in n:
                 line["fid_ave_rel_diff"] = round(abs(n["fid_ave"] - o["fid_ave"]) / o["fid_ave"], 5)
                 line["compute_s"] = [o.get("compute_s"), n.get("compute_s")]
