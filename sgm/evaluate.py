@@ -77,7 +77,7 @@ def train_erd(cfg: DictConfig) -> dict[str, Any]:
     path = Path(str(e.path)) if e.path else default_bundle_path(root)
     t0 = time.time()
     _, saved = train_erd_bundle(root, tuple(e.lengths), epochs=int(e.epochs), seed=int(cfg.seed),
-                                path=path, progress=bool(cfg.progress), workers=int(e.get("workers", 1)))
+                                path=path, progress=bool(cfg.progress), workers=int(e.workers))
     return {"erd_bundle": str(saved), "seconds": time.time() - t0}
 
 
@@ -297,8 +297,7 @@ def _settings(cfg: DictConfig) -> dict[str, Any]:
     unknown = [r for r in rf["rows"] if r not in REFERENCE_ROWS]
     if unknown:
         raise ValueError(f"references.rows: unknown rows {unknown}; known: {', '.join(REFERENCE_ROWS)}")
-    bs = dict(replicates=0, folds=20, level=0.95)
-    bs.update(dict(cfg.get("bootstrap") or {}))
+    bs = dict(cfg.bootstrap)
     if int(bs["replicates"]) < 0 or int(bs["folds"]) < 2 or not 0 < float(bs["level"]) < 1:
         raise ValueError(f"bootstrap: replicates must be >= 0, folds >= 2 and 0 < level < 1, got {bs}")
     if int(bs["replicates"]) and int(bs["folds"]) > int(cfg.max_windows):
@@ -373,7 +372,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     """Evaluate ``cfg.ckpt`` on ``cfg.splits`` (see the module docstring); writes and returns the
     results. Runs with ``cfg.threads`` torch threads (restored afterwards)."""
     old = torch.get_num_threads()
-    threads = cfg.get("threads")
+    threads = cfg.threads
     if threads:
         torch.set_num_threads(int(threads))
     try:
@@ -401,12 +400,12 @@ def _evaluate(cfg: DictConfig) -> dict[str, Any]:
     out_dir.mkdir(parents=True, exist_ok=True)
     K = int(cfg.num_samples)
     st = _settings(cfg)
-    amp = (cfg.get("erd") or {}).get("amp")
+    amp = cfg.erd.amp
     gen = torch.Generator().manual_seed(int(cfg.seed))
     t_all = _Timer()
     with t_all("reference_fid"):
         fid_base, ref_info = reference_fid(bundle, bundle_path, root, spec, int(cfg.reference_windows), int(cfg.seed),
-                                           amp=amp, num_threads=None, cache=bool(cfg.get("cache_reference", True)),
+                                           amp=amp, num_threads=None, cache=bool(cfg.cache_reference),
                                            progress=bool(cfg.progress))
     n_ref = int(ref_info["windows"])
     name = str(cfg.name or f"{hp.ablation['name']}")
@@ -423,7 +422,7 @@ def _evaluate(cfg: DictConfig) -> dict[str, Any]:
     # The ERD features run in a second thread, beside sampling and the collision counts of the main
     # thread: two independent one-thread streams use both cores without the barrier stalls that a
     # two-thread LSTM suffers when another process holds a core.
-    pool = ThreadPoolExecutor(max_workers=1) if cfg.get("feature_thread", True) else None
+    pool = ThreadPoolExecutor(max_workers=1) if cfg.feature_thread else None
     try:
         for split in cfg.splits:
             results["splits"][split] = _evaluate_split(cfg, model, root, spec, split, fid_base, n_ref, dims, st,

@@ -433,7 +433,7 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
             quick = QuickEval(windows=int(q.windows), num_samples=int(q.num_samples),
                               reference_windows=int(q.reference_windows), batch_size=int(cfg.data.batch_size),
                               bundle_path=q.bundle_path or default_bundle_path(cfg.data.root), seed=int(cfg.seed),
-                              amp=q.get("amp"))
+                              amp=q.amp)
             callbacks.append(quick)
     trainer = make_trainer(cfg, run_dir, loggers, callbacks, fast)
     if ckpt is not None:
