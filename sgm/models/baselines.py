@@ -38,6 +38,15 @@ def sample_vector_latent(rows: int, channels: int, generator: torch.Generator | 
     return torch.randn((rows, channels), generator=generator, device=gen_device).to(device)
 
 
+
+def _vector_latent(latent, n: int, dim: int, generator, like):
+    """The (n, dim) latent of a baseline generator: ``latent`` checked, or drawn (dtype/device of ``like``)."""
+    if latent is None:
+        return sample_vector_latent(n, dim, generator, like.device).to(like.dtype)
+    if tuple(latent.shape) != (n, dim):
+        raise ValueError(f"latent must have shape {(n, dim)}, got {tuple(latent.shape)}")
+    return latent.to(like.dtype)
+
 class _FrameOutput(nn.Module):
     """Shared output convention of the frame-by-frame baselines: per frame a (3J + 3) vector ->
     pose offset (to the initial pose, or to the previous pose) and root velocity."""
@@ -97,12 +106,7 @@ class HPGANGenerator(_FrameOutput):
         N = c.shape[0]
         init = _repeat(init_pose, num_samples, B, "init_pose").to(c.dtype)
         past = init[:, None] if past is None else _repeat(past, num_samples, B, "past").to(c.dtype)
-        if latent is None:
-            z = sample_vector_latent(N, self.latent_dim, generator, c.device).to(c.dtype)
-        elif tuple(latent.shape) != (N, self.latent_dim):
-            raise ValueError(f"latent must have shape {(N, self.latent_dim)}, got {tuple(latent.shape)}")
-        else:
-            z = latent.to(c.dtype)
+        z = _vector_latent(latent, N, self.latent_dim, generator, c)
         _, h_enc = self.encoder(past.flatten(2))
         h = list(torch.tanh(self.start(torch.cat([h_enc[-1], c, z], 1))).chunk(self.layers, dim=1))
         pose, v = init.flatten(1), torch.zeros(N, 3, dtype=c.dtype, device=c.device)
@@ -166,12 +170,7 @@ class TwoStageGenerator(_FrameOutput):
         c = self.cond_embed(_repeat(cond, num_samples, B, "cond"))
         N = c.shape[0]
         init = _repeat(init_pose, num_samples, B, "init_pose").to(c.dtype)
-        if latent is None:
-            z = sample_vector_latent(N, self.latent_dim, generator, c.device).to(c.dtype)
-        elif tuple(latent.shape) != (N, self.latent_dim):
-            raise ValueError(f"latent must have shape {(N, self.latent_dim)}, got {tuple(latent.shape)}")
-        else:
-            z = latent.to(c.dtype)
+        z = _vector_latent(latent, N, self.latent_dim, generator, c)
         zt = self.frame_latents(c, z)  # (N, T, Zf)
         o = self.spatial(torch.cat([zt, c[:, None].expand(-1, self.T, -1)], 2))  # (N, T, 3J + 3)
         raw = init[:, None] + o[..., :-3].reshape(N, self.T, self.J, 3)
