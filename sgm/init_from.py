@@ -9,10 +9,14 @@ the fine-tuning run is a new run that happens to begin at the pre-trained weight
 * Same joint set: every tensor is copied; a shape that differs (a different model config) is a
   one-line error naming the tensor.
 * Another joint set whose joints are all in the checkpoint's (GTA19 -> PROX16: the paper trains
-  PROX on the 16 joints both share): every per-joint axis is re-indexed onto the shared joints
-  (axes of size J, 3J joint-major, and scene+3J conditioning inputs; the per-edge weights of the
-  graph convolutions J x J). The target's own graph structure (adjacency, part assignment,
-  parents) is kept. A target joint the checkpoint lacks is a one-line error.
+  PROX on the 16 joints both share): every per-joint axis is re-indexed onto the shared joints.
+  A module whose tensors pack per-joint blocks beside other channels declares where they are
+  (``joint_layout()``: tensor -> {axis: [blocks]}, a block being ``"J"``, ``"3J"`` or a number
+  of channels kept as they are; the baselines' recurrent inputs and frame outputs); any other
+  tensor is read by its shape: axes of size J, 3J joint-major, and scene+3J conditioning inputs
+  (the per-edge weights of the graph convolutions J x J). The target's own graph structure
+  (adjacency, part assignment, parents) is kept. A target joint the checkpoint lacks is a
+  one-line error.
 * Critics the checkpoint does not have (e.g. fine-tuning ``mdpc`` from an ``md`` run) start
   from their random initialisation and are listed; a missing generator or encoder tensor is an
   error. The EMA copy (if any) restarts from the loaded weights.
@@ -81,6 +85,56 @@ def joint_index(source: str, target: str) -> list[int]:
     return [s.names.index(n) for n in t.names]
 
 
+#: A per-axis layout: blocks in order, each "J" (one row per joint), "3J" (three per joint,
+#: joint-major) or an int (that many channels that do not depend on the joints).
+Layout = dict[int, list]
+
+
+def joint_layouts(module: torch.nn.Module) -> dict[str, Layout]:
+    """Every declared ``joint_layout()`` of ``module``'s submodules, keyed by full tensor name."""
+    out: dict[str, Layout] = {}
+    for prefix, sub in module.named_modules():
+        fn = getattr(sub, "joint_layout", None)
+        if callable(fn):
+            out.update({(f"{prefix}.{k}" if prefix else k): v for k, v in fn().items()})
+    return out
+
+
+def _block_index(blocks: list, idx: list[int], J: int) -> tuple[torch.Tensor, int]:
+    """(the source positions the target's axis takes, the source axis length) for ``blocks``."""
+    j = torch.as_tensor(idx)
+    sel, at = [], 0
+    for b in blocks:
+        if b == "J":
+            sel.append(at + j)
+            at += J
+        elif b == "3J":
+            sel.append(at + (3 * j[:, None] + torch.arange(3)[None]).reshape(-1))
+            at += 3 * J
+        elif isinstance(b, int) and not isinstance(b, bool) and b >= 0:
+            sel.append(at + torch.arange(b))
+            at += b
+        else:
+            raise ValueError(f"a joint_layout block is 'J', '3J' or a channel count, got {b!r}")
+    return torch.cat(sel), at
+
+
+def _remap_declared(name: str, src: torch.Tensor, tgt: torch.Tensor, layout: Layout, idx: list[int], Js: int,
+                    path: Path) -> torch.Tensor:
+    out = src
+    for d, blocks in layout.items():
+        sel, n_src = _block_index(blocks, idx, Js)
+        if src.ndim <= d or src.shape[d] != n_src or tgt.shape[d] != len(sel):
+            raise InitFromError(f"init_from={path}: tensor '{name}' has shape {tuple(src.shape)} in the checkpoint, "
+                                f"{tuple(tgt.shape)} here, not its declared layout {blocks} on axis {d} "
+                                f"(the model configs differ)")
+        out = out.index_select(d, sel)
+    if tuple(out.shape) != tuple(tgt.shape):
+        raise InitFromError(f"init_from={path}: tensor '{name}' has shape {tuple(src.shape)} in the checkpoint, "
+                            f"{tuple(tgt.shape)} here (the model configs differ beyond the joint set)")
+    return out
+
+
 def _remap(name: str, src: torch.Tensor, tgt: torch.Tensor, idx: list[int], Js: int, path: Path) -> torch.Tensor:
     """Re-index the per-joint axes of ``src`` onto the target's joints; error if shapes still differ."""
     Jt = len(idx)
@@ -123,6 +177,7 @@ def init_from_checkpoint(module: torch.nn.Module, path: str | Path) -> dict[str,
     Js = get_joint_set(source).num_joints
     same = source == target
     tgt_sd = module.state_dict()
+    layouts = {} if same else joint_layouts(module)
     new: dict[str, torch.Tensor] = {}
     loaded, remapped, fresh = [], [], []
     for name, t in tgt_sd.items():
@@ -145,7 +200,9 @@ def init_from_checkpoint(module: torch.nn.Module, path: str | Path) -> dict[str,
             raise InitFromError(f"init_from={path}: tensor '{name}' has shape {tuple(s.shape)} in the checkpoint, "
                                 f"{tuple(t.shape)} here (the model configs differ)")
         else:
-            new[name] = _remap(name, s, t, idx, Js, path).to(t.dtype)
+            out = (_remap_declared(name, s, t, layouts[name], idx, Js, path) if name in layouts
+                   else _remap(name, s, t, idx, Js, path))
+            new[name] = out.to(t.dtype)
             remapped.append(name)
     module.load_state_dict(new, strict=False)
     if getattr(module, "ema", None) is not None:
@@ -159,4 +216,4 @@ def init_from_checkpoint(module: torch.nn.Module, path: str | Path) -> dict[str,
     return report
 
 
-__all__ = ["InitFromError", "init_from_checkpoint", "joint_index"]
+__all__ = ["InitFromError", "init_from_checkpoint", "joint_index", "joint_layouts"]

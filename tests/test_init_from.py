@@ -167,33 +167,47 @@ def test_shape_and_joint_set_mismatches_are_one_line(pretrained, tiny_synth, tin
 
 
 def test_prox_sweeps_point_each_row_at_its_pretraining(tmp_path):
+    import fnmatch
     from pathlib import Path
 
     from sgm.sweep.driver import train_config, trial_label
     from sgm.sweep.spec import load_sweep
 
     repo = Path(__file__).resolve().parents[1]
-    pre = load_sweep(repo / "sweeps" / "prox_pretrain.yaml")
-    tab = load_sweep(repo / "sweeps" / "prox_tables.yaml")
-    assert pre.grid == tab.grid and set(tab.grid["ablation"]) >= {"csgn", "m", "md", "mdp", "mdc", "mdpc"}
-    params = {"ablation": "mdp", "seed": 0}
-    label = trial_label(7, params)
-    cfg = train_config(tab, params, tmp_path / "run", label)
-    # The pattern names the pre-training trial folder of the same row and seed.
-    pre_dir = pre.dir / "trials" / trial_label(3, params)
-    assert cfg.init_from == f"{pre.dir}/trials/t*-mdp-seed0/checkpoints/final.ckpt"
-    import fnmatch
 
-    assert fnmatch.fnmatch(f"{pre_dir}/checkpoints/final.ckpt", cfg.init_from)
-    assert not fnmatch.fnmatch(f"{pre.dir}/trials/{trial_label(3, {'ablation': 'mdpc', 'seed': 0})}"
-                               "/checkpoints/final.ckpt", cfg.init_from)
-    assert str(cfg.data.root) == "data/synth_prox_like"
-    # Both stages use the same model sizes in every protocol (else init_from would refuse).
-    for p in ("cpu", "tiny", "gpu"):
-        a = load_sweep(repo / "sweeps" / "prox_pretrain.yaml", [f"protocol={p}"])
-        b = load_sweep(repo / "sweeps" / "prox_tables.yaml", [f"protocol={p}"])
-        size = [o for o in a.train if o.startswith(("experiment=", "data.crop_size", "model."))]
-        assert size == [o for o in b.train if o.startswith(("experiment=", "data.crop_size", "model."))]
+    def size(sw):  # the overrides that fix the model's shapes: both stages must agree on them
+        return [o for o in sw.train if o.startswith(("experiment=", "~experiment=", "data.crop_size", "model."))]
+
+    def ckpt(sweep_dir, number, params):
+        return f"{sweep_dir}/trials/{trial_label(number, params)}/checkpoints/final.ckpt"
+
+    # tiny and gpu: stage 1 is sweeps/prox_pretrain.yaml under the same protocol
+    for p in ("tiny", "gpu"):
+        pre = load_sweep(repo / "sweeps" / "prox_pretrain.yaml", [f"protocol={p}"])
+        tab = load_sweep(repo / "sweeps" / "prox_tables.yaml", [f"protocol={p}"])
+        assert pre.grid == tab.grid and set(tab.grid["ablation"]) >= {"two_stage", "hp_gan", "csgn", "md", "mdp",
+                                                                       "mdc", "mdpc"}
+        assert size(pre) == size(tab)
+        params = {"ablation": "mdp", "seed": 1}
+        cfg = train_config(tab, params, tmp_path / p, trial_label(7, params))
+        assert cfg.init_from == f"{pre.dir}/trials/t*-mdp-seed1/checkpoints/final.ckpt"
+        assert fnmatch.fnmatch(ckpt(pre.dir, 3, params), cfg.init_from)
+        assert not fnmatch.fnmatch(ckpt(pre.dir, 3, {"ablation": "mdpc", "seed": 1}), cfg.init_from)
+        assert not fnmatch.fnmatch(ckpt(pre.dir, 3, {"ablation": "mdp", "seed": 0}), cfg.init_from)
+        assert str(cfg.data.root) == "data/synth_prox_like"
+
+    # cpu: stage 1 is Tables 1 and 2 (the same rows and seeds, the same sizes)
+    tab = load_sweep(repo / "sweeps" / "prox_tables.yaml")
+    t1 = load_sweep(repo / "sweeps" / "ablation_table1.yaml")
+    t2 = load_sweep(repo / "sweeps" / "baselines_table2.yaml")
+    assert tab.protocol == t1.protocol == t2.protocol == "cpu" and size(tab) == size(t1) == size(t2)
+    for params in tab.grid_points():
+        home = t1 if params["ablation"] in t1.grid["ablation"] else t2
+        assert params["ablation"] in home.grid["ablation"] and params["seed"] in home.grid["seed"]
+        cfg = train_config(tab, params, tmp_path / "cpu", trial_label(0, params))
+        assert fnmatch.fnmatch(ckpt(home.dir, 12, params), cfg.init_from), (params, cfg.init_from)
+        assert not fnmatch.fnmatch(ckpt(home.dir, 12, {**params, "seed": params["seed"] + 1}), cfg.init_from)
+        assert not fnmatch.fnmatch(ckpt(tab.dir, 12, params), cfg.init_from)  # never its own trials
 
 
 def test_init_from_glob_must_match_one_file(pretrained, tmp_path):
@@ -204,3 +218,67 @@ def test_init_from_glob_must_match_one_file(pretrained, tmp_path):
     assert str(resolve(pattern)) == str(pretrained)
     with pytest.raises(InitFromError, match="matches 0 files"):
         resolve(tmp_path / "x*" / "final.ckpt")
+
+
+# ---- the baselines across joint sets: re-indexing must keep what each shared joint computes -------
+def _baseline(kind, js, F):
+    from sgm.models.baselines import HPGANGenerator, TwoStageGenerator
+
+    cond = F + 3 * js.num_joints
+    if kind == "hp_gan":
+        return HPGANGenerator(cond, js, T=6, latent_dim=4, hidden=16, layers=2, embed=8)
+    return TwoStageGenerator(cond, js, T=6, latent_dim=4, hidden=16, frame_latent_dim=5, spatial_hidden=12,
+                             spatial_layers=2, embed=8)
+
+
+class _Holder(torch.nn.Module):
+    """What init_from_checkpoint needs of a module: ``js`` and the tensors."""
+
+    def __init__(self, js, gen, critic=None):
+        super().__init__()
+        self.js, self.gen, self.critics = js, gen, torch.nn.ModuleDict({} if critic is None else {"frame": critic})
+
+
+@pytest.mark.parametrize("kind", ["hp_gan", "two_stage"])
+def test_baselines_gta19_to_prox16_keep_every_shared_joint(kind, tmp_path):
+    """Source weights that ignore GTA19's three extra joints: after init_from, the PROX16 model
+    must compute exactly the source's motion on the 16 shared joints (a block read at the wrong
+    place, e.g. the velocity rows of the output taken for a joint, breaks the equality)."""
+    from sgm.init_from import joint_index
+    from sgm.models.baselines import FrameCritic
+
+    torch.manual_seed(0)
+    F = 7
+    idx = joint_index("GTA19", "PROX16")
+    extra = [j for j in range(GTA19.num_joints) if j not in idx]
+    src = _Holder(GTA19, _baseline(kind, GTA19, F), FrameCritic(GTA19, F, hidden=8, embed=4))
+    with torch.no_grad():
+        for name, w in src.gen.named_parameters():  # every input column of an extra joint -> 0
+            cols = {"cond_embed.0.weight": [F + 3 * j + a for j in extra for a in range(3)],
+                    "encoder.weight_ih_l0": [3 * j + a for j in extra for a in range(3)],
+                    "cells.0.weight_ih": [3 * j + a for j in extra for a in range(3)]}.get(name)
+            if cols:
+                w[:, cols] = 0
+    path = tmp_path / "src.ckpt"
+    torch.save({"state_dict": src.state_dict(), "sgm_state": {"joint_set": "GTA19"}}, path)
+    tgt = _Holder(PROX16, _baseline(kind, PROX16, F), FrameCritic(PROX16, F, hidden=8, embed=4))
+    report = init_from_checkpoint(tgt, path)
+    assert report["remapped"] >= 3 and not report["fresh"]
+
+    init = torch.randn(2, GTA19.num_joints, 3) * 0.3
+    init -= init[:, GTA19.root:GTA19.root + 1]
+    scene = torch.randn(2, F)
+    z = torch.randn(2, 4)
+    a = src.gen(torch.cat([scene, init.flatten(1)], 1), init, latent=z)
+    b = tgt.gen(torch.cat([scene, init[:, idx].flatten(1)], 1), init[:, idx], latent=z)
+    torch.testing.assert_close(b.velocities, a.velocities)
+    torch.testing.assert_close(b.poses, a.poses[:, :, idx])
+    # the frame critic reads the same pose and initial-pose blocks
+    with torch.no_grad():
+        w = src.critics["frame"].net[0].weight
+        w[:, [3 * j + a for j in extra for a in range(3)]] = 0
+        w[:, [3 * GTA19.num_joints + 3 * j + a for j in extra for a in range(3)]] = 0
+    torch.save({"state_dict": src.state_dict(), "sgm_state": {"joint_set": "GTA19"}}, path)
+    init_from_checkpoint(tgt, path)
+    torch.testing.assert_close(tgt.critics["frame"](a.poses[:, :, idx], init[:, idx], scene),
+                               src.critics["frame"](a.poses, init, scene))

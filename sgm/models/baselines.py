@@ -97,6 +97,12 @@ class HPGANGenerator(_FrameOutput):
         if zero_out:
             zero_init_(self.out)
 
+    def joint_layout(self) -> dict[str, dict[int, list]]:
+        """Where the per-joint blocks sit (sgm.init_from re-indexes them onto another joint set)."""
+        rest = self.cells[0].input_size - 3 * self.J  # velocity, condition embedding, z
+        return {"encoder.weight_ih_l0": {1: ["3J"]}, "cells.0.weight_ih": {1: ["3J", rest]},
+                "out.weight": {0: ["3J", 3]}, "out.bias": {0: ["3J", 3]}}
+
     def forward(self, cond: Tensor, init_pose: Tensor, num_samples: int = 1, latent: Tensor | None = None,
                 generator: torch.Generator | None = None, past: Tensor | None = None) -> JointSample:
         """``past`` (B, L, J, 3) root-relative past poses ending at the initial pose (default: the
@@ -157,6 +163,11 @@ class TwoStageGenerator(_FrameOutput):
             zero_init_(out)
         self.spatial = nn.Sequential(*layers, out)
 
+    def joint_layout(self) -> dict[str, dict[int, list]]:
+        """Where the per-joint blocks sit (sgm.init_from re-indexes them onto another joint set)."""
+        last = len(self.spatial) - 1
+        return {f"spatial.{last}.weight": {0: ["3J", 3]}, f"spatial.{last}.bias": {0: ["3J", 3]}}
+
     def frame_latents(self, c: Tensor, z: Tensor) -> Tensor:
         """The temporal stage: (N, T, frame_latent_dim)."""
         x = torch.cat([z, c], 1)
@@ -216,6 +227,11 @@ class FrameCritic(nn.Module):
         self.embed = nn.Sequential(nn.Linear(scene_dim, embed), nn.LeakyReLU(slope))
         self.net = nn.Sequential(nn.Linear(6 * J + embed, hidden), nn.LeakyReLU(slope),
                                  nn.Linear(hidden, hidden), nn.LeakyReLU(slope), nn.Linear(hidden, 1))
+        self._embed_dim = int(embed)
+
+    def joint_layout(self) -> dict[str, dict[int, list]]:
+        """Where the per-joint blocks sit (sgm.init_from re-indexes them onto another joint set)."""
+        return {"net.0.weight": {1: ["3J", "3J", self._embed_dim]}}
 
     def forward(self, poses: Tensor, init_pose: Tensor, scene: Tensor) -> Tensor:
         B, T = poses.shape[:2]
