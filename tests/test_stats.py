@@ -139,3 +139,27 @@ def test_report_include_reads_shared_rows_from_another_study_with_the_same_proto
     other = spec("t3", ["hp_gan"], ["max_batches=9"], report={"include": [{"sweep": str(t1), "rows": ["md"]}]})
     with pytest.raises(SweepError, match="trains or evaluates differently"):
         included_records(load_sweep(other))
+
+
+def test_report_quality_table_averages_seeds_scales_units_and_adds_reference_rows():
+    from sgm.sweep.report import group_rows, quality_markdown
+
+    def rec(name, seed, below, bone_m, walk_below):
+        m = {"test/below_floor": below, "test/bone_spread": bone_m, "test/jitter": 1.0 + seed,
+             "test/gt_below_floor": 0.0, "test/walk_below_floor": walk_below}
+        return {"number": seed, "params": {"ablation": name, "seed": seed}, "metrics": m}
+
+    recs = [rec("two_stage", 0, 0.4, 0.002, 0.1), rec("two_stage", 1, 0.6, 0.004, 0.3), rec("md", 0, 0.1, 0.0, 0.2)]
+    rows = group_rows(recs, ["ablation"], "test")
+    lines = quality_markdown(recs, rows, "test", {"md": "CSGN + M"})
+    two = next(ln for ln in lines if ln.startswith("| Two-Stage GAN |")).split(" | ")
+    head = next(ln for ln in lines if ln.startswith("| Method |")).split(" | ")
+    col = {h.strip("| "): i for i, h in enumerate(head)}
+    assert two[col["below floor ↓"]] == "0.500 ± 0.141" and two[col["bone spread (mm)"]] == "3.0 ± 1.4"
+    assert two[col["jitter (m/s²)"]] == "1.50 ± 0.71" and two[col["skating ↓"]] == "-"
+    assert any(ln.startswith("| CSGN + M | ") for ln in lines)
+    walk = next(ln for ln in lines if ln.startswith("| straight walk")).split(" | ")
+    assert walk[col["below floor ↓"]] == "0.200"  # the mean over every trial's own reference row
+    assert not any(ln.startswith("| random yaw") for ln in lines)  # no data, no row
+    bare = [{"number": 0, "params": {"ablation": "md", "seed": 0}, "metrics": {"test/fid_ave": 3.0}}]
+    assert quality_markdown(bare, group_rows(bare, ["ablation"], "test"), "test") == []

@@ -29,6 +29,14 @@ COLUMNS = [("fid_short", "FID short", 1), ("fid_mid", "FID mid", 1), ("fid_long"
            ("nc_60mm", "NC 60mm", 3), ("nc_ave", "NC ave ↑", 3)]
 
 
+#: What a viewer of the motions notices, beside the paper's columns: flat metric key
+#: (``sgm.evaluate.flat_metrics``), header, digits, display scale. The reference rows carry
+#: them too (``gt_`` and ``sgm.evaluate.REFERENCE_PREFIX``), except the spread of K samples.
+QUALITY_COLUMNS = [("exact_collision", "exact collision ↓", 3, 1.0), ("below_floor", "below floor ↓", 3, 1.0),
+                   ("skating", "skating ↓", 3, 1.0), ("jitter", "jitter (m/s²)", 2, 1.0),
+                   ("bone_spread", "bone spread (mm)", 1, 1000.0), ("traj_std_last", "traj std last (m)", 2, 1.0)]
+
+
 def _mean_std(values: list[float]) -> tuple[float, float, int]:
     v = np.array([x for x in values if x is not None and math.isfinite(x)], dtype=float)
     if len(v) == 0:
@@ -71,6 +79,9 @@ def group_rows(records: list[dict[str, Any]], group_by: list[str], split: str) -
                                "trials": [r["number"] for r in recs]}
         for col, _, _ in COLUMNS:
             row[col] = _mean_std([r["metrics"].get(f"{split}/{col}") for r in recs])
+        for col, _, _, scale in QUALITY_COLUMNS:
+            row[col] = _mean_std([None if (v := r["metrics"].get(f"{split}/{col}")) is None else v * scale
+                                  for r in recs])
         row["gt_fid_ave"] = _mean_std([r["metrics"].get(f"{split}/gt_fid_ave") for r in recs])
         row["gt_nc_ave"] = _mean_std([r["metrics"].get(f"{split}/gt_nc_ave") for r in recs])
         rows.append(row)
@@ -102,6 +113,33 @@ def markdown(rows: list[dict[str, Any]], split: str, labels: dict[str, str] | No
                                                                                   "", "", "", _fmt(gt_n[0], 0, 1, 3), ""]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def quality_markdown(records: list[dict[str, Any]], rows: list[dict[str, Any]], split: str,
+                     labels: dict[str, str] | None = None) -> list[str]:
+    """The motion-quality table (mean ± std over seeds) with the GT and scene-agnostic rows
+    (their values averaged over every trial's evaluation); [] when no trial has these metrics."""
+    from sgm.evaluate import REFERENCE_PREFIX
+
+    if not any(r[c][2] for r in rows for c, *_ in QUALITY_COLUMNS):
+        return []
+    head = ["Method"] + [h for _, h, _, _ in QUALITY_COLUMNS] + ["runs"]
+    lines = [f"## {split}: what a viewer sees (mean ± std over seeds; `sgm-eval`'s quality columns)", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [_label(r["key"], labels)[0]] + [_fmt(*r[c], nd) for c, _, nd, _ in QUALITY_COLUMNS] + [str(r["n"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    for ref, prefix in [("gt", "gt_")] + [(k, v) for k, v in REFERENCE_PREFIX.items()]:
+        vals = [_mean_std([None if (v := rec["metrics"].get(f"{split}/{prefix}{c}")) is None else v * scale
+                           for rec in records]) for c, _, _, scale in QUALITY_COLUMNS]
+        if any(v[2] for v in vals):
+            lines.append("| " + " | ".join([REFERENCE_ROWS[ref]] + [_fmt(m, 0.0, min(n, 1), nd) for (m, _, n), (_, _, nd, _)
+                                                                    in zip(vals, QUALITY_COLUMNS)] + [""]) + " |")
+    lines += ["", "Below floor: share of windows with a joint > 2 cm under the floor; skating: share of "
+              "supporting-ankle steps sliding faster than 0.25 m/s; jitter: mean |second difference| of the "
+              "root-relative joints; bone spread: std over time of each bone's length; traj std last: std of "
+              "the K trajectories at the last frame (`sgm/metrics/motion_quality.py`).", ""]
+    return lines
 
 
 #: Reference rows of every evaluation, in table order, with their labels.
@@ -373,6 +411,7 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
             lines += section
             lines += [f"## {split}: mean ± std over " + (", ".join(over) or "trials")
                       + (" (all columns)" if section else ""), "", markdown(rows, split, sweep.report.get("labels"))]
+            lines += quality_markdown(records, rows, split, sweep.report.get("labels"))
     if not sweep.is_grid and records:
         cons = [c["metric"] for c in sweep.constraints]
         extra = [m for m in ("test/nc_ave",) if m != sweep.metric and m not in cons] + cons
