@@ -37,9 +37,11 @@ def _wait_for(pred, timeout, what):
 def _running(storage, name):
     if storage.startswith("sqlite:///") and not Path(storage[len("sqlite:///"):]).is_file():
         return False
+    from sqlalchemy.exc import SQLAlchemyError
+
     try:
         study = optuna.load_study(study_name=name, storage=storage)
-    except KeyError:
+    except (KeyError, SQLAlchemyError):  # no study yet, or the worker is still creating the tables
         return False
     return TS.RUNNING in states(study)
 
