@@ -296,26 +296,3 @@ def test_ctrl_c_leaves_the_study_consistent_and_rerun_resumes(tmp_path, tiny_syn
     assert p.returncode == 0, p.stderr[-2000:]
     study = optuna.load_study(study_name="interrupt", storage=f"sqlite:///{db}")
     assert states(study) == [TS.FAIL, TS.COMPLETE]
-
-
-def test_a_grown_grid_queues_only_its_new_points_and_a_changed_one_is_refused(tmp_path):
-    """One more seed in a finished grid's sweep file: the study keeps its trials, queues the new
-    points (once, however many workers open it), and refuses a file that drops a point."""
-    from sgm.sweep.driver import open_study
-    from sgm.sweep.spec import SweepError
-
-    def sweep(seeds, ablations=("m", "mdpc")):
-        return load_sweep(write_sweep(tmp_path, "data/x", "erd.pt", name="grow",
-                                      grid={"ablation": list(ablations), "seed": list(seeds)}))
-
-    study = open_study(sweep([0]))
-    assert len(study.get_trials()) == 2
-    t = study.ask()  # one point runs and finishes before the grid grows
-    study.tell(t, 1.0)
-    for _ in range(2):  # two workers open the grown grid
-        study = open_study(sweep([0, 1]))
-    got = [(t.state, t.system_attrs.get("fixed_params") or t.params) for t in study.get_trials()]
-    assert len(got) == 4 and sum(s == TS.COMPLETE for s, _ in got) == 1
-    assert sorted((p["ablation"], p["seed"]) for _, p in got) == [("m", 0), ("m", 1), ("mdpc", 0), ("mdpc", 1)]
-    with pytest.raises(SweepError, match="lacks its point"):
-        open_study(sweep([1]))

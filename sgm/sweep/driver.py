@@ -226,37 +226,14 @@ def open_study(sweep: Sweep) -> optuna.Study:
                 raise SweepError(f"study {sweep.name!r} in {sweep.storage} has no grid queue (was it created "
                                  f"by another sweep file?)")
             if study.user_attrs[GRID_READY] != len(sweep.grid_points()):
-                grow_grid(study, sweep)
+                raise SweepError(f"study {sweep.name!r} was created with {study.user_attrs[GRID_READY]} grid "
+                                 f"points, this sweep file has {len(sweep.grid_points())}: use another name or dir")
     study.set_user_attr("sweep", json.loads(json.dumps(sweep.raw, default=str)))
     return study
 
 
 def _same_point(a: dict, b: dict) -> bool:
     return all(str(a.get(k)) == str(b.get(k)) for k in set(a) | set(b))
-
-
-def _grid_trials_points(study: optuna.Study) -> list[dict[str, Any]]:
-    return [t.params or t.system_attrs.get("fixed_params", {}) for t in study.get_trials(deepcopy=False)
-            if t.user_attrs.get("grid_point")]
-
-
-def grow_grid(study: optuna.Study, sweep: Sweep) -> int:
-    """A study made from a smaller grid (e.g. one more seed added to the sweep file): queue the
-    new points, keep every finished trial. A grid that drops or changes a point is refused (its
-    trials would mix into the report); the message names one such point."""
-    points = sweep.grid_points()
-    had = _grid_trials_points(study)
-    gone = [q for q in had if not any(_same_point(q, p) for p in points)]
-    if gone:
-        raise SweepError(f"study {sweep.name!r} was created with {study.user_attrs[GRID_READY]} grid points, this "
-                         f"sweep file has {len(points)} and lacks its point {gone[0]}: use another name or dir")
-    new = [p for p in points if not any(_same_point(q, p) for q in had)]
-    for p in new:  # skip_if_exists: a second worker growing the grid at the same time adds nothing
-        study.enqueue_trial(p, user_attrs={"grid_point": True}, skip_if_exists=True)
-    log.info("sweep %s: the grid grew from %d to %d points; %d new points queued", sweep.name,
-             study.user_attrs[GRID_READY], len(points), len(new))
-    study.set_user_attr(GRID_READY, len(points))
-    return len(new)
 
 
 def requeue_failed(study: optuna.Study, sweep: Sweep) -> int:
