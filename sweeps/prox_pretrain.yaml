@@ -15,7 +15,7 @@ base:
   - sample_sheet=false
 grid:
   ablation: [two_stage, hp_gan, csgn, md, mdp, mdc, mdpc]
-  seed: [0, 1]
+  seed: [0, 1, 2]
 objective: {metric: test/fid_ave, direction: minimize}
 protocol: gpu
 protocols:
