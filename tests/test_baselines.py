@@ -15,7 +15,7 @@ from sgm.module import Motion, regression_loss
 from sgm.skeleton import GTA19
 from sgm.train import ConfigError, make_datamodule, make_module, train, validate_config
 from test_eval import eval_cfg
-from test_module import _Recorder, compose_cfg
+from test_module import _Recorder, compose_cfg, record_gan_steps
 
 BASELINES = ["hp_gan", "two_stage", "deterministic"]
 GENERATOR = {"hp_gan": "hp_gen", "two_stage": "two_stage_gen", "deterministic": "regressor"}
@@ -68,13 +68,7 @@ def test_critic_steps_touch_only_critics_and_generator_steps_never_critics(tiny_
     # random output heads: zero-initialised ones pass no gradient beyond themselves in step one
     cfg, dm, module = _module(tiny_synth, tmp_path, ablation, "model.optim.n_critic=2", "model.zero_out=false")
 
-    def configure_optimizers():
-        gen = [p for n, p in module.named_parameters() if not n.startswith(("critics.", "ema."))]
-        return [_Recorder(gen, module, "g", lr=1e-3, betas=(0.5, 0.999)),
-                _Recorder(module.critics.parameters(), module, "d", lr=1e-3, betas=(0.5, 0.999))]
-
-    module.configure_optimizers = configure_optimizers
-    _Recorder.log = []
+    record_gan_steps(module)
     L.Trainer(logger=False, enable_checkpointing=False, max_steps=3, limit_val_batches=0, enable_progress_bar=False,
               accelerator="cpu").fit(module, datamodule=dm)
     assert [t for t, _ in _Recorder.log] == ["d", "d", "g"]

@@ -74,6 +74,18 @@ class _Recorder(torch.optim.Adam):
         return out
 
 
+def record_gan_steps(module) -> None:
+    """Give ``module`` a generator and a critic ``_Recorder`` (tags g, d) and clear the log."""
+
+    def configure_optimizers():
+        gen = [p for n, p in module.named_parameters() if not n.startswith(("critics.", "ema."))]
+        return [_Recorder(gen, module, "g", lr=1e-3, betas=(0.5, 0.999)),
+                _Recorder(module.critics.parameters(), module, "d", lr=1e-3, betas=(0.5, 0.999))]
+
+    module.configure_optimizers = configure_optimizers
+    _Recorder.log = []
+
+
 @pytest.mark.parametrize("ablation", ["m", "mdpc"])
 def test_critic_steps_touch_only_critics_and_generator_steps_never_critics(tiny_synth, tmp_path, ablation):
     # random output heads: zero-initialised ones (the default) pass no gradient beyond themselves
@@ -84,13 +96,7 @@ def test_critic_steps_touch_only_critics_and_generator_steps_never_critics(tiny_
     dm.setup("fit")
     module = make_module(cfg, dm, None)
 
-    def configure_optimizers():
-        gen = [p for n, p in module.named_parameters() if not n.startswith(("critics.", "ema."))]
-        return [_Recorder(gen, module, "g", lr=1e-3, betas=(0.5, 0.999)),
-                _Recorder(module.critics.parameters(), module, "d", lr=1e-3, betas=(0.5, 0.999))]
-
-    module.configure_optimizers = configure_optimizers
-    _Recorder.log = []
+    record_gan_steps(module)
     trainer = L.Trainer(logger=False, enable_checkpointing=False, max_steps=3, limit_val_batches=0,
                         enable_progress_bar=False, accelerator="cpu")
     trainer.fit(module, datamodule=dm)

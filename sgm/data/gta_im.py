@@ -71,7 +71,7 @@ import numpy as np
 from PIL import Image
 
 from sgm.data.format import SPLITS, Sequence, save_sequence
-from sgm.data.io import SEQUENCE_DIR, atomic_output_dir, index_entry, write_index
+from sgm.data.io import SEQUENCE_DIR, atomic_output_dir, conversion_summary, index_entry, write_index
 from sgm.geometry import scale_intrinsics
 from sgm.skeleton import gta21_to_gta19
 
@@ -704,12 +704,4 @@ def convert_gta_im(raw: str | os.PathLike, out: str | os.PathLike, *, height: in
             "mask_resize": "nearest at output pixel centres",
         }
         write_index(tmp, "gta_im", entries, info)
-    split_counts: dict[str, int] = {}
-    for e in entries:
-        split_counts[e["split"]] = split_counts.get(e["split"], 0) + 1
-    return {
-        "out": str(Path(out).resolve()), "source": "gta_im", "converted": len(entries),
-        "skipped": len(skipped), "skip_reasons": skipped, "splits": split_counts,
-        "scenes": sorted({e["scene_id"] for e in entries}),
-        "sequences": sorted(e["name"] for e in entries),
-    }
+    return conversion_summary(out, "gta_im", entries, skipped)

@@ -110,6 +110,19 @@ def write_index(root: Path, source: str, entries: list[dict[str, Any]], info: di
     return path
 
 
+def conversion_summary(out: str | os.PathLike, source: str, entries: list[dict[str, Any]],
+                       skipped: list, **extra: Any) -> dict[str, Any]:
+    """What an adapter's ``convert`` returns (and ``sgm-data`` prints): counts per split, the
+    scenes and sequence names converted, the skipped sequences with their reasons."""
+    split_counts: dict[str, int] = {}
+    for e in entries:
+        split_counts[e["split"]] = split_counts.get(e["split"], 0) + 1
+    return {"out": str(Path(out).resolve()), "source": source, "converted": len(entries),
+            "skipped": len(skipped), "skip_reasons": skipped, "splits": split_counts,
+            "scenes": sorted({e["scene_id"] for e in entries}),
+            "sequences": sorted(e["name"] for e in entries), **extra}
+
+
 def read_index(root: str | os.PathLike) -> dict[str, Any]:
     """Read ``<root>/index.json``; DataFormatError if missing or malformed."""
     path = Path(root) / INDEX_NAME

@@ -60,7 +60,7 @@ from PIL import Image
 
 from sgm.data.format import Sequence, save_sequence
 from sgm.data.gta_im import _SplitRule, safe_load_pickle, split_from_file
-from sgm.data.io import SEQUENCE_DIR, atomic_output_dir, index_entry, write_index
+from sgm.data.io import SEQUENCE_DIR, atomic_output_dir, conversion_summary, index_entry, write_index
 from sgm.skeleton import PROX16_SMPLX
 
 log = logging.getLogger(__name__)
@@ -626,12 +626,4 @@ def convert_prox(raw: str | os.PathLike, out: str | os.PathLike, *, smplx_dir: s
             "depth": "mirrored, registered into the colour camera (nearest point per pixel), colour z",
         }
         write_index(tmp, "prox", entries, info)
-    split_counts: dict[str, int] = {}
-    for e in entries:
-        split_counts[e["split"]] = split_counts.get(e["split"], 0) + 1
-    return {
-        "out": str(Path(out).resolve()), "source": "prox", "converted": len(entries),
-        "skipped": len(skipped), "skip_reasons": skipped, "splits": split_counts,
-        "scenes": sorted({e["scene_id"] for e in entries}),
-        "sequences": sorted(e["name"] for e in entries), "recordings": stats,
-    }
+    return conversion_summary(out, "prox", entries, skipped, recordings=stats)
