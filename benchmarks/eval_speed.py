@@ -140,7 +140,7 @@ def _eval_part(root: str, ckpt: str, windows: int, out: str, bundle_path: str, c
     from hydra import compose, initialize_config_dir
 
     from sgm import CONFIG_DIR
-    from sgm.evaluate import evaluate
+    from sgm.eval.evaluate import evaluate
 
     if cold:  # the new revision's reference cache lives beside the bundle
         for p in Path(bundle_path).parent.glob("fid_ref_*.pt"):

@@ -24,10 +24,10 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from sgm import CONFIG_DIR
-from sgm.losses import gradient_penalty
+from sgm.training.losses import gradient_penalty
 from sgm.provenance import git_revision
-from sgm.module import real_motion
-from sgm.train import make_datamodule, make_module
+from sgm.training.module import real_motion
+from sgm.training.train import make_datamodule, make_module
 
 
 def compose_cfg(root: str, overrides: list[str]):
@@ -135,12 +135,12 @@ def profile(module, batch, precision: str, reps: int = 2) -> dict[str, float]:
         enc = module.encoder(batch["rgb"])
         ctx = module._context(batch, enc.feature.detach(), None if enc.depth is None else enc.depth.detach())
         with torch.no_grad():
-            out["generate_no_grad"] = timed(lambda: module.generate(ctx["feature"], batch["init_pose"]))
-            fake = module.generate(ctx["feature"], batch["init_pose"])
+            out["generate_no_grad"] = timed(lambda: module.generate(ctx.feature, batch["init_pose"]))
+            fake = module.generate(ctx.feature, batch["init_pose"])
         real = real_motion(batch)
-        for name in module.critics:
-            fn = module._critic_fn(name, ctx)
-            r, f = module._critic_inputs(name, real), module._critic_inputs(name, fake)
+        for name, D in module.critics.items():
+            fn = D.penalty_fn(ctx)
+            r, f = D.inputs(real), D.inputs(fake)
             out[f"critic_{name}_fwd_bwd"] = timed(lambda: (fn(*r).float().mean() - fn(*f).float().mean()).backward())
             out[f"critic_{name}_gp"] = timed(lambda: gradient_penalty(fn, r, f).backward())
         out["generator_step_fwd_bwd"] = timed(

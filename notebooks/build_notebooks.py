@@ -86,10 +86,10 @@ from pathlib import Path
 import numpy as np
 import torch
 import matplotlib.pyplot as plt
-from sgm.evaluate import load_model
+from sgm.eval import load_model
 from sgm.data.datamodule import WindowDataset, collate_windows
 from sgm.data.windows import WindowSpec
-from sgm.module import absolute, real_motion
+from sgm.training.module import absolute, real_motion
 from sgm.viz import draw_motion
 
 CKPT = Path(os.environ.get("SGM_CKPT", "../runs/main_job/checkpoints/final.ckpt"))
@@ -150,7 +150,7 @@ records = collect(study)
 print(len(records), "completed trials of", len(study.trials))"""),
     ("code", """group_by = list(sweep.report.get("group_by") or [k for k in (sweep.grid or {}) if k != "seed"])
 split = sweep.metric.split("/")[0]
-display(Markdown(markdown(group_rows(records, group_by, split), split)))"""),
+display(Markdown(markdown(group_rows(records, group_by, split))))"""),
     ("code", """import warnings
 from optuna.visualization import matplotlib as ovm
 with warnings.catch_warnings():

@@ -54,7 +54,7 @@ def hydra_message(e: BaseException) -> str:
     """Hydra's composition errors span several lines; keep the line that says what is wrong.
 
     ``Could not override 'model.alpah'`` is followed by Hydra's suggestion to append the key with
-    ``+`` (which sgm refuses too, see ``sgm.config_check``); its cause says why."""
+    ``+`` (which sgm refuses too, see ``sgm.training.checks``); its cause says why."""
     lines = [ln.strip() for ln in str(e).strip().splitlines() if ln.strip()]
     if not lines:
         return type(e).__name__

@@ -4,7 +4,7 @@ pretrained weights) without running code from them.
 Every ``torch.load`` of the package is ``weights_only=True``: torch's restricted unpickler
 rebuilds tensors, containers, numbers and strings, and refuses any other global unless it is
 allow-listed. :data:`ALLOWED_GLOBALS` is that allow-list for what our files really hold beyond
-those: nothing -- the module's hyper-parameters are plain containers (``sgm.train.make_module``
+those: nothing -- the module's hyper-parameters are plain containers (``sgm.training.train.make_module``
 resolves the OmegaConf configs to dicts), ERD bundles and cached statistics are tensors and
 plain metadata (``sgm.metrics.erd._plain``). A class added to a checkpoint later must be added
 here, on purpose, and ``tests/test_safe_load.py`` shows a trained checkpoint loading under it.

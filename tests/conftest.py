@@ -32,9 +32,9 @@ def tiny_erd(tiny_synth, tmp_path_factory):
 def tiny_ckpts(tiny_synth, tmp_path_factory):
     """Two checkpoints of the tiny benchmark (csgn and mdpc, two training batches each) with
     the names the study and HTML-report tests give them."""
-    from test_module import compose_cfg
+    from helpers import compose_cfg
 
-    from sgm.train import train
+    from sgm.training.train import train
 
     out = {}
     for name, ablation in (("CSGNbaseline", "csgn"), ("FullModelMG", "mdpc")):

@@ -24,7 +24,7 @@ import pytest
 import torch
 import yaml
 
-from test_module import SMALL
+from helpers import SMALL
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -181,8 +181,8 @@ def env(tiny_synth, tiny_erd, tmp_path_factory):
     files, a truncated copy of the tiny benchmark, GTA-IM raw folders and sweep files."""
     from gta_fixture import make_gta_im_sequence
 
-    from sgm.config_check import compose
-    from sgm.train import make_datamodule, make_module
+    from sgm.config import compose
+    from sgm.training.train import make_datamodule, make_module
 
     root = tmp_path_factory.mktemp("bad_inputs")
     from hydra.core.global_hydra import GlobalHydra

@@ -10,12 +10,12 @@ import lightning as L
 import pytest
 import torch
 
-from sgm.models.baselines import FrameCritic, HPGANGenerator, TwoStageGenerator
-from sgm.module import Motion, regression_loss
+from sgm.models.baselines import HPGANGenerator, TwoStageGenerator
+from sgm.models.critics import FrameCritic
+from sgm.training.module import Motion, regression_loss
 from sgm.skeleton import GTA19
-from sgm.train import ConfigError, make_datamodule, make_module, train, validate_config
-from test_eval import eval_cfg
-from test_module import _Recorder, compose_cfg, record_gan_steps
+from sgm.training.train import ConfigError, make_datamodule, make_module, train, validate_config
+from helpers import _Recorder, compose_cfg, eval_cfg, record_gan_steps
 
 BASELINES = ["hp_gan", "two_stage", "deterministic"]
 GENERATOR = {"hp_gan": "hp_gen", "two_stage": "two_stage_gen", "deterministic": "regressor"}
@@ -100,7 +100,7 @@ def test_deterministic_step_trains_the_regressor_by_regression(tiny_synth, tmp_p
     def loss():
         with torch.no_grad():
             enc = module.encoder.eval()(batch["rgb"])
-            from sgm.module import real_motion
+            from sgm.training.module import real_motion
             return sum(regression_loss(module.generate(enc.feature, batch["init_pose"]), real_motion(batch)))
 
     before = float(loss())
@@ -205,8 +205,8 @@ def tiny_ckpts(tiny_synth, tmp_path_factory):
 
 
 def test_sgm_eval_and_fig7_on_baseline_checkpoints(tiny_ckpts, tiny_synth, tiny_erd, tmp_path):
-    from sgm.evaluate import evaluate
-    from sgm.fig7 import fig7
+    from sgm.eval.evaluate import evaluate
+    from sgm.eval.fig7 import fig7
 
     common = [f"data.root={tiny_synth}", f"erd.path={tiny_erd}", "splits=[test]", "max_windows=12",
               "reference_windows=150", "num_samples=3", "batch_size=5", "progress=false", "multimodal.enabled=false"]
@@ -228,14 +228,14 @@ def test_sgm_eval_and_fig7_on_baseline_checkpoints(tiny_ckpts, tiny_synth, tiny_
 
 
 def test_fig7_errors(tiny_ckpts, tiny_synth, tmp_path):
-    from sgm.fig7 import fig7
+    from sgm.eval.fig7 import fig7
 
     with pytest.raises(ValueError, match="names has 2 entries for 1 ckpts"):
         fig7([tiny_ckpts["hp_gan"]], ["a", "b"], tiny_synth, tmp_path / "x.png")
     with pytest.raises(ValueError, match="num_samples must be >= 2"):
         fig7([tiny_ckpts["hp_gan"]], None, tiny_synth, tmp_path / "x.png", num_samples=1, progress=False)
     # the command line: one line, exit 2, nothing written (every checkpoint is loaded before sampling)
-    r = subprocess.run([sys.executable, "-m", "sgm.fig7", f"ckpts=[{tiny_ckpts['hp_gan']},{tmp_path}/missing.ckpt]",
+    r = subprocess.run([sys.executable, "-m", "sgm.eval.fig7", f"ckpts=[{tiny_ckpts['hp_gan']},{tmp_path}/missing.ckpt]",
                         f"data.root={tiny_synth}", f"out={tmp_path}/x.png"], capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [f"sgm-fig7: error: ckpt={tmp_path}/missing.ckpt "
                                                                    "does not exist"]
@@ -268,6 +268,6 @@ def test_table2_sweep_rows_compose_to_their_models(tiny_synth):
             assert cfg.model.hidden == 64  # experiment=cpu_budget shrinks the baselines with the others
     records = [{"number": i, "params": {"ablation": a, "seed": 0}, "metrics": {"test/fid_ave": float(i)}}
                for i, a in enumerate(reversed(list(want)))]
-    table = markdown(group_rows(records, ["ablation"], "test"), "test", sweep.report["labels"])
+    table = markdown(group_rows(records, ["ablation"], "test"), labels=sweep.report["labels"])
     labels = [line.split("|")[1].strip() for line in table.splitlines()[2:]]
     assert labels == ["Two-Stage GAN", "HP-GAN", "CSGN", "CSGN + M (M+D)", "CSGN + M + G (M+D+P+C)"]

@@ -35,7 +35,7 @@ def test_python_m_sgm_help(tmp_path):
 def test_multirun_over_a_config_group_gives_each_job_its_own_run_dir(tiny_synth, tmp_path):
     import json
 
-    from test_module import SMALL
+    from helpers import SMALL
 
     sweep = tmp_path / "multi"
     p = run_sgm("train", "-m", "ablation=m,md", f"data.root={tiny_synth}", f"hydra.sweep.dir={sweep}",

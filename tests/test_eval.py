@@ -6,13 +6,11 @@ import sys
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
 
-from sgm import CONFIG_DIR
-from sgm.evaluate import evaluate, flat_metrics, markdown_table, metric_names, quality_table, table_rows
-from sgm.train import train
-from test_module import compose_cfg
+from sgm.eval.columns import flat_metrics, markdown_table, metric_names, quality_table, wandb_rows
+from sgm.eval.evaluate import evaluate
+from sgm.training.train import train
+from helpers import compose_cfg, eval_cfg
 
 
 @pytest.fixture(scope="module")
@@ -26,14 +24,6 @@ def trained(tiny_synth, tiny_erd, tmp_path_factory):
     return res["checkpoint"], tiny_erd, tmp
 
 
-def eval_cfg(*overrides):
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(version_base="1.3", config_dir=str(CONFIG_DIR)):
-        cfg = compose("eval", overrides=list(overrides))
-    GlobalHydra.instance().clear()
-    return cfg
-
-
 def test_evaluate_writes_the_table(trained, tiny_synth, tmp_path):
     ckpt, bundle, _ = trained
     out = tmp_path / "eval"
@@ -44,7 +34,8 @@ def test_evaluate_writes_the_table(trained, tiny_synth, tmp_path):
     r = res["splits"]["test"]
     assert r["windows"] == 12
     # the names a sweep's objective is checked against before any trial: every produced one is known
-    assert set(flat_metrics(res)) <= metric_names(ecfg), set(flat_metrics(res)) - metric_names(ecfg)
+    known = metric_names(ecfg.splits, ecfg.collision.radii_mm, ecfg.references.rows)
+    assert set(flat_metrics(res)) <= known, set(flat_metrics(res)) - known
     gen, gt = r["generated"], r["gt"]
     for row in (gen, gt):
         assert set(row["motion_fid"]) >= {"short", "mid", "long", "ave", "per_pair", "n_real", "n_fake"}
@@ -87,7 +78,7 @@ def test_evaluate_writes_the_table(trained, tiny_synth, tmp_path):
     # a rigid yaw keeps bone lengths and jitter of the real motion
     assert refs["random_yaw"]["quality"]["jitter"] == pytest.approx(gt["quality"]["jitter"], rel=1e-4)  # float32 GT
     assert saved["splits"]["test"]["references"]["random_yaw"]["quality"] == refs["random_yaw"]["quality"]
-    for label in ("| straight walk |", "| random yaw |", "| standing still |", "exact coll.", "skating",
+    for label in ("| straight walk |", "| random yaw |", "| standing still |", "exact collision", "skating",
                   "FID ave (N)"):
         assert label in md
     fm = flat_metrics(res)
@@ -110,9 +101,9 @@ def test_quality_table_layout():
                 "scene_collision": None},
          "references": {"standing_still": {"name": "standing still", "motion_fid": None, "non_collision": None,
                                            "quality": {}, "scene_collision": None}}}
-    md = quality_table(table_rows(r)).splitlines()
-    assert md[2] == "| m | 12.3 | 15.0 | 0.900 | 0.250 | 0.200 | 0.100 | 12.30 | 3.46 | 2.500 |"
-    assert md[3] == "| GT | - | 1.0 | 1.000 | - | - | - | 0.00 | 1.00 | 1.500 (multimodal GT, 7 windows) |"
+    md = quality_table(r).splitlines()
+    assert md[2] == "| m | 12.3 | 15.0 | 0.900 | 0.250 | 0.200 | 0.100 | 12.3 | 3.46 | 2.500 |"
+    assert md[3] == "| GT | - | 1.0 | 1.000 | - | - | - | 0.0 | 1.00 | 1.500 (multimodal GT, 7 windows) |"
     assert md[4] == "| standing still | - | - | - | - | - | - | - | - | - |"
 
 
@@ -204,7 +195,7 @@ def test_a_malicious_checkpoint_runs_no_code(tmp_path):
     """A pickle whose unpickling would create a file: load_model refuses it, and no file appears."""
     import pickle
 
-    from sgm.evaluate import load_model
+    from sgm.eval import load_model
 
     marker = tmp_path / "pwned"
 
@@ -252,7 +243,7 @@ def test_each_evaluation_batch_draws_its_own_latents(trained, tiny_synth, tmp_pa
     """Batches sampled with one seed would give window b of every batch the same GP latent
     (correlated samples across the test set): every batch's latents must differ."""
     import sgm.models.generators as G
-    from sgm.module import SGMModule
+    from sgm.training.module import SGMModule
 
     calls = []
     sample, draw = SGMModule.sample, G.sample_gp_latent
@@ -279,3 +270,27 @@ def test_each_evaluation_batch_draws_its_own_latents(trained, tiny_synth, tmp_pa
     for i in range(3):
         for j in range(i + 1, 3):
             assert not torch.equal(first[i], first[j]), (i, j)
+
+
+def test_configured_radii_reach_every_table(trained, tiny_synth, tmp_path):
+    """collision.radii_mm is read by every table: results.md, the flat metric names, the wandb table
+    and the sweep report's paper table (no table keeps the default 30/45/60)."""
+    from sgm.eval.columns import paper_columns
+    from sgm.sweep.report import group_rows, markdown
+
+    ckpt, bundle, _ = trained
+    ecfg = eval_cfg(f"ckpt={ckpt}", f"data.root={tiny_synth}", f"erd.path={bundle}", f"out={tmp_path / 'ev'}",
+                    "splits=[test]", "num_samples=2", "max_windows=6", "reference_windows=60", "progress=false",
+                    "collision.stride=4", "collision.radii_mm=[25,50]", "multimodal.enabled=false")
+    res = evaluate(ecfg)
+    head = (tmp_path / "ev" / "results.md").read_text().split("| run | FID short", 1)[1].splitlines()[0]
+    assert "NC 25mm | NC 50mm | NC ave" in head and "30mm" not in head
+    fm = flat_metrics(res)
+    assert {"test/nc_25mm", "test/nc_50mm"} <= set(fm) and "test/nc_30mm" not in fm
+    assert {"test/nc_25mm", "test/nc_50mm"} <= metric_names(ecfg.splits, ecfg.collision.radii_mm, [])
+    cols, data = wandb_rows(res)
+    assert cols[-3:] == ["nc_25mm", "nc_50mm", "nc_ave"] and data[0][-3] == pytest.approx(fm["test/nc_25mm"])
+    pc = paper_columns(ecfg.collision.radii_mm)
+    rows = group_rows([{"number": 0, "params": {"ablation": "mdpc"}, "metrics": fm}], ["ablation"], "test", pc)
+    table = markdown(rows, pc).splitlines()
+    assert "NC 25mm | NC 50mm | NC ave ↑" in table[0] and f"{fm['test/nc_50mm']:.3f}" in table[2]

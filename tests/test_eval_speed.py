@@ -7,12 +7,13 @@ import pytest
 import torch
 
 from sgm.data.windows import WindowSpec
-from sgm.evaluate import evaluate
+from sgm.eval.evaluate import evaluate
 from sgm.metrics.bootstrap import (FoldedFeatureSums, bootstrap_weights, centred, fid_replicates, fold_assignment,
                                    fold_sums, percentile_interval, ratio_replicates, summary)
 from sgm.metrics.erd import load_erd_bundle, load_window_motions
 from sgm.metrics.motion_fid import MotionFID, reference_cache_path, reference_fid
-from test_eval import eval_cfg, trained  # noqa: F401  (module fixture)
+from helpers import eval_cfg
+from test_eval import trained  # noqa: F401  (module fixture)
 
 
 @pytest.fixture(scope="module")

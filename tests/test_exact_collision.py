@@ -12,9 +12,9 @@ from sgm.geometry import look_at_world2cam
 from sgm.metrics.exact_collision import exact_collisions, segment_box_distance, summarise_collisions
 from sgm.metrics.motion_quality import below_floor
 from sgm.metrics.scene_geometry import WindowGeometry
-from sgm.module import absolute, real_motion
+from sgm.training.module import absolute, real_motion
 from sgm.skeleton import GTA19
-from test_motion_quality import W2C, standing, to_cam
+from helpers import W2C, standing, to_cam
 
 ROOM = np.array([6.0, 5.0, 3.0])
 KNEE, ANKLE = GTA19.index("left_knee"), GTA19.index("left_ankle")

@@ -12,10 +12,10 @@ import torch
 from sgm.data import load_sequence
 from sgm.data.synth.build import PRESETS, build_synth, kinect_intrinsics
 from sgm.data.synth.kinect import axial_sigma, kinect_depth
-from sgm.init_from import InitFromError, init_from_checkpoint
+from sgm.training.init_from import InitFromError, init_from_checkpoint
 from sgm.skeleton import GTA19, PROX16
-from sgm.train import ConfigError, make_datamodule, make_module, train
-from test_module import compose_cfg
+from sgm.training.train import ConfigError, make_datamodule, make_module, train
+from helpers import compose_cfg
 
 FAST = ("max_batches=1", "sample_sheet=false", "trainer.limit_val_batches=0", "quick_eval.windows=0",
         "checkpoint_every=null", "data.batch_size=2", "logger=none")
@@ -211,7 +211,7 @@ def test_prox_sweeps_point_each_row_at_its_pretraining(tmp_path):
 
 
 def test_init_from_glob_must_match_one_file(pretrained, tmp_path):
-    from sgm.init_from import resolve
+    from sgm.training.init_from import resolve
 
     assert resolve(pretrained) == __import__("pathlib").Path(pretrained)
     pattern = str(pretrained).replace("checkpoints", "check*")
@@ -244,8 +244,8 @@ def test_baselines_gta19_to_prox16_keep_every_shared_joint(kind, tmp_path):
     """Source weights that ignore GTA19's three extra joints: after init_from, the PROX16 model
     must compute exactly the source's motion on the 16 shared joints (a block read at the wrong
     place, e.g. the velocity rows of the output taken for a joint, breaks the equality)."""
-    from sgm.init_from import joint_index
-    from sgm.models.baselines import FrameCritic
+    from sgm.training.init_from import joint_index
+    from sgm.models.critics import FrameCritic
 
     torch.manual_seed(0)
     F = 7

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from test_module import SMALL
+from helpers import SMALL
 
 REPO = Path(__file__).resolve().parents[1]
 

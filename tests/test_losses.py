@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from sgm.losses import berhu_loss, critic_loss, generator_loss, gradient_penalty, interpolate
+from sgm.training.losses import berhu_loss, critic_loss, generator_loss, gradient_penalty, interpolate
 
 
 def test_gradient_penalty_linear_critic_matches_formula():

@@ -5,7 +5,7 @@ import pytest
 import torch
 from torch import nn
 
-from sgm.losses import gradient_penalty
+from sgm.training.losses import gradient_penalty
 from sgm.models import (
     ContextCritic,
     GraphConv,

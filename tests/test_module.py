@@ -6,26 +6,9 @@ import sys
 import lightning as L
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
 
-from sgm import CONFIG_DIR
-from sgm.train import ConfigError, make_datamodule, make_module, train, validate_config
-
-# Small networks so that CPU tests take seconds.
-SMALL = [
-    "model.feat_dim=32", "model.latent_channels=8", "model.hidden=32", "model.joint_hidden=40",
-    "model.critic_hidden=16", "model.scene_encoder.decoder_width=8", "data.crop_size=32",
-    "data.batch_size=4", "logger=none", "trainer.enable_progress_bar=false", "trainer.precision=32-true",
-]
-
-
-def compose_cfg(root, tmp_path, *overrides):
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(version_base="1.3", config_dir=str(CONFIG_DIR)):
-        cfg = compose("train", overrides=[f"data.root={root}", f"run_dir={tmp_path}/run", *SMALL, *overrides])
-    GlobalHydra.instance().clear()
-    return cfg
+from sgm.training.train import ConfigError, make_datamodule, make_module, train, validate_config
+from helpers import SMALL, _Recorder, compose_cfg, record_gan_steps
 
 
 @pytest.mark.parametrize("ablation", ["csgn", "csgn_split", "m", "md", "mdp", "mdc", "mdpc"])
@@ -55,35 +38,6 @@ def test_critics_exist_only_when_enabled(tiny_synth, tmp_path):
         assert (m.encoder.depth_decoder is not None) == depth
         one = ab.startswith("csgn")
         assert hasattr(m, "joint_gen") == one and hasattr(m, "traj_gen") == (not one)
-
-
-class _Recorder(torch.optim.Adam):
-    """Adam that records which module parameters each step changed."""
-
-    log: list = []
-
-    def __init__(self, params, module, tag, **kw):
-        super().__init__(params, **kw)
-        self.module, self.tag = module, tag
-
-    def step(self, closure=None):
-        before = {n: p.detach().clone() for n, p in self.module.named_parameters()}
-        out = super().step(closure)
-        changed = {n for n, p in self.module.named_parameters() if not torch.equal(before[n], p.detach())}
-        _Recorder.log.append((self.tag, changed))
-        return out
-
-
-def record_gan_steps(module) -> None:
-    """Give ``module`` a generator and a critic ``_Recorder`` (tags g, d) and clear the log."""
-
-    def configure_optimizers():
-        gen = [p for n, p in module.named_parameters() if not n.startswith(("critics.", "ema."))]
-        return [_Recorder(gen, module, "g", lr=1e-3, betas=(0.5, 0.999)),
-                _Recorder(module.critics.parameters(), module, "d", lr=1e-3, betas=(0.5, 0.999))]
-
-    module.configure_optimizers = configure_optimizers
-    _Recorder.log = []
 
 
 @pytest.mark.parametrize("ablation", ["m", "mdpc"])
@@ -212,7 +166,7 @@ def test_cli_one_line_errors(tmp_path, args, needle):
 
 
 def test_divergence_stops_with_saved_state(tiny_synth, tmp_path):
-    from sgm.module import DivergenceError
+    from sgm.training.module import DivergenceError
 
     cfg = compose_cfg(tiny_synth, tmp_path, "ablation=m", "trainer.max_steps=6", "trainer.limit_val_batches=0",
                       "model.loss.gp_weight=nan", "sample_sheet=false")
@@ -282,7 +236,7 @@ def _twin_modules(tiny_synth, tmp_path, *variants):
 
 
 def test_gp_scale_by_target_from_the_config_reaches_the_penalty(tiny_synth, tmp_path):
-    from sgm.module import real_motion
+    from sgm.training.module import real_motion
 
     common = ["model.loss.gp_target=0.1", "model.loss.gp_every=1"]
     mods, batch = _twin_modules(tiny_synth, tmp_path, [*common, "model.loss.gp_scale_by_target=false"],

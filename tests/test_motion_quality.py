@@ -6,7 +6,6 @@ import torch
 
 from sgm.data.format import Sequence
 from sgm.data.datamodule import WindowDataset
-from sgm.data.synth.body import BodyControls, BodyShape, build_joints
 from sgm.data.windows import WindowSpec
 from sgm.geometry import look_at_world2cam, transform_points
 from sgm.metrics.diversity import apd
@@ -15,30 +14,10 @@ from sgm.metrics.motion_stats import motion_statistics
 from sgm.metrics.multimodal import multimodal_gt_apd, multimodal_sets, pairwise_apd
 from sgm.metrics.scene_geometry import WindowGeometry, floor_plane_from_world2cam, heights_above_floor
 from sgm.skeleton import GTA19
+from helpers import W2C, standing, to_cam
 
 FPS = 30.0
 LA, RA = GTA19.index("left_ankle"), GTA19.index("right_ankle")
-#: a camera looking down at the scene from 2.5 m, yawed: the floor is not a camera axis plane
-W2C = look_at_world2cam(np.array([0.3, -0.4, 2.5]), 35.0, 30.0)
-
-
-def standing(T, xy=(2.0, 2.0), heading=0.0, left=None, right=None):
-    """A standing GTA19 body (T, 19, 3), world frame (z up, floor z = 0), scale 1, ankles at
-    0.08 m above the floor (the soles on it) unless ``left`` / ``right`` (T, 3) ankle targets."""
-    shape = BodyShape(1.0)
-    c, s = np.cos(heading), np.sin(heading)
-    lat = np.array([-s, c, 0.0]) * shape.hip_half_width
-    base = np.array([xy[0], xy[1], shape.ankle_height])
-    ankles = np.stack([np.tile(base + lat, (T, 1)) if left is None else left,
-                       np.tile(base - lat, (T, 1)) if right is None else right], axis=1)
-    ctrl = BodyControls(pelvis=np.tile([xy[0], xy[1], shape.standing_pelvis_height], (T, 1)),
-                        heading=np.full(T, heading), lean=np.full(T, 0.04), ankles=ankles,
-                        arm_swing=np.zeros((T, 2)), elbow_flex=np.full((T, 2), 0.15), torso_twist=np.zeros(T))
-    return build_joints(ctrl, shape)
-
-
-def to_cam(world, W=W2C):
-    return torch.from_numpy(transform_points(W, world))
 
 
 def floor_for(n, W=W2C):

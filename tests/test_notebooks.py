@@ -64,7 +64,7 @@ def test_explore_data_runs(tiny_synth, tmp_path):
 def tiny_sweep(tiny_synth, tiny_erd, tmp_path_factory):
     from sgm.sweep import load_sweep
     from sgm.sweep.driver import run_sweep
-    from test_sweep import write_sweep
+    from helpers import write_sweep
 
     tmp = tmp_path_factory.mktemp("nbsweep")
     path = write_sweep(tmp, tiny_synth, tiny_erd, name="nb")

@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 
 from sgm.errors import ConfigError
-from sgm.train import train
-from test_module import compose_cfg
+from sgm.training.train import train
+from helpers import compose_cfg
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = ("max_batches=1", "trainer.limit_val_batches=0", "sample_sheet=false", "quick_eval.windows=0",
@@ -64,7 +64,7 @@ def test_resume_with_weights_of_another_shape_is_one_line(tiny_synth, tmp_path):
 def test_a_batch_larger_than_the_valid_windows_trains_nothing_and_fails(tiny_synth, tmp_path, monkeypatch):
     """The exact check in train() (after the window validity filter), past the index-based
     upper bound of validate_config (switched off here)."""
-    import sgm.train as t
+    import sgm.training.train as t
 
     monkeypatch.setattr(t, "max_train_windows", lambda cfg: 10**9)
     with pytest.raises(ConfigError, match=r"data.batch_size=5000 is larger than the \d+ windows"):

@@ -270,9 +270,9 @@ def test_cli_converts_with_the_paper_split(prox_cli):
 
 @pytest.mark.parametrize("ablation", ["csgn", "mdpc"])
 def test_ablations_train_on_prox16(prox_cli, tmp_path, ablation):
-    from test_module import compose_cfg
+    from helpers import compose_cfg
 
-    from sgm.train import train
+    from sgm.training.train import train
 
     root, _ = prox_cli
     cfg = compose_cfg(root / "out", tmp_path, f"ablation={ablation}", "debug=fdr", "data.batch_size=2",

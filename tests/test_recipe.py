@@ -10,10 +10,10 @@ import torch
 from sgm.models import JointGenerator, MotionCritic, PoseCritic, PoseGenerator, TrajectoryCritic, TrajectoryGenerator
 from sgm.models.generators import forward_kinematics, latent_at
 from sgm.models.graph import STGraphBlock, blur_pool_time
-from sgm.module import Motion, diversity_loss
+from sgm.training.module import Motion, diversity_loss
 from sgm.skeleton import GTA19
-from sgm.train import make_datamodule, make_module, train
-from test_module import compose_cfg
+from sgm.training.train import make_datamodule, make_module, train
+from helpers import compose_cfg
 
 COND, SMALL = 40, dict(latent_channels=8, T0=4, K=4, hidden=16)
 
@@ -212,7 +212,7 @@ def test_recipe_trains_with_every_option_and_keeps_numbered_checkpoints(tiny_syn
         assert key in hist[-1]
     assert hist[-1]["bone_spread"] < 1e-4  # FK: constant bones
     assert hist[-1]["gt_nc_ave"] == 1.0 and 0.0 <= hist[-1]["nc_ave"] <= 1.0
-    from sgm.evaluate import load_model
+    from sgm.eval import load_model
 
     m = load_model(ck / "batch_000002.ckpt")
     assert m.batches_seen == 2 and m.ema is not None
@@ -224,7 +224,7 @@ def test_lazy_penalty_runs_every_kth_critic_step(tiny_synth, tmp_path):
     dm.setup("fit")
     m = make_module(cfg, dm, None)
     batch = next(iter(dm.train_dataloader()))
-    from sgm.module import real_motion
+    from sgm.training.module import real_motion
 
     enc = m.encoder(batch["rgb"])
     ctx = m._context(batch, enc.feature.detach(), enc.depth.detach())

@@ -7,7 +7,7 @@ import torch
 from sgm.metrics.reference_rows import REFERENCE_ROWS, estimate_up, reference_motions
 from sgm.metrics.scene_geometry import floor_plane_from_world2cam, heights_above_floor
 from sgm.skeleton import GTA19
-from test_motion_quality import W2C, standing, to_cam
+from helpers import W2C, standing, to_cam
 
 FPS = 30.0
 L = 65

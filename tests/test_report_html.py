@@ -10,7 +10,7 @@ import pytest
 from PIL import Image
 
 from browser import chrome, console_errors, images_loaded
-from sgm.report_html import eval_page, markdown_to_html
+from sgm.eval.html import eval_page, markdown_to_html
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from test_module import compose_cfg
+from helpers import compose_cfg
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -100,7 +100,7 @@ def test_pretrained_resnet_weights(tmp_path):
 def test_resume_checkpoint(tiny_synth, tmp_path, maker):
     """``ckpt_path=`` (resume): refused in one line before Lightning is given the file."""
     from sgm.errors import ConfigError
-    from sgm.train import train
+    from sgm.training.train import train
 
     marker = tmp_path / "ran"
     bad = maker(tmp_path / "last.ckpt", marker)
@@ -114,7 +114,7 @@ def test_resume_checkpoint(tiny_synth, tmp_path, maker):
 
 def test_lightning_resume_path_is_weights_only(tiny_synth, tmp_path, monkeypatch):
     """Past our own check (switched off here), Lightning's load of the resume file refuses it too."""
-    import sgm.train as train_mod
+    import sgm.training.train as train_mod
 
     monkeypatch.setattr(train_mod, "check_resume", lambda *a, **k: None)
     marker = tmp_path / "ran"
@@ -177,9 +177,9 @@ def test_gta_im_pickle(tmp_path):
 
 def test_a_trained_checkpoint_loads_under_the_allow_list(tiny_synth, tmp_path):
     """What our checkpoints really hold loads weights-only with ALLOWED_GLOBALS (no class missing)."""
-    from sgm.evaluate import load_model
+    from sgm.eval import load_model
     from sgm.safe_load import load
-    from sgm.train import train
+    from sgm.training.train import train
 
     res = train(compose_cfg(tiny_synth, tmp_path, "ablation=mdpc", "max_batches=1", "trainer.limit_val_batches=0",
                             "sample_sheet=false", "quick_eval.windows=0", "checkpoint_every=null"))

@@ -1,7 +1,6 @@
 """sgm-sweep: sweep files, trials through train(cfg) + evaluate(cfg), failures, resume, two workers,
 reports, and the offline wandb runs read back."""
 
-import os
 import re
 import subprocess
 import sys
@@ -16,32 +15,10 @@ from sgm.sweep import SweepError, load_sweep
 from sgm.sweep.driver import TrialCallback, run_sweep
 from sgm.sweep.report import build_report
 from sgm.wandb_offline import find_runs, read_run
-from test_module import SMALL
+from helpers import SMALL, _env, _sweep_cmd, states, write_sweep
 
 REPO = Path(__file__).resolve().parents[1]
 TS = optuna.trial.TrialState
-
-
-def write_sweep(tmp_path, tiny_synth, tiny_erd, name="tiny", base_extra=(), **extra):
-    spec = {
-        "name": name,
-        "base": [f"data.root={tiny_synth}", *[s for s in SMALL if not s.startswith("logger=")], "logger=wandb",
-                 "max_batches=3", "trainer.val_check_interval=2", "trainer.limit_val_batches=1", "sample_sheet=false",
-                 *base_extra],
-        "grid": {"ablation": ["m", "mdpc"], "seed": [0]},
-        "objective": {"metric": "test/fid_ave", "direction": "minimize"},
-        "eval": {"splits": ["test"], "max_windows": 6, "num_samples": 2, "reference_windows": 48,
-                 "erd.path": str(tiny_erd), "erd.lengths": [16, 32]},
-        "dir": str(tmp_path / "sweep"),
-    }
-    spec.update(extra)
-    path = tmp_path / f"{name}.yaml"
-    path.write_text(yaml.safe_dump(spec, sort_keys=False))
-    return path
-
-
-def states(study):
-    return [t.state for t in study.get_trials(deepcopy=False)]
 
 
 # ---- sweep files ---------------------------------------------------------------------------------
@@ -119,10 +96,10 @@ def test_grid_sweep_runs_reports_and_logs_to_wandb(tmp_path, tiny_synth, tiny_er
     assert (tmp_path / "docs" / "table" / "history.png").is_file()
     assert "![history](table/history.png)" in (tmp_path / "docs" / "table.md").read_text()
     # its static HTML page: the table, the plots, and one run per row sampled on the same conditions
-    from sgm.report_html import sweep_page
-    from sgm.sweep.report import collect
+    from sgm.eval.html import sweep_page
+    from sgm.sweep.report import collect, sample_runs
 
-    page = sweep_page(sweep, rep, collect(study), samples=1)
+    page = sweep_page(sweep, rep, sample_runs(rep, collect(study), "test"), samples=1)
     h = page.read_text()
     assert "<td>M+D+P+C (full)</td>" in h and 'src="assets/history.png"' in h
     assert re.findall(r"<th>(M|M\+D\+P\+C \(full\)) \(trial \d\)</th>", h) == ["M", "M+D+P+C (full)"]
@@ -238,13 +215,6 @@ def test_search_space_sweep_samples_within_bounds(tmp_path, tiny_synth, tiny_erd
 
 
 # ---- several workers, Ctrl-C ---------------------------------------------------------------------
-
-def _sweep_cmd(path, *extra):
-    return [sys.executable, "-m", "sgm.cli.sweep", str(path), *extra]
-
-
-def _env():
-    return dict(os.environ, OMP_NUM_THREADS="1", WANDB_MODE="offline", WANDB_SILENT="true")
 
 
 @pytest.mark.slow

@@ -14,8 +14,7 @@ from pathlib import Path
 import optuna
 import pytest
 
-from test_module import SMALL
-from test_sweep import _env, _sweep_cmd, states, write_sweep
+from helpers import SMALL, _env, _sweep_cmd, states, write_sweep
 
 TS = optuna.trial.TrialState
 

@@ -5,9 +5,9 @@ import struct
 
 import pytest
 
-from sgm.train import train
+from sgm.training.train import train
 from sgm.wandb_offline import BLOCK, HEADER, find_runs, read_run
-from test_module import compose_cfg
+from helpers import compose_cfg
 
 
 def test_resumed_training_continues_the_same_wandb_run(tiny_synth, tmp_path):

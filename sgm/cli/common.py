@@ -38,7 +38,7 @@ def hydra_cli(prog: str, config_name: str, hydra_main: Callable[[], Any], argv: 
               precheck: Callable[[DictConfig], None] | None = None) -> Any:
     """Run a ``@hydra.main`` entry point on ``argv`` (default ``sys.argv[1:]``) so that bad input
     ends in one line: the overrides are first composed here (Hydra's own composition errors span
-    many lines and exit 1), checked against the YAML defaults (``sgm.config_check``), and given to
+    many lines and exit 1), checked against the YAML defaults (``sgm.training.checks``), and given to
     ``precheck`` -- all before Hydra creates its output folder. With ``-m``/``--cfg``/``--help``
     and other flags Hydra takes the arguments as they are."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -60,7 +60,8 @@ def _precompose(config_name: str, argv: list[str], precheck: Callable[[DictConfi
     from hydra.core.global_hydra import GlobalHydra
     from omegaconf import open_dict
 
-    from sgm.config_check import check_composed, compose
+    from sgm.config import compose
+    from sgm.training.checks import check_composed
 
     GlobalHydra.instance().clear()
     try:
@@ -104,7 +105,8 @@ def _composition_error(config_name: str, argv: list[str], e: Exception) -> Excep
     """Hydra's composition error as one line naming the override (and a near key for a typo)."""
     from hydra.errors import ConfigCompositionException, OverrideParseException
 
-    from sgm.config_check import compose, near_key
+    from sgm.config import compose
+    from sgm.training.checks import near_key
     from sgm.errors import ConfigError, hydra_message
 
     if isinstance(e, OverrideParseException):

@@ -20,7 +20,7 @@ SOURCES = ("synth", "gta_im", "prox")
 def check_data_config(cfg: DictConfig) -> Path:
     """Every check that needs no building (the CLI runs it before Hydra starts); returns ``out``."""
     from sgm.data.io import check_replaceable
-    from sgm.config_check import check_creatable, get_checked
+    from sgm.training.checks import check_creatable, get_checked
 
     if cfg.source not in SOURCES:
         raise ValueError(f"source={cfg.source!r} is not a known data source; choose one of {', '.join(SOURCES)}")

@@ -19,7 +19,7 @@ def precheck(cfg: DictConfig) -> None:
     """The task and every eval.yaml value, before any model or data is loaded."""
     if cfg.task not in TASKS:
         raise ValueError(f"task={cfg.task!r} is not one of {', '.join(TASKS)}")
-    from sgm.evaluate import validate_eval_config
+    from sgm.eval.evaluate import validate_eval_config
 
     validate_eval_config(cfg)
 
@@ -30,19 +30,19 @@ def _main(cfg: DictConfig) -> None:
     if cfg.task not in TASKS:
         raise ValueError(f"task={cfg.task!r} is not one of {', '.join(TASKS)}")
     if cfg.task == "train_erd":
-        from sgm.evaluate import train_erd
+        from sgm.eval.evaluate import train_erd
 
         print(json.dumps(train_erd(cfg)))
         return
     if cfg.ckpt is None:
         raise ValueError("ckpt is required: the checkpoint to evaluate (e.g. runs/<name>/<time>/checkpoints/final.ckpt)")
-    from sgm.evaluate import evaluate
+    from sgm.eval.evaluate import evaluate
 
     res = evaluate(cfg)
     print((Path(res["out"]) / "results.md").read_text())
     out = {"out": res["out"]}
     if cfg.get("html"):
-        from sgm.report_html import eval_page
+        from sgm.eval.html import eval_page
 
         out["html"] = str(eval_page(res["out"], samples=int(cfg.html_samples), seed=int(cfg.seed), ckpt=str(cfg.ckpt),
                                     data_root=str(cfg.data.root)))

@@ -1,4 +1,4 @@
-"""``sgm-fig7`` / ``python -m sgm.fig7``: the paper's Fig. 7 from checkpoints (sgm.fig7)."""
+"""``sgm-fig7`` / ``python -m sgm.cli.fig7``: the paper's Fig. 7 from checkpoints (sgm.eval.fig7)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from sgm.cli.common import one_line_errors
 @hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="fig7")
 @one_line_errors("sgm-fig7")
 def main(cfg: DictConfig) -> None:
-    from sgm.fig7 import fig7
+    from sgm.eval.fig7 import fig7
 
     d = cfg.data
     res = fig7(list(cfg.ckpts or []), None if cfg.names is None else [str(n) for n in cfg.names], d.root, cfg.out,

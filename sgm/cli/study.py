@@ -23,24 +23,18 @@ PROG = "sgm-study"
 
 
 def _compose(overrides: list[str]):
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    from sgm import CONFIG_DIR
+    from sgm.config import compose
 
     bad = [a for a in overrides if "=" not in a]
     if bad:
         raise ValueError(f"{bad[0]!r}: give key=value (keys: sgm/configs/study.yaml)")
-    GlobalHydra.instance().clear()
     try:
-        with initialize_config_dir(version_base="1.3", config_dir=str(CONFIG_DIR)):
-            return compose("study", overrides=overrides)
+        return compose("study", overrides)
     except (HydraException, OmegaConfBaseException) as e:
         raise ValueError(str(e).strip().splitlines()[0]) from None
-    finally:
-        GlobalHydra.instance().clear()
 
 
 def _build(argv: list[str]) -> None:

@@ -106,12 +106,51 @@ def main(argv: list[str] | None = None) -> None:
 
 def report_main(argv: list[str] | None = None) -> None:
     args = sys.argv[1:] if argv is None else list(argv)
-    if "--html" in args:  # a static page of a sweep or of an evaluation folder (sgm/report_html.py)
-        from sgm.report_html import html_main
-
-        one_line_errors("sgm-report")(html_main)(args, _main)
+    if "--html" in args:  # a static page of a sweep or of an evaluation folder (sgm/eval/html.py)
+        one_line_errors("sgm-report")(html_main)(args)
         return
     one_line_errors("sgm-report")(_main)(args, report_only=True)
+
+
+HTML_USAGE = """sgm-report --html TARGET [--out DIR] [--samples N] [--seed S] [--split SPLIT] [--ckpt C] [--data-root D] [key=value ...]
+
+TARGET: an sgm-eval folder (holding results.json), or a sweep file (sweeps/<name>.yaml, with
+the sweep's key=value overrides after it). Writes DIR/index.html and DIR/assets/ (default DIR:
+<eval folder>/html, or <sweep dir>/report/html); open it in a browser, no server needed.
+--ckpt / --data-root replace the paths results.json names (e.g. relative to another folder)."""
+
+
+def html_main(argv: list[str]) -> None:
+    """``sgm-report --html``: the static page of an evaluation folder or of a sweep's report."""
+    import argparse
+
+    from sgm.eval.html import eval_page, sweep_page
+
+    p = argparse.ArgumentParser(prog="sgm-report --html", usage=HTML_USAGE)
+    p.add_argument("--html", action="store_true")
+    p.add_argument("target")
+    p.add_argument("--out", default=None)
+    p.add_argument("--samples", type=int, default=4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--split", default=None)
+    p.add_argument("--ckpt", default=None)
+    p.add_argument("--data-root", default=None)
+    a, rest = p.parse_known_args(argv)
+    if a.samples < 0:
+        raise ValueError(f"--samples {a.samples}: give 0 (no samples) or more")
+    target = Path(a.target)
+    if target.is_dir():
+        if rest:
+            raise ValueError(f"{rest[0]!r}: an evaluation folder takes no key=value overrides")
+        page = eval_page(target, a.out, a.samples, a.seed, a.ckpt, a.data_root, a.split)
+    else:
+        from sgm.sweep.report import collect, sample_runs
+
+        got = _main([a.target, *rest], report_only=True)
+        split = a.split or "test"
+        runs = sample_runs(got["report"], collect(got["study"]), split)
+        page = sweep_page(got["sweep"], got["report"], runs, a.out, a.samples, a.seed, split)
+    print(f"sgm-report: HTML page -> {page}", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ log = logging.getLogger("sgm-train")
 
 def precheck(cfg: DictConfig) -> None:
     """Everything that can fail without training, before Hydra writes into ``run_dir``."""
-    from sgm.train import check_resume_file, check_run_dir, validate_config
+    from sgm.training.train import check_resume_file, check_run_dir, validate_config
 
     validate_config(cfg)
     check_run_dir(cfg)
@@ -27,9 +27,9 @@ def precheck(cfg: DictConfig) -> None:
 @hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="train")
 @one_line_errors("sgm-train")
 def _main(cfg: DictConfig) -> None:
-    from sgm.config_check import check_composed
-    from sgm.module import DivergenceError
-    from sgm.train import train
+    from sgm.training.checks import check_composed
+    from sgm.training.module import DivergenceError
+    from sgm.training.train import train
 
     check_composed("train", cfg, _choices())  # again per job (a multirun skips the precheck)
     _multirun_job_dir(cfg)

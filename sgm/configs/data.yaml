@@ -37,13 +37,7 @@ prox:
   split_file: null     # or e.g. splits/prox_paper.yaml (10 train / 2 test scenes)
   recordings: null     # a list of recording names to convert (null = all)
 
-hydra:
-  run:
-    dir: .
-  output_subdir: null
-  job:
-    chdir: false
-
 defaults:
+  - hydra: default
   - _self_
   - override hydra/job_logging: stdout

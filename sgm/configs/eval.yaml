@@ -54,13 +54,7 @@ erd:
   epochs: 10
   workers: 2             # extractors trained at once, one thread each (the weights do not depend on it)
 
-hydra:
-  run:
-    dir: .
-  output_subdir: null
-  job:
-    chdir: false
-
 defaults:
+  - hydra: default
   - _self_
   - override hydra/job_logging: stdout

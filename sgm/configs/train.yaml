@@ -1,6 +1,7 @@
 # sgm-train: train SGM (paper Sec. 3-4.2). Compose with groups, e.g.
 #   sgm-train data.root=data/synth_default ablation=mdp debug=fdr
 defaults:
+  - hydra: default
   - data: synth
   - model: sgm
   - ablation: mdpc
@@ -35,5 +36,3 @@ hydra:
     dir: runs/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}_${name}
   output_subdir: .hydra
-  job:
-    chdir: false

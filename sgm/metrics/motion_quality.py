@@ -49,7 +49,7 @@ from sgm.skeleton import get_joint_set
 
 __all__ = [
     "ANKLE_OFFSET_M", "CONTACT_HEIGHT_M", "SKATING_SPEED_M_S", "SUPPORT_TIE_M", "BELOW_FLOOR_TOL_M", "FOOT_JOINTS",
-    "foot_joints", "foot_skating", "below_floor", "motion_quality", "summarise", "quality_metrics",
+    "foot_joints", "foot_skating", "below_floor", "motion_quality", "summarise", "quality_metrics", "thresholds",
 ]
 
 #: Height of the ankle joint above the sole (m): subtracted from ankle heights.
@@ -158,6 +158,15 @@ def summarise(per_motion: Mapping[str, Tensor]) -> dict[str, float | int | None]
     out["num_motions"] = 0 if n is None else n
     return out
 
+
+
+def thresholds(settings: Mapping[str, float]) -> dict[str, float]:
+    """eval.yaml's ``quality`` block (the thresholds' one home) as the keyword arguments of
+    ``motion_quality`` (and ``radius_m`` of ``quality_metrics`` / ``exact_collisions``)."""
+    q = settings
+    return {"contact_height_m": float(q["contact_height_m"]), "ankle_offset_m": float(q["ankle_offset_m"]),
+            "speed_threshold_m_s": float(q["skating_speed_m_s"]), "support_tie_m": float(q["support_tie_m"]),
+            "below_floor_tol_m": float(q["below_floor_tol_m"])}
 
 
 def quality_metrics(motions, joint_set: str, fps: float, geometry=None, *, radius_m: float | None = None,

@@ -1,6 +1,6 @@
 """Neural building blocks of SGM: scene encoder, GP latent, skeleton graph ops, generators, critics."""
 
-from sgm.models.discriminators import (
+from sgm.models.critics import (
     ContextCritic,
     MotionCritic,
     PoseCritic,

@@ -98,7 +98,7 @@ class HPGANGenerator(_FrameOutput):
             zero_init_(self.out)
 
     def joint_layout(self) -> dict[str, dict[int, list]]:
-        """Where the per-joint blocks sit (sgm.init_from re-indexes them onto another joint set)."""
+        """Where the per-joint blocks sit (sgm.training.init_from re-indexes them onto another joint set)."""
         rest = self.cells[0].input_size - 3 * self.J  # velocity, condition embedding, z
         return {"encoder.weight_ih_l0": {1: ["3J"]}, "cells.0.weight_ih": {1: ["3J", rest]},
                 "out.weight": {0: ["3J", 3]}, "out.bias": {0: ["3J", 3]}}
@@ -164,7 +164,7 @@ class TwoStageGenerator(_FrameOutput):
         self.spatial = nn.Sequential(*layers, out)
 
     def joint_layout(self) -> dict[str, dict[int, list]]:
-        """Where the per-joint blocks sit (sgm.init_from re-indexes them onto another joint set)."""
+        """Where the per-joint blocks sit (sgm.training.init_from re-indexes them onto another joint set)."""
         last = len(self.spatial) - 1
         return {f"spatial.{last}.weight": {0: ["3J", 3]}, f"spatial.{last}.bias": {0: ["3J", 3]}}
 
@@ -212,31 +212,3 @@ class DeterministicPredictor(nn.Module):
         p = self.pose(cond, t.traj, init_pose, latent=zero, velocities=t.velocities)
         rows = [_repeat(x, num_samples, B, "x") for x in (t.velocities, t.traj, p.poses)]
         return JointSample(*rows, _repeat(zero, num_samples, B, "latent"))
-
-
-class FrameCritic(nn.Module):
-    """Two-Stage GAN's spatial critic: scores single poses. Per frame an MLP reads the
-    root-relative pose, the initial pose and the (detached) scene embedding; the score is the
-    mean over frames. ``forward(poses (B, T, J, 3), init_pose (B, J, 3), scene (B, F)) -> (B,)``."""
-
-    def __init__(self, joint_set: JointSet, scene_dim: int, hidden: int = 128, embed: int = 64,
-                 slope: float = 0.2, pose_scale: float = 0.5):
-        super().__init__()
-        J = joint_set.num_joints
-        self.pose_scale = float(pose_scale)
-        self.embed = nn.Sequential(nn.Linear(scene_dim, embed), nn.LeakyReLU(slope))
-        self.net = nn.Sequential(nn.Linear(6 * J + embed, hidden), nn.LeakyReLU(slope),
-                                 nn.Linear(hidden, hidden), nn.LeakyReLU(slope), nn.Linear(hidden, 1))
-        self._embed_dim = int(embed)
-
-    def joint_layout(self) -> dict[str, dict[int, list]]:
-        """Where the per-joint blocks sit (sgm.init_from re-indexes them onto another joint set)."""
-        return {"net.0.weight": {1: ["3J", "3J", self._embed_dim]}}
-
-    def forward(self, poses: Tensor, init_pose: Tensor, scene: Tensor) -> Tensor:
-        B, T = poses.shape[:2]
-        e = self.embed(scene.detach())
-        x = torch.cat([poses.flatten(2) / self.pose_scale,
-                       (init_pose.flatten(1) / self.pose_scale)[:, None].expand(-1, T, -1),
-                       e[:, None].expand(-1, T, -1)], 2)
-        return self.net(x).squeeze(-1).mean(1)

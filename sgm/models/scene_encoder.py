@@ -1,7 +1,7 @@
 """Scene encoder E_scene (paper Sec. 3.1): ResNet-18 trunk -> f_scene, plus a depth head.
 
 The depth head is the auxiliary task of the paper (trained with the berHu loss,
-:func:`sgm.losses.berhu_loss`): a small U-Net-style decoder over the trunk's feature maps
+:func:`sgm.training.losses.berhu_loss`): a small U-Net-style decoder over the trunk's feature maps
 (skip connections from layer3, layer2, layer1 and the stem). So that the *global* feature
 f_scene also has to carry scene structure (the paper estimates depth "from the scene feature"),
 f_scene is projected and added to the decoder's bottleneck.

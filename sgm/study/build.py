@@ -26,7 +26,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
-from sgm.clips import GT, render_clips, sample_conditions, scene_png
+from sgm.eval.clips import GT, render_clips, sample_conditions, scene_png
 from sgm.provenance import git_revision
 
 #: The two scores of the paper's Table 5, in its column order.

@@ -35,6 +35,7 @@ from omegaconf import DictConfig
 from sgm.errors import first_line, user_message
 from sgm.provenance import git_revision
 from sgm.sweep.spec import Sweep, SweepError, trial_overrides
+from sgm.training.checks import compose_checked
 
 log = logging.getLogger("sgm.sweep")
 
@@ -44,27 +45,6 @@ GRID_READY = "sgm_grid_size"
 class TrialBudgetExceeded(RuntimeError):
     pass
 
-
-
-def compose(config_name: str, overrides: list[str]) -> DictConfig:
-    """A Hydra config from ``sgm/configs/`` (no Hydra runtime needed; safe to call repeatedly)."""
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    from sgm import CONFIG_DIR
-
-    from omegaconf import open_dict
-
-    from sgm.config_check import check_composed
-
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-        cfg = hydra_compose(config_name=config_name, overrides=list(overrides), return_hydra_config=True)
-        check_composed(config_name, cfg)  # no unknown key, no value of the wrong kind
-    with open_dict(cfg):
-        del cfg["hydra"]
-    return cfg
 
 
 def make_sampler(sweep: Sweep) -> optuna.samplers.BaseSampler:
@@ -279,7 +259,7 @@ def trial_label(number: int, params: dict[str, Any]) -> str:
 
 
 def train_config(sweep: Sweep, params: dict[str, Any], run_dir: Path, label: str) -> DictConfig:
-    cfg = compose("train", sweep.train + trial_overrides(params)
+    cfg = compose_checked("train", sweep.train + trial_overrides(params)
                   + [f"run_dir={run_dir}", f"group={sweep.name}", f"name={label}"])
     if cfg.logger.kind == "wandb":
         cfg.logger.job_type = "sweep-trial"
@@ -288,14 +268,16 @@ def train_config(sweep: Sweep, params: dict[str, Any], run_dir: Path, label: str
 
 def eval_config(sweep: Sweep, cfg: DictConfig, ckpt: Path, out: Path) -> DictConfig:
     ev = [f"{k}={json.dumps(v) if isinstance(v, list) else v}" for k, v in sweep.eval.items()]
-    return compose("eval", [f"ckpt={ckpt}", f"data.root={cfg.data.root}", f"out={out}", f"seed={cfg.seed}",
+    return compose_checked("eval", [f"ckpt={ckpt}", f"data.root={cfg.data.root}", f"out={out}",
+                                                    f"seed={cfg.seed}",
                             "progress=false"] + ev)
 
 
 def check_compose(sweep: Sweep) -> None:
     """Compose the first trial's configs before any work so that a bad key fails in one line."""
-    from sgm.evaluate import metric_names, validate_eval_config
-    from sgm.train import validate_config
+    from sgm.eval.columns import metric_names
+    from sgm.eval.evaluate import validate_eval_config
+    from sgm.training.train import validate_config
 
     if sweep.is_grid:
         samples = [sweep.grid_points()[0]]
@@ -316,7 +298,7 @@ def check_compose(sweep: Sweep) -> None:
         except Exception as e:
             first = user_message(e) or first_line(e)
             raise SweepError(f"{sweep.path}: eval.{first}") from None
-        known = metric_names(ecfg)
+        known = metric_names(ecfg.splits, ecfg.collision.radii_mm, ecfg.references.rows)
         for where, m in [("objective.metric", sweep.metric)] + [
                 (f"objective.constraints[{i}].metric", c["metric"]) for i, c in enumerate(sweep.constraints)]:
             if m not in known:
@@ -360,14 +342,10 @@ def log_to_wandb(run, metrics: dict[str, float], results: dict[str, Any], eval_d
     run.log({f"eval/{k}": v for k, v in metrics.items() if math.isfinite(v)})
     for k, v in metrics.items():
         run.summary[f"eval/{k}"] = v
-    cols = ["split", "row", "fid_short", "fid_mid", "fid_long", "fid_ave", "nc_30", "nc_45", "nc_60", "nc_ave"]
-    table = wandb.Table(columns=cols)
-    for split, r in results["splits"].items():
-        for row in (r["generated"], r["gt"]):
-            f, c = row["motion_fid"], row["non_collision"]
-            table.add_data(split, row["name"], *(f[k] for k in ("short", "mid", "long", "ave")),
-                           *(c["per_radius"].get(str(k)) for k in (30, 45, 60)), c["mean"])
-    run.log({"eval/results": table})
+    from sgm.eval.columns import wandb_rows
+
+    cols, data = wandb_rows(results)
+    run.log({"eval/results": wandb.Table(columns=cols, data=data)})
     if (eval_dir / "plots.png").is_file():
         run.log({"eval/plots": wandb.Image(str(eval_dir / "plots.png"))})
 
@@ -375,8 +353,9 @@ def log_to_wandb(run, metrics: dict[str, float], results: dict[str, Any], eval_d
 def run_trial(trial: optuna.Trial, sweep: Sweep, on_params: Callable[[dict], None] | None = None,
               revision: str | None = None) -> float:
     """Train + evaluate one trial; returns the objective value (raises on failure / pruning)."""
-    from sgm.evaluate import evaluate, flat_metrics
-    from sgm.train import train
+    from sgm.eval.columns import flat_metrics
+    from sgm.eval.evaluate import evaluate
+    from sgm.training.train import train
 
     t0 = time.time()
     params = suggest(trial, sweep)

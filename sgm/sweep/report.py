@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import datetime as dt
 import math
 import platform
@@ -12,6 +13,8 @@ from typing import Any
 import numpy as np
 import optuna
 
+from sgm.config import compose
+from sgm.eval.columns import BASELINE_ROWS, COLUMNS, QUALITY, Column, columns, paper_columns, radii_of_metrics
 from sgm.provenance import git_revision
 from sgm.sweep.spec import Sweep, SweepError, load_sweep
 from sgm.sweep.stats import METRICS, SCENE_AGNOSTIC, Unit, claimed_direction, load_unit, paired_interval, \
@@ -24,19 +27,6 @@ ABLATION_ROWS = {
     "csgn": ("CSGN", ""), "csgn_split": ("CSGN, split critics", ""), "m": ("M", "M"), "md": ("M+D", "MD"), "mdp": ("M+D+P", "MDP"),
     "mdc": ("M+D+C", "MDC"), "mdpc": ("M+D+P+C (full)", "MDPC"), "deterministic": ("Deterministic", ""),
 }
-COLUMNS = [("fid_short", "FID short", 1), ("fid_mid", "FID mid", 1), ("fid_long", "FID long", 1),
-           ("fid_ave", "FID ave ↓", 1), ("nc_30mm", "NC 30mm", 3), ("nc_45mm", "NC 45mm", 3),
-           ("nc_60mm", "NC 60mm", 3), ("nc_ave", "NC ave ↑", 3)]
-
-
-#: What a viewer of the motions notices, beside the paper's columns: flat metric key
-#: (``sgm.evaluate.flat_metrics``), header, digits, display scale. The reference rows carry
-#: them too (``gt_`` and ``sgm.evaluate.REFERENCE_PREFIX``), except the spread of K samples.
-QUALITY_COLUMNS = [("exact_collision", "exact collision ↓", 3, 1.0), ("below_floor", "below floor ↓", 3, 1.0),
-                   ("skating", "skating ↓", 3, 1.0), ("jitter", "jitter (m/s²)", 2, 1.0),
-                   ("bone_spread", "bone spread (mm)", 1, 1000.0), ("traj_std_last", "traj std last (m)", 2, 1.0)]
-
-
 def _mean_std(values: list[float]) -> tuple[float, float, int]:
     v = np.array([x for x in values if x is not None and math.isfinite(x)], dtype=float)
     if len(v) == 0:
@@ -61,8 +51,13 @@ def collect(study: optuna.Study) -> list[dict[str, Any]]:
     return out
 
 
-def group_rows(records: list[dict[str, Any]], group_by: list[str], split: str) -> list[dict[str, Any]]:
-    """Aggregate records by ``group_by`` params (mean +- std over everything else, e.g. seeds)."""
+def group_rows(records: list[dict[str, Any]], group_by: list[str], split: str,
+               cols: list[Column] | None = None) -> list[dict[str, Any]]:
+    """Aggregate records by ``group_by`` params (mean +- std over everything else, e.g. seeds) in
+    the paper's columns ``cols`` (default: with the radii the records hold), the quality columns
+    and the GT's FID / NC."""
+    if cols is None:
+        cols = paper_columns(radii_of_metrics(k for r in records for k in r["metrics"]))
     groups: dict[tuple, list[dict]] = {}
     for r in records:
         key = tuple(str(r["params"].get(k)) for k in group_by)
@@ -77,11 +72,11 @@ def group_rows(records: list[dict[str, Any]], group_by: list[str], split: str) -
     for key, recs in sorted(groups.items(), key=sort_key):
         row: dict[str, Any] = {"key": dict(zip(group_by, key)), "n": len(recs),
                                "trials": [r["number"] for r in recs]}
-        for col, _, _ in COLUMNS:
-            row[col] = _mean_std([r["metrics"].get(f"{split}/{col}") for r in recs])
-        for col, _, _, scale in QUALITY_COLUMNS:
-            row[col] = _mean_std([None if (v := r["metrics"].get(f"{split}/{col}")) is None else v * scale
-                                  for r in recs])
+        for c in cols:
+            row[c.key] = _mean_std([r["metrics"].get(f"{split}/{c.key}") for r in recs])
+        for c in columns(QUALITY):
+            row[c.key] = _mean_std([None if (v := r["metrics"].get(f"{split}/{c.key}")) is None else v * c.scale
+                                    for r in recs])
         row["gt_fid_ave"] = _mean_std([r["metrics"].get(f"{split}/gt_fid_ave") for r in recs])
         row["gt_nc_ave"] = _mean_std([r["metrics"].get(f"{split}/gt_nc_ave") for r in recs])
         rows.append(row)
@@ -97,58 +92,60 @@ def _label(key: dict[str, str], labels: dict[str, str] | None = None) -> tuple[s
     return (", ".join(f"{k}={v}" for k, v in key.items()) or "all", "")
 
 
-def markdown(rows: list[dict[str, Any]], split: str, labels: dict[str, str] | None = None) -> str:
+def markdown(rows: list[dict[str, Any]], cols: list[Column] | None = None, labels: dict[str, str] | None = None) -> str:
+    """The paper's table of the grouped rows (mean ± std) with the GT's FID and NC below; ``cols``
+    default: the paper's columns with the radii the rows hold."""
+    if cols is None:
+        cols = paper_columns(radii_of_metrics(f"s/{k}" for r in rows for k in r))
     with_marks = any(_label(r["key"])[1] for r in rows)
-    head = ["Method"] + (["M", "D", "P", "C"] if with_marks else []) + [c[1] for c in COLUMNS] + ["runs"]
+    head = ["Method"] + (["M", "D", "P", "C"] if with_marks else []) + [c.header(arrows=True) for c in cols] + ["runs"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         label, marks = _label(r["key"], labels)
         cells = [label] + ([("x" if f in marks else "") for f in "MDPC"] if with_marks else [])
-        cells += [_fmt(*r[c], nd) for c, _, nd in COLUMNS] + [str(r["n"])]
+        cells += [_fmt(*r[c.key], c.digits) for c in cols] + [str(r["n"])]
         lines.append("| " + " | ".join(cells) + " |")
     gt_f = _mean_std([r["gt_fid_ave"][0] for r in rows])
     gt_n = _mean_std([r["gt_nc_ave"][0] for r in rows])
     if gt_f[2]:
-        cells = ["GT (real test motions)"] + ([""] * 4 if with_marks else []) + ["", "", "", _fmt(gt_f[0], 0, 1, 1),
-                                                                                  "", "", "", _fmt(gt_n[0], 0, 1, 3), ""]
+        gt = {"fid_ave": gt_f[0], "nc_ave": gt_n[0]}
+        cells = [BASELINE_ROWS["gt"][1]] + ([""] * 4 if with_marks else [])
+        cells += [_fmt(gt[c.key], 0, 1, c.digits) if c.key in gt else "" for c in cols] + [""]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
 def quality_markdown(records: list[dict[str, Any]], rows: list[dict[str, Any]], split: str,
-                     labels: dict[str, str] | None = None) -> list[str]:
+                     labels: dict[str, str] | None = None, quality: dict[str, float] | None = None) -> list[str]:
     """The motion-quality table (mean ± std over seeds) with the GT and scene-agnostic rows
-    (their values averaged over every trial's evaluation); [] when no trial has these metrics."""
-    from sgm.evaluate import REFERENCE_PREFIX
-
-    if not any(r[c][2] for r in rows for c, *_ in QUALITY_COLUMNS):
+    (their values averaged over every trial's evaluation); [] when no trial has these metrics.
+    ``quality``: eval.yaml's thresholds, named in the note below the table."""
+    cols = columns(QUALITY)
+    if not any(r[c.key][2] for r in rows for c in cols):
         return []
-    head = ["Method"] + [h for _, h, _, _ in QUALITY_COLUMNS] + ["runs"]
+    head = ["Method"] + [c.header(arrows=True) for c in cols] + ["runs"]
     lines = [f"## {split}: what a viewer sees (mean ± std over seeds; `sgm-eval`'s quality columns)", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        cells = [_label(r["key"], labels)[0]] + [_fmt(*r[c], nd) for c, _, nd, _ in QUALITY_COLUMNS] + [str(r["n"])]
+        cells = [_label(r["key"], labels)[0]] + [_fmt(*r[c.key], c.digits) for c in cols] + [str(r["n"])]
         lines.append("| " + " | ".join(cells) + " |")
-    for ref, prefix in [("gt", "gt_")] + [(k, v) for k, v in REFERENCE_PREFIX.items()]:
-        vals = [_mean_std([None if (v := rec["metrics"].get(f"{split}/{prefix}{c}")) is None else v * scale
-                           for rec in records]) for c, _, _, scale in QUALITY_COLUMNS]
+    for prefix, label in BASELINE_ROWS.values():
+        vals = [_mean_std([None if (v := rec["metrics"].get(f"{split}/{prefix}{c.key}")) is None else v * c.scale
+                           for rec in records]) for c in cols]
         if any(v[2] for v in vals):
-            lines.append("| " + " | ".join([REFERENCE_ROWS[ref]] + [_fmt(m, 0.0, min(n, 1), nd) for (m, _, n), (_, _, nd, _)
-                                                                    in zip(vals, QUALITY_COLUMNS)] + [""]) + " |")
-    lines += ["", "Below floor: share of windows with a joint > 2 cm under the floor; skating: share of "
-              "supporting-ankle steps sliding faster than 0.25 m/s; jitter: mean |second difference| of the "
+            lines.append("| " + " | ".join([label] + [_fmt(m, 0.0, min(n, 1), c.digits) for (m, _, n), c
+                                                      in zip(vals, cols)] + [""]) + " |")
+    q = quality if quality is not None else {k: float(v) for k, v in compose("eval").quality.items()}
+    lines += ["", f"Below floor: share of windows with a joint > {100 * q['below_floor_tol_m']:g} cm under "
+              f"the floor; skating: share of supporting-ankle steps sliding faster than "
+              f"{q['skating_speed_m_s']:g} m/s; jitter: mean |second difference| of the "
               "root-relative joints; bone spread: std over time of each bone's length; traj std last: std of "
               "the K trajectories at the last frame (`sgm/metrics/motion_quality.py`).", ""]
     return lines
 
 
-#: Reference rows of every evaluation, in table order, with their labels.
-REFERENCE_ROWS = {"gt": "GT (real test motions)", "straight_walk": "straight walk (scene-agnostic)",
-                  "random_yaw": "random yaw (scene-agnostic)", "standing_still": "standing still (scene-agnostic)"}
-
-
 def _digits(metric: str) -> int:
-    return 1 if metric.startswith("fid") else 3
+    return COLUMNS[metric].digits
 
 
 def _ci(m: float, lo: float, hi: float, nd: int) -> str:
@@ -179,8 +176,9 @@ def interval_section(records: list[dict[str, Any]], group_by: list[str], split: 
         return []
     order = [k for k in ABLATION_ROWS if k in units] + sorted(k for k in units if k not in ABLATION_ROWS)
     marks = any(k in ABLATION_ROWS for k in order)
-    head = (["Method"] + (["M", "D", "P", "C"] if marks else []) + ["FID short", "FID mid", "FID long",
-            "FID ave [95% CI] ↓", "NC ave [95% CI] ↑", "exact collision [95% CI] ↓", "seeds"])
+    point_only, with_ci = ("fid_short", "fid_mid", "fid_long"), ("fid_ave", "nc_ave", "exact_collision")
+    head = (["Method"] + (["M", "D", "P", "C"] if marks else []) + [COLUMNS[m].header() for m in point_only]
+            + [COLUMNS[m].header(arrows=True, suffix=" [95% CI]") for m in with_ci] + ["seeds"])
     pct = round(100 * level)
     lines = [f"## {split}: mean over seeds with {pct} % intervals (two-stage bootstrap: seeds, then test-window "
              "folds; `sgm/sweep/stats.py`)", "",
@@ -190,9 +188,9 @@ def interval_section(records: list[dict[str, Any]], group_by: list[str], split: 
         label, mk = ABLATION_ROWS.get(k, (k, ""))
         label = str(labels.get(k, label))
         cells = [label] + ([("x" if f in mk else "") for f in "MDPC"] if marks else [])
-        for m in ("fid_short", "fid_mid", "fid_long"):
-            cells.append(_ci(row_interval(units[k], m, level)[0], float("nan"), float("nan"), 1))
-        for m in ("fid_ave", "nc_ave", "exact_collision"):
+        for m in point_only:
+            cells.append(_ci(row_interval(units[k], m, level)[0], float("nan"), float("nan"), _digits(m)))
+        for m in with_ci:
             cells.append(_ci(*row_interval(units[k], m, level), _digits(m)))
         cells.append(str(len(units[k])))
         lines.append("| " + " | ".join(cells) + " |")
@@ -201,9 +199,8 @@ def interval_section(records: list[dict[str, Any]], group_by: list[str], split: 
     for us in units.values():
         for u in us:
             per_seed.setdefault(u.seed, u)
-    for name, label in REFERENCE_ROWS.items():
-        vals = {m: [u.ref_points.get(name, {}).get(m, float("nan")) for u in per_seed.values()]
-                for m in ("fid_ave", "nc_ave", "exact_collision")}
+    for name, (_, label) in BASELINE_ROWS.items():
+        vals = {m: [u.ref_points.get(name, {}).get(m, float("nan")) for u in per_seed.values()] for m in with_ci}
         if all(not np.isfinite(v).any() for v in map(np.asarray, vals.values())):
             continue
         ci = {}
@@ -213,7 +210,7 @@ def interval_section(records: list[dict[str, Any]], group_by: list[str], split: 
                 pts = [Unit(u.seed, u.windows, u.setup, u.refs[name], {}, {}) for u in ref_units]
                 ci[m] = row_interval(pts, m, level)
         cells = [label] + ([""] * 4 if marks else []) + ["", "", ""]
-        for m in ("fid_ave", "nc_ave", "exact_collision"):
+        for m in with_ci:
             v = np.asarray(vals[m], dtype=float)
             mean = float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
             cells.append(_ci(*ci[m], _digits(m)) if m in ci else _ci(mean, float("nan"), float("nan"), _digits(m)))
@@ -258,19 +255,26 @@ def interval_section(records: list[dict[str, Any]], group_by: list[str], split: 
                     rv = float(np.mean([u.refs[ref][m][0] for u in units[k] if m in u.refs.get(ref, {})]))
                     nd = _digits(m)
                     lines.append(f"| {ABLATION_ROWS.get(k, (k,))[0]} | {METRICS[m][0]} | "
-                                 f"{row_interval(units[k], m, level)[0]:.{nd}f} | {REFERENCE_ROWS[ref]}: {rv:.{nd}f} | "
+                                 f"{row_interval(units[k], m, level)[0]:.{nd}f} | {BASELINE_ROWS[ref][1]}: {rv:.{nd}f} | "
                                  f"{_ci(d, lo, hi, nd)} | {n} | {v} |")
         lines.append("")
     return lines
 
 
-def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
+def write_csv(rows: list[dict[str, Any]], cols: list[Column], path: Path) -> None:
     keys = list(rows[0]["key"]) if rows else []
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(keys + [x for c, _, _ in COLUMNS for x in (f"{c}_mean", f"{c}_std")] + ["runs"])
+        w.writerow(keys + [x for c in cols for x in (f"{c.key}_mean", f"{c.key}_std")] + ["runs"])
         for r in rows:
-            w.writerow([r["key"][k] for k in keys] + [x for c, _, _ in COLUMNS for x in r[c][:2]] + [r["n"]])
+            w.writerow([r["key"][k] for k in keys] + [x for c in cols for x in r[c.key][:2]] + [r["n"]])
+
+
+def eval_settings(sweep: Sweep):
+    """eval.yaml with the sweep's evaluation overrides: the radii and thresholds its trials used."""
+    from sgm.training.checks import compose_checked
+
+    return compose_checked("eval", [f"{k}={json.dumps(v) if isinstance(v, list) else v}" for k, v in sweep.eval.items()])
 
 
 def included_records(sweep: Sweep) -> tuple[list[dict[str, Any]], list[str]]:
@@ -401,17 +405,20 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
         lines.append("Failed trials: " + "; ".join(f"{t.number} ({t.user_attrs.get('fail_reason', '?')})"
                                                   for t in failed) + "\n")
     tables = {}
+    ecfg = eval_settings(sweep)
+    cols = paper_columns(ecfg.collision.radii_mm)
+    quality = {k: float(v) for k, v in ecfg.quality.items()}
     for split in splits:
-        rows = group_rows(records, group_by, split)
+        rows = group_rows(records, group_by, split, cols)
         tables[split] = rows
-        write_csv(rows, out_dir / f"table_{split}.csv")
+        write_csv(rows, cols, out_dir / f"table_{split}.csv")
         if sweep.is_grid:  # a search space has no groups: its trials table below says more
             over = sorted({k for r in records for k in r["params"]} - set(group_by))
             section = interval_section(records, group_by, split, sweep)
             lines += section
             lines += [f"## {split}: mean ± std over " + (", ".join(over) or "trials")
-                      + (" (all columns)" if section else ""), "", markdown(rows, split, sweep.report.get("labels"))]
-            lines += quality_markdown(records, rows, split, sweep.report.get("labels"))
+                      + (" (all columns)" if section else ""), "", markdown(rows, cols, sweep.report.get("labels"))]
+            lines += quality_markdown(records, rows, split, sweep.report.get("labels"), quality)
     if not sweep.is_grid and records:
         cons = [c["metric"] for c in sweep.constraints]
         extra = [m for m in ("test/nc_ave",) if m != sweep.metric and m not in cons] + cons
@@ -449,3 +456,23 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
         Path(target).write_text(text)
     return {"markdown": text, "tables": tables, "plots": [str(p) for p in plots], "out": str(target or out_dir / "table.md"),
             "records": len(records)}
+
+
+def sample_runs(report: dict[str, Any], records: list[dict[str, Any]],
+                split: str) -> tuple[list[str], list[str], str | None]:
+    """One evaluated trial per row of the report's ``split`` table, for the HTML page's samples:
+    (checkpoints, labels "<row> (trial N)", the data root they were evaluated on)."""
+    by_number = {r["number"]: r for r in records}
+    ckpts, names, root = [], [], None
+    for row in (report.get("tables") or {}).get(split, []):
+        for number in row["trials"]:
+            run = by_number.get(number, {}).get("run_dir")
+            res = Path(run) / "eval" / "results.json" if run else None
+            if res is not None and res.is_file():
+                r = json.loads(res.read_text())
+                if Path(r["ckpt"]).is_file():
+                    ckpts.append(r["ckpt"])
+                    names.append(f"{_label(row['key'])[0]} (trial {number})")
+                    root = root or r["data_root"]
+                    break
+    return ckpts, names, root

@@ -24,7 +24,7 @@ A sweep file is plain YAML (not a Hydra config) with these keys::
                                      # point queued again; null: off. SQLite / PostgreSQL only
     report: {group_by: [ablation], out: docs/results/x.md, notes: docs/results/x_notes.md}
 
-Metric names are the flat keys of :func:`sgm.evaluate.flat_metrics` (``<split>/fid_ave``,
+Metric names are the flat keys of :func:`sgm.eval.evaluate.flat_metrics` (``<split>/fid_ave``,
 ``<split>/nc_ave``, ...).
 """
 

@@ -29,14 +29,12 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
+from sgm.eval.columns import COLUMNS, INTERVALS
 from sgm.metrics.bootstrap import centred
 
-#: Metrics with window replicates: label, and which direction is better.
-METRICS: dict[str, tuple[str, str]] = {
-    "fid_short": ("FID short", "lower"), "fid_mid": ("FID mid", "lower"), "fid_long": ("FID long", "lower"),
-    "fid_ave": ("Motion FID ave", "lower"), "nc_ave": ("non-collision ave", "higher"),
-    "exact_collision": ("exact collision", "lower"),
-}
+#: Metrics with window replicates: their name in the claims, and which direction is better
+#: (read from the column registry, ``sgm.eval.columns``).
+METRICS: dict[str, tuple[str, str]] = {k: (COLUMNS[k].name, str(COLUMNS[k].better)) for k in INTERVALS}
 #: Scene-agnostic reference rows a "scene-aware" row is set against (those that move; standing
 #: still never collides and is not a motion a critic could be said to beat).
 SCENE_AGNOSTIC = ("straight_walk", "random_yaw")

@@ -21,14 +21,15 @@ from omegaconf import DictConfig, OmegaConf
 from sgm.data.datamodule import SceneMotionDataModule
 from sgm.data.io import read_index
 from sgm.data.windows import check_root, sequence_path
-from sgm.config_check import check_creatable, get_checked
+from sgm.training.checks import check_creatable, get_checked
 from sgm.errors import ConfigError, first_line
 from sgm.safe_load import load as safe_load
 from sgm.safe_load import safe_globals
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
-from sgm.module import SGMModule, absolute, check_arch, describe, real_motion
+from sgm.models.build import check_arch
+from sgm.training.module import SGMModule, absolute, describe, real_motion
 
-log = logging.getLogger("sgm.train")
+log = logging.getLogger("sgm.training.train")
 
 ABLATION_KEYS = ("name", "separate", "depth", "projection", "context", "motion_critic")
 
@@ -404,7 +405,7 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
     module = make_module(cfg, dm, None if fast else run_dir / "samples")
     init_report = None
     if cfg.get("init_from"):
-        from sgm.init_from import init_from_checkpoint
+        from sgm.training.init_from import init_from_checkpoint
 
         if cfg.get("ckpt_path"):
             raise ConfigError("give init_from (weights only, a new run) or ckpt_path (resume), not both")
@@ -427,13 +428,17 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
             callbacks.append(BatchCheckpoints(run_dir / "checkpoints", int(cfg.checkpoint_every)))
         q = cfg.get("quick_eval")
         if q is not None and int(q.windows) > 0 and dm.val_set is not None:
+            from sgm.config import compose
             from sgm.metrics.erd import default_bundle_path
-            from sgm.val_metrics import QuickEval
+            from sgm.training.quick_eval import QuickEval
 
+            ev = compose("eval")  # the radii and quality thresholds of sgm-eval, so val/ and test/ agree
             quick = QuickEval(windows=int(q.windows), num_samples=int(q.num_samples),
                               reference_windows=int(q.reference_windows), batch_size=int(cfg.data.batch_size),
                               bundle_path=q.bundle_path or default_bundle_path(cfg.data.root), seed=int(cfg.seed),
-                              amp=q.amp)
+                              amp=q.amp, radii_mm=tuple(ev.collision.radii_mm),
+                              thresholds=tuple(ev.collision.thresholds),
+                              quality={k: float(v) for k, v in ev.quality.items()})
             callbacks.append(quick)
     trainer = make_trainer(cfg, run_dir, loggers, callbacks, fast)
     if ckpt is not None:

@@ -44,21 +44,19 @@ from __future__ import annotations
 import copy
 import logging
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import lightning as L
 import numpy as np
 import torch
 from torch import Tensor, nn
 
-from sgm.losses import berhu_loss, critic_loss, generator_loss, gradient_penalty
+from sgm.training.losses import berhu_loss, critic_loss, generator_loss, gradient_penalty
 from sgm.metrics.diversity import apd
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
-from sgm.models import (
-    ContextCritic, JointGenerator, MotionCritic, PoseCritic, PoseGenerator, ProjectionCritic, SceneEncoder,
-    TrajectoryCritic, TrajectoryGenerator, make_condition,
-)
-from sgm.models.baselines import DeterministicPredictor, FrameCritic, HPGANGenerator, TwoStageGenerator
+from sgm.models.build import ARCH_GENERATOR, build_critics, build_encoder, build_generators, check_arch
+from sgm.models.critics import Condition, Motion
+from sgm.models.generators import make_condition
 from sgm.skeleton import get_joint_set
 
 log = logging.getLogger(__name__)
@@ -66,12 +64,6 @@ log = logging.getLogger(__name__)
 
 class DivergenceError(RuntimeError):
     """A loss became NaN or infinite; the state at that point was saved."""
-
-
-class Motion(NamedTuple):
-    velocities: Tensor  # (N, T, 3)
-    traj: Tensor  # (N, T, 3)
-    poses: Tensor  # (N, T, J, 3)
 
 
 def real_motion(batch: dict[str, Tensor]) -> Motion:
@@ -90,31 +82,6 @@ def diversity_loss(fake: Motion, tau: float = 1.0) -> Tensor:
     X = (fake.traj[:, :, None, :] + fake.poses).view(-1, 2, *fake.poses.shape[1:])
     d = (X[:, 0] - X[:, 1]).norm(dim=-1).mean(dim=(1, 2))
     return -d.clamp(max=float(tau)).mean()
-
-
-#: model.arch -> the attribute holding its one generator (``sgm`` has two with ablation.separate,
-#: ``traj_gen`` + ``pose_gen``, else ``joint_gen``); every one takes (cond, init_pose, num_samples, ...).
-ARCH_GENERATOR = {"sgm": "joint_gen", "hp_gan": "hp_gen", "two_stage": "two_stage_gen", "deterministic": "regressor"}
-ARCHS = tuple(ARCH_GENERATOR)
-
-
-def check_arch(model: dict[str, Any], ablation: dict[str, Any]) -> str:
-    """``model.arch`` (default sgm: checkpoints from before the key) after checking that the row
-    (``ablation``) fits it; raises ValueError naming the key."""
-    arch = str(model.get("arch", "sgm"))
-    if arch not in ARCHS:
-        raise ValueError(f"model.arch={arch!r} is not one of {', '.join(ARCHS)}")
-    want = str(ablation.get("arch", "sgm"))
-    if want != arch:
-        raise ValueError(f"ablation={ablation.get('name')} is a row of model.arch={want} but model.arch={arch}"
-                         + (f" (use ablation={arch})" if arch != "sgm" else ""))
-    if arch != "sgm" and ablation.get("separate"):
-        raise ValueError(f"ablation.separate=true selects SGM's trajectory + pose generators; model.arch={arch} "
-                         f"has its own generator (use ablation={arch})")
-    if arch == "deterministic" and any(ablation.get(k) for k in ("projection", "context", "motion_critic")):
-        raise ValueError("model.arch=deterministic is trained by regression and has no critic: ablation.projection, "
-                         "ablation.context and ablation.motion_critic must be false")
-    return arch
 
 
 def regression_loss(fake: Motion, real: Motion, kind: str = "l1", traj_weight: float = 1.0,
@@ -158,47 +125,11 @@ class SGMModule(L.LightningModule):
         self.flags = dict(separate=bool(a["separate"]), depth=bool(a["depth"]),
                           projection=bool(a["projection"]), context=bool(a["context"]))
         self.js = get_joint_set(joint_set)
-        J = self.js.num_joints
-        T = window_length - 1
-        self.T, self.fps = T, float(fps)
-        feat = int(m["feat_dim"])
-        enc = m["scene_encoder"]
-        self.encoder = SceneEncoder(feat, depth_head=self.flags["depth"], pretrained_path=enc["pretrained_path"],
-                                    decoder_width=int(enc["decoder_width"]), trunk_bf16=bool(enc["trunk_bf16"]))
-        if enc["pretrained_path"] is None:
-            log.info("scene encoder: random initialisation (model.scene_encoder.pretrained_path unset)")
-        cond = feat + 3 * J
-        g = dict(latent_channels=int(m["latent_channels"]), T0=int(m["T0"]), K=int(m["K"]),
-                 sigma_min=float(m["sigma_min"]), sigma_max=float(m["sigma_max"]), T=T,
-                 upsample=str(m["upsample"]), noise=str(m["noise"]), zero_out=bool(m["zero_out"]))
-        pose_param = str(m["pose_param"])
-        for name, gen in self._build_generators(m, cond, g, pose_param).items():
+        self.T, self.fps = window_length - 1, float(fps)
+        self.encoder = build_encoder(m, self.flags["depth"])
+        for name, gen in build_generators(m, self.arch, self.flags["separate"], self.js, self.T).items():
             setattr(self, name, gen)
-        ch = int(m["critic_hidden"])
-        cc = m["critic"]
-        aa = bool(cc["antialias"])
-        self.pose_rich = bool(cc["pose_rich"])
-        vel = float(m["traj_vel_scale"])
-        critics: dict[str, nn.Module] = {}
-        if self.arch == "deterministic":
-            pass  # regression: no critic (check_arch refused P, C and the motion critic)
-        elif a["motion_critic"]:
-            critics["motion"] = MotionCritic(self.js, feat, hidden=int(cc["motion_hidden"] or 2 * ch),
-                                             antialias=aa, traj_vel_scale=vel)
-        else:
-            critics["traj"] = TrajectoryCritic(feat, hidden=2 * ch, init_pose_joints=J, vel_scale=vel, antialias=aa)
-            critics["pose"] = PoseCritic(self.js, feat, hidden=int(cc["pose_hidden"] or ch), rich=self.pose_rich,
-                                         antialias=aa, traj_vel_scale=vel)
-        if cc.get("frame", False) and self.arch != "deterministic":
-            critics["frame"] = FrameCritic(self.js, feat, hidden=int(cc.get("frame_hidden") or 2 * ch))
-        if self.flags["projection"]:
-            critics["proj"] = ProjectionCritic(self.js, feat, image_size=crop_size, hidden=ch, antialias=aa)
-        if self.flags["context"]:
-            c = m["context"]
-            critics["context"] = ContextCritic(feat, image_size=crop_size, crop_size=c["crop_size"],
-                                               ref_depth=float(c["ref_depth"]), window_m=c["window_m"],
-                                               hidden=ch, antialias=aa)
-        self.critics = nn.ModuleDict(critics)
+        self.critics = nn.ModuleDict(build_critics(m, a, self.arch, self.js, crop_size))
         # EMA copy of everything that generates (Karras et al. 2018): sampled outside training
         self.ema_decay = float(m["ema"]["decay"])
         self.ema: nn.ModuleDict | None = None
@@ -210,37 +141,6 @@ class SGMModule(L.LightningModule):
         self._noise: torch.Generator | None = None
         self._noise_state: Tensor | None = None
         self._val: dict[str, list] = {}
-
-    def _build_generators(self, m: dict[str, Any], cond: int, g: dict[str, Any], pose_param: str
-                          ) -> dict[str, nn.Module]:
-        """The generator module(s) of ``model.arch`` by attribute name (``generator_names``)."""
-        J, alpha, T = self.js, float(m["alpha"]), self.T
-        if self.arch == "sgm":
-            if self.flags["separate"]:
-                return {"traj_gen": TrajectoryGenerator(cond, hidden=int(m["hidden"]), alpha=alpha, **g),
-                        "pose_gen": PoseGenerator(cond, J, hidden=int(m["hidden"]), pose_param=pose_param, **g)}
-            return {"joint_gen": JointGenerator(cond, J, hidden=int(m["joint_hidden"]), alpha=alpha,
-                                                pose_param=pose_param, **g)}
-        b = dict(m.get(self.arch) or {})
-        # widths left null follow the SGM sizes, so that experiment configs shrink every row alike
-        width = int(b.get("hidden") or 2 * int(m["joint_hidden"]))
-        embed = int(b.get("embed") or m["hidden"])
-        latent = int(b.get("latent_dim") or m["latent_channels"])
-        zero_out = bool(m.get("zero_out", False))
-        if self.arch == "hp_gan":
-            gen: nn.Module = HPGANGenerator(cond, J, T, latent_dim=latent, hidden=width, layers=int(b.get("layers", 2)),
-                                            embed=embed, alpha=alpha, vel_scale=float(m.get("traj_vel_scale", 0.02)),
-                                            zero_out=zero_out, pose_param=pose_param)
-        elif self.arch == "two_stage":
-            gen = TwoStageGenerator(cond, J, T, latent_dim=latent, hidden=width,
-                                    frame_latent_dim=int(b.get("frame_latent_dim") or 2 * latent),
-                                    spatial_hidden=int(b.get("spatial_hidden") or 2 * width),
-                                    spatial_layers=int(b.get("spatial_layers", 3)), embed=embed, alpha=alpha,
-                                    zero_out=zero_out, pose_param=pose_param)
-        else:
-            gen = DeterministicPredictor(cond, J, hidden=int(b.get("hidden") or m["hidden"]), alpha=alpha,
-                                         pose_param=pose_param, **g)
-        return {ARCH_GENERATOR[self.arch]: gen}
 
     @property
     def adversarial(self) -> bool:
@@ -343,13 +243,6 @@ class SGMModule(L.LightningModule):
                 "depth": enc.depth}
 
     # ---- critics -----------------------------------------------------------------------------------
-    def _critic_inputs(self, name: str, m: Motion) -> tuple[Tensor, ...]:
-        """What critic ``name`` reads of a motion (the tensors its gradient penalty interpolates)."""
-        if name == "pose":
-            return (m.poses, m.velocities) if self.pose_rich else (m.poses,)
-        return {"traj": (m.velocities,), "motion": (m.poses, m.velocities, m.traj), "proj": (m.poses, m.traj),
-                "context": (m.traj,), "frame": (m.poses,)}[name]
-
     def _context_frames(self) -> Tensor | None:
         """Evenly spaced frames (random phase) for the context critic, or None for all T frames."""
         k = self.hparams.loss["context_frames"]
@@ -359,27 +252,9 @@ class SGMModule(L.LightningModule):
         phase = int(torch.randint(stride, (1,), generator=self.noise, device=self.noise.device))
         return torch.arange(phase, self.T, stride, device=self.device)[: int(k)]
 
-    def _critic_fn(self, name: str, ctx: dict[str, Tensor]):
-        D = self.critics[name]
-        f, init = ctx["feature"], ctx["init_pose"]
-        if name == "traj":
-            return lambda v: D(v, f, init)
-        if name == "pose":
-            return lambda p, v=None: D(p, init, f, v)
-        if name == "motion":
-            return lambda p, v, t: D(p, init, f, v, t)
-        if name == "frame":
-            return lambda p: D(p, init, f)
-        if name == "proj":
-            return lambda p, t: D(p, t, ctx["start_root"], ctx["intrinsics"], f, init)
-        idx = ctx.get("context_frames")
-        if idx is None:
-            return lambda t: D(t, ctx["start_root"], ctx["intrinsics"], ctx["depth"], f)
-        return lambda t: D(t[:, idx], ctx["start_root"], ctx["intrinsics"], ctx["depth"], f)
-
-    def critic_scores(self, m: Motion, ctx: dict[str, Tensor]) -> dict[str, Tensor]:
-        """Scores of every enabled critic for motions ``m`` (rows matching ``ctx``'s)."""
-        return {n: self._critic_fn(n, ctx)(*self._critic_inputs(n, m)) for n in self.critics}
+    def critic_scores(self, m: Motion, cond: Condition) -> dict[str, Tensor]:
+        """Scores of every enabled critic for motions ``m`` (rows matching ``cond``'s)."""
+        return {n: D.score(m, cond) for n, D in self.critics.items()}
 
     # ---- training ------------------------------------------------------------------------------------
     def configure_optimizers(self):
@@ -393,12 +268,11 @@ class SGMModule(L.LightningModule):
         opt_d = torch.optim.Adam(self.critics.parameters(), lr=float(o["lr"] if lr_c is None else lr_c), betas=betas)
         return [opt_g, opt_d]
 
-    def _context(self, batch, feature: Tensor, depth: Tensor | None) -> dict[str, Tensor]:
-        ctx = {"feature": feature, "init_pose": batch["init_pose"], "start_root": batch["start_root"],
-               "intrinsics": batch["intrinsics"]}
-        if depth is not None:
-            ctx["depth"] = depth.float()
-        return ctx
+    def _context(self, batch, feature: Tensor, depth: Tensor | None) -> Condition:
+        """The critics' condition of a batch (the scene feature and depth map as given: the
+        training step passes them detached)."""
+        return Condition(feature, batch["init_pose"], batch["start_root"], batch["intrinsics"],
+                         None if depth is None else depth.float())
 
     def _check_finite(self, values: dict[str, Tensor]) -> None:
         bad = [k for k, v in values.items() if not torch.isfinite(v.detach()).all()]
@@ -414,21 +288,21 @@ class SGMModule(L.LightningModule):
             raise DivergenceError(f"training diverged at batch {self.batches_seen}: non-finite "
                                   f"{', '.join(bad)}" + (f"; state saved to {path}" if path else ""))
 
-    def critic_objective(self, batch: dict[str, Tensor], ctx: dict[str, Tensor], real: Motion,
+    def critic_objective(self, batch: dict[str, Tensor], cond: Condition, real: Motion,
                          logs: dict[str, Tensor]) -> Tensor:
         """Sum over enabled critics of E[D(fake)] - E[D(real)] + GP (+ drift), fresh fakes."""
         lcfg = self.hparams.loss
         with torch.no_grad():
-            fake = self.generate(ctx["feature"], batch["init_pose"])
-        ctx = dict(ctx, context_frames=self._context_frames())
+            fake = self.generate(cond.feature, batch["init_pose"])
+        cond = cond._replace(frames=self._context_frames())
         # lazy regularisation (StyleGAN2): the penalty every k-th critic step, weighted by k
         every = max(1, int(lcfg["gp_every"]))
         with_gp = self._critic_steps % every == 0
         self._critic_steps += 1
         total = torch.zeros((), device=self.device)
-        for name in self.critics:
-            fn = self._critic_fn(name, ctx)
-            r_in, f_in = self._critic_inputs(name, real), self._critic_inputs(name, fake)
+        for name, D in self.critics.items():
+            fn = D.penalty_fn(cond)
+            r_in, f_in = D.inputs(real), D.inputs(fake)
             s_real, s_fake = fn(*r_in), fn(*f_in)
             lc = critic_loss(s_real.float(), s_fake.float(), drift=float(lcfg["drift"]))
             total = total + lc
@@ -442,22 +316,21 @@ class SGMModule(L.LightningModule):
             logs[f"critic/{name}/loss"] = lc.detach()
         return total
 
-    def generator_objective(self, batch: dict[str, Tensor], enc, ctx: dict[str, Tensor],
+    def generator_objective(self, batch: dict[str, Tensor], enc, cond: Condition,
                             logs: dict[str, Tensor]) -> Tensor:
         """Weighted -E[D(fake)] over enabled critics (+ berHu depth loss with D)."""
         lcfg = self.hparams.loss
         div_w = float(lcfg["diversity_weight"])
-        gctx = dict(ctx, feature=enc.feature, context_frames=self._context_frames())  # critics detach f
+        gcond = cond._replace(feature=enc.feature, frames=self._context_frames())  # critics detach f
         if div_w > 0:
             # two samples for each of the first half of the conditions: as many rows (and as much
             # time) as one sample per condition, and the pairs the mode-seeking term needs
             h = max(1, enc.feature.shape[0] // 2)
-            gctx = {k: (v[:h].repeat_interleave(2, 0) if k != "context_frames" and torch.is_tensor(v) else v)
-                    for k, v in gctx.items()}
+            gcond = gcond.pairs(h)
             fake = self.generate(enc.feature[:h], batch["init_pose"][:h], num_samples=2)
         else:
             fake = self.generate(enc.feature, batch["init_pose"])
-        scores = self.critic_scores(fake, gctx)
+        scores = self.critic_scores(fake, gcond)
         total = torch.zeros((), device=self.device)
         for name, s in scores.items():
             lg = generator_loss(s.float())
@@ -506,12 +379,12 @@ class SGMModule(L.LightningModule):
         real = real_motion(batch)
         enc = self.encoder(batch["rgb"])  # once per batch; critic steps reuse it detached
         depth_det = enc.depth.detach() if enc.depth is not None else None
-        ctx = self._context(batch, enc.feature.detach(), depth_det)
+        cond = self._context(batch, enc.feature.detach(), depth_det)
         logs: dict[str, Tensor] = {}
 
         self.toggle_optimizer(opt_d)
         for _ in range(int(self.hparams.optim["n_critic"])):
-            c_total = self.critic_objective(batch, ctx, real, logs)
+            c_total = self.critic_objective(batch, cond, real, logs)
             self._check_finite({"critic_loss": c_total})
             opt_d.zero_grad(set_to_none=True)
             self.manual_backward(c_total)
@@ -519,7 +392,7 @@ class SGMModule(L.LightningModule):
         self.untoggle_optimizer(opt_d)
 
         self.toggle_optimizer(opt_g)
-        g_total = self.generator_objective(batch, enc, ctx, logs)
+        g_total = self.generator_objective(batch, enc, cond, logs)
         self._check_finite({"generator_loss": g_total})
         opt_g.zero_grad(set_to_none=True)
         self.manual_backward(g_total)

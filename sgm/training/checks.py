@@ -7,7 +7,7 @@ only in the composed config was added by a ``+key=value`` override (Hydra's own 
 typo such as ``+model.alpah=0.1``) and would be ignored without a word: it fails instead.
 
 Exempt: ``hydra.*``, and ``trainer.*`` whose keys are Lightning ``Trainer`` arguments (that
-class rejects unknown ones itself, see ``sgm.train``). An empty mapping in the defaults
+class rejects unknown ones itself, see ``sgm.training.train``). An empty mapping in the defaults
 (``gta_im.splits: {}``) is free-form. A default of null, or an interpolation, accepts anything.
 """
 
@@ -20,24 +20,11 @@ from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from sgm.config import compose
 from sgm.errors import ConfigError, first_line
 
 #: Top-level keys not checked here (see the module docstring).
 EXEMPT = ("hydra", "trainer")
-
-
-def compose(config_name: str, overrides: list[str], hydra_config: bool = False) -> DictConfig:
-    """``hydra.compose`` on the project's configs, with or without a running Hydra app."""
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    from sgm import CONFIG_DIR
-
-    if GlobalHydra.instance().is_initialized():
-        return hydra_compose(config_name=config_name, overrides=list(overrides), return_hydra_config=hydra_config)
-    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-        return hydra_compose(config_name=config_name, overrides=list(overrides), return_hydra_config=hydra_config)
 
 
 _REFERENCES: dict[tuple, DictConfig] = {}
@@ -136,6 +123,18 @@ def near_key(cfg: DictConfig, key: str) -> str | None:
         return None
     near = difflib.get_close_matches(last, [str(k) for k in node.keys()], n=1)
     return ".".join([*parents, near[0]]) if near else None
+
+
+def compose_checked(config_name: str, overrides: list[str]) -> DictConfig:
+    """``sgm.config.compose`` checked against the YAML defaults (``check_composed``), without the
+    ``hydra`` node: how the sweep driver composes every trial's configs."""
+    from omegaconf import open_dict
+
+    cfg = compose(config_name, overrides, hydra_config=True)
+    check_composed(config_name, cfg)
+    with open_dict(cfg):
+        del cfg["hydra"]
+    return cfg
 
 
 def check_composed(config_name: str, cfg: DictConfig, choices: dict[str, Any] | None = None) -> None:

@@ -25,6 +25,7 @@ import torch
 from sgm.data.datamodule import collate_windows
 from sgm.metrics.collision import NonCollisionRatio
 from sgm.metrics.diversity import apd
+from sgm.metrics.protocol import sample_seed
 
 log = logging.getLogger(__name__)
 
@@ -39,12 +40,13 @@ class QuickEval(L.Callback):
     def __init__(self, windows: int = 128, num_samples: int = 3, reference_windows: int = 1000,
                  bundle_path: str | Path | None = None, batch_size: int = 32, seed: int = 0,
                  radii_mm: tuple[float, ...] = (30, 45, 60), thresholds: tuple[int, ...] = (40, 60, 80, 100),
-                 amp: str | None = None):
+                 amp: str | None = None, quality: dict[str, float] | None = None):
         self.amp = amp
         self.windows, self.K, self.reference_windows = int(windows), int(num_samples), int(reference_windows)
         self.bundle_path = None if bundle_path is None else Path(bundle_path)
         self.batch_size, self.seed = int(batch_size), int(seed)
         self.radii_mm, self.thresholds = tuple(radii_mm), tuple(thresholds)
+        self.quality = quality  # eval.yaml's quality block (None: motion_quality's defaults)
         self.history: list[dict[str, Any]] = []
         self._batches: list[dict[str, Any]] | None = None
         self._fid_ref = None
@@ -85,7 +87,7 @@ class QuickEval(L.Callback):
 
     @staticmethod
     def _real(pl_module, batch) -> torch.Tensor:
-        from sgm.module import absolute, real_motion
+        from sgm.training.module import absolute, real_motion
 
         return absolute(real_motion(batch), batch["start_root"]).float()
 
@@ -103,7 +105,10 @@ class QuickEval(L.Callback):
         out["nc_ave"] = float(nc.compute()["mean"])
         from sgm.metrics.motion_quality import quality_metrics
 
-        q = quality_metrics(first, pl_module.js.name, pl_module.fps, self._geometry)
+        from sgm.metrics.motion_quality import thresholds
+
+        kw = {} if self.quality is None else {**thresholds(self.quality), "radius_m": float(self.quality["bone_radius_m"])}
+        q = quality_metrics(first, pl_module.js.name, pl_module.fps, self._geometry, **kw)
         out["jitter"], out["bone_spread"] = q["jitter"], q["bone_len_std"]
         for k in ("skating", "below_floor", "exact_collision"):  # absent where the data has no floor / geometry
             if k in q:
@@ -124,7 +129,7 @@ class QuickEval(L.Callback):
         samples = []
         for i, b in enumerate(self._batches):
             b = {k: (v.to(pl_module.device) if torch.is_tensor(v) else v) for k, v in b.items()}
-            samples.append(pl_module.sample(b, self.K, seed=self.seed * 7919 + i)["motion"].float().cpu())
+            samples.append(pl_module.sample(b, self.K, seed=sample_seed(self.seed, i))["motion"].float().cpu())
         samples = torch.cat(samples)
         scores = self._scores(pl_module, samples[:, 0], samples, self._clouds())
         scores.update(self._gt)

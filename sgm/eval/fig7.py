@@ -6,7 +6,7 @@ over the windows. The windows and the sample seeds are sgm-eval's (the first eva
 the same ``seed``, ``max_windows`` and ``batch_size``), so a curve equals that evaluation's
 ``traj_std_curve_m``. A deterministic method draws K equal motions and scores exactly 0.
 
-    python -m sgm.fig7 ckpts=[a.ckpt,b.ckpt] names=[SGM,Deterministic] data.root=data/synth_default \\
+    python -m sgm.cli.fig7 ckpts=[a.ckpt,b.ckpt] names=[SGM,Deterministic] data.root=data/synth_default \\
         out=docs/results/synth_fig7.png
 
 writes the plot and, beside it, ``<out>.json`` (curves, names, checkpoints, settings).
@@ -25,7 +25,8 @@ from tqdm.auto import tqdm
 from sgm.data.datamodule import WindowDataset, collate_windows
 from sgm.data.windows import WindowSpec, check_root
 from sgm.metrics.diversity import trajectory_std_over_time
-from sgm.module import SGMModule
+from sgm.metrics.protocol import pick_windows, sample_seed
+from sgm.training.module import SGMModule
 
 
 @torch.no_grad()
@@ -33,7 +34,7 @@ def trajectory_std_curve(model: SGMModule, root: str | Path, split: str = "test"
                          max_windows: int = 200, seed: int = 0, batch_size: int = 32, window_step: int | None = 5,
                          crop_px: int | None = None, progress: bool = False) -> dict[str, Any]:
     """Mean over windows of the (T,) std of ``num_samples`` trajectories: ``{"curve": [T floats,
-    metres], "windows": n}``. Windows and seeds as :func:`sgm.evaluate.evaluate` draws them."""
+    metres], "windows": n}``. Windows and seeds as :func:`sgm.eval.evaluate.evaluate` draws them."""
     if num_samples < 2:
         raise ValueError(f"num_samples must be >= 2 for a spread of samples, got {num_samples}")
     hp = model.hparams
@@ -43,12 +44,11 @@ def trajectory_std_curve(model: SGMModule, root: str | Path, split: str = "test"
     n = min(len(ds), int(max_windows))
     if n == 0:
         raise ValueError(f"data.root={root} has no {split} windows of {hp.window_length} frames")
-    gen = torch.Generator().manual_seed(int(seed))
-    idx = torch.randperm(len(ds), generator=gen)[:n].sort().values.tolist()
+    idx = pick_windows(len(ds), n, torch.Generator().manual_seed(int(seed)))
     curves = []
     for s in tqdm(range(0, n, batch_size), desc="fig7", disable=not progress):
         batch = collate_windows([ds[i] for i in idx[s:s + batch_size]])
-        out = model.sample(batch, num_samples, seed=int(seed) * 7919 + s)
+        out = model.sample(batch, num_samples, seed=sample_seed(seed, s))
         curves += [trajectory_std_over_time(t) for t in out["traj"]]
     return {"curve": torch.stack(curves).mean(0).tolist(), "windows": n}
 
@@ -83,7 +83,7 @@ def fig7(ckpts: Sequence[str], names: Sequence[str] | None, root: str | Path, ou
          num_samples: int = 5, max_windows: int = 200, seed: int = 0, batch_size: int = 32,
          window_step: int | None = 5, crop_px: int | None = None, progress: bool = True) -> dict[str, Any]:
     """Sample every checkpoint, plot, and write ``<out>.json``; returns what the JSON holds."""
-    from sgm.evaluate import load_model
+    from sgm.eval import load_model
 
     if not ckpts:
         raise ValueError("ckpts is empty: give the checkpoints to compare, e.g. ckpts=[a.ckpt,b.ckpt]")
@@ -105,8 +105,3 @@ def fig7(ckpts: Sequence[str], names: Sequence[str] | None, root: str | Path, ou
     png.with_suffix(".json").write_text(json.dumps(res, indent=1))
     return res
 
-
-if __name__ == "__main__":
-    from sgm.cli.fig7 import main
-
-    main()

@@ -6,7 +6,7 @@ tables (the same Markdown that ``results.md`` / ``table.md`` hold, turned into H
 claims with their intervals where the results carry any (a ``claims`` list), the plots, and
 animated samples: for the same test conditions, one clip per method side by side (an
 evaluation: its model and the ground truth; a sweep: one trained run per table row), drawn
-with ``sgm.clips`` exactly as the user study draws them.
+with ``sgm.eval.clips`` exactly as the user study draws them.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from sgm.clips import GT, render_clips, sample_conditions
+from sgm.eval.clips import GT, render_clips, sample_conditions
 
 STYLE = """
 body{font:15px/1.45 system-ui,sans-serif;margin:0;background:#fafaf8;color:#222}
@@ -132,7 +132,7 @@ def _page(title: str, parts: list[str]) -> str:
     return ("<!doctype html>\n<html lang='en'><head><meta charset='utf-8'><link rel='icon' href='data:,'>"
             f"<meta name='viewport' content='width=device-width, initial-scale=1'><title>{html.escape(title)}</title>"
             f"<style>{STYLE}</style></head><body><main><h1>{html.escape(title)}</h1>\n" + "\n".join(p for p in parts if p)
-            + f"\n<p class='note'>Written {stamp} by sgm.report_html.</p></main></body></html>\n")
+            + f"\n<p class='note'>Written {stamp} by sgm.eval.html.</p></main></body></html>\n")
 
 
 def _plots(paths: list[Path], assets: Path) -> str:
@@ -155,7 +155,7 @@ def _fresh(out: Path) -> Path:
 def eval_page(eval_dir: str | Path, out: str | Path | None = None, samples: int = 4, seed: int = 0,
               ckpt: str | None = None, data_root: str | None = None, split: str | None = None) -> Path:
     """``<out>/index.html`` (default out: ``<eval_dir>/html``) for an ``sgm-eval`` folder."""
-    from sgm.evaluate import results_markdown
+    from sgm.eval.evaluate import results_markdown
 
     eval_dir = Path(str(eval_dir))
     res_path = eval_dir / "results.json"
@@ -181,29 +181,16 @@ def eval_page(eval_dir: str | Path, out: str | Path | None = None, samples: int 
     return out / "index.html"
 
 
-def sweep_page(sweep, report: dict[str, Any], records: list[dict[str, Any]], out: str | Path | None = None,
-               samples: int = 4, seed: int = 0, split: str = "test") -> Path:
+def sweep_page(sweep, report: dict[str, Any], runs: tuple[list[str], list[str], str | None],
+               out: str | Path | None = None, samples: int = 4, seed: int = 0, split: str = "test") -> Path:
     """``<out>/index.html`` (default: ``<sweep dir>/report/html``) for a sweep's report: its
-    ``table.md``, its plots, and samples of one trained run per row of the table."""
-    from sgm.sweep.report import _label
-
+    ``table.md``, its plots, and samples of the trained runs ``runs`` (checkpoints, their labels,
+    the data root: ``sgm.sweep.report.sample_runs``, one run per row of the table)."""
     out = Path(str(out)) if out is not None else sweep.dir / "report" / "html"
     assets = _fresh(out)
     parts = [markdown_to_html(report["markdown"]), claims_html(report.get("claims")),
              _plots([Path(p) for p in report.get("plots", [])], assets)]
-    by_number = {r["number"]: r for r in records}
-    ckpts, names, root = [], [], None
-    for row in (report.get("tables") or {}).get(split, []):
-        for number in row["trials"]:
-            run = by_number.get(number, {}).get("run_dir")
-            res = Path(run) / "eval" / "results.json" if run else None
-            if res is not None and res.is_file():
-                r = json.loads(res.read_text())
-                if Path(r["ckpt"]).is_file():
-                    ckpts.append(r["ckpt"])
-                    names.append(f"{_label(row['key'])[0]} (trial {number})")
-                    root = root or r["data_root"]
-                    break
+    ckpts, names, root = runs
     if samples > 0 and ckpts:
         parts.append(samples_html(ckpts, names, root, assets, split, int(samples), seed))
     elif samples > 0:
@@ -211,42 +198,3 @@ def sweep_page(sweep, report: dict[str, Any], records: list[dict[str, Any]], out
                      "evaluation.</p>")
     (out / "index.html").write_text(_page(f"Sweep: {sweep.name}", parts))
     return out / "index.html"
-
-
-HTML_USAGE = """sgm-report --html TARGET [--out DIR] [--samples N] [--seed S] [--split SPLIT] [--ckpt C] [--data-root D] [key=value ...]
-
-TARGET: an sgm-eval folder (holding results.json), or a sweep file (sweeps/<name>.yaml, with
-the sweep's key=value overrides after it). Writes DIR/index.html and DIR/assets/ (default DIR:
-<eval folder>/html, or <sweep dir>/report/html); open it in a browser, no server needed.
---ckpt / --data-root replace the paths results.json names (e.g. relative to another folder)."""
-
-
-def html_main(argv: list[str], sweep_main) -> None:
-    """``sgm-report --html``; ``sweep_main`` is ``sgm.cli.sweep._main`` (writes the sweep's report)."""
-    import argparse
-    import sys
-
-    p = argparse.ArgumentParser(prog="sgm-report --html", usage=HTML_USAGE)
-    p.add_argument("--html", action="store_true")
-    p.add_argument("target")
-    p.add_argument("--out", default=None)
-    p.add_argument("--samples", type=int, default=4)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--split", default=None)
-    p.add_argument("--ckpt", default=None)
-    p.add_argument("--data-root", default=None)
-    a, rest = p.parse_known_args(argv)
-    if a.samples < 0:
-        raise ValueError(f"--samples {a.samples}: give 0 (no samples) or more")
-    target = Path(a.target)
-    if target.is_dir():
-        if rest:
-            raise ValueError(f"{rest[0]!r}: an evaluation folder takes no key=value overrides")
-        page = eval_page(target, a.out, a.samples, a.seed, a.ckpt, a.data_root, a.split)
-    else:
-        from sgm.sweep.report import collect
-
-        got = sweep_main([a.target, *rest], report_only=True)
-        page = sweep_page(got["sweep"], got["report"], collect(got["study"]), a.out, a.samples, a.seed,
-                          a.split or "test")
-    print(f"sgm-report: HTML page -> {page}", file=sys.stderr)

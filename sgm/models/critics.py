@@ -1,4 +1,11 @@
-"""The four WGAN-GP critics of the discriminator branch (paper Sec. 3.3).
+"""The WGAN-GP critics (paper Sec. 3.3: trajectory, pose, projection, context; CSGN's motion
+critic and Two-Stage GAN's per-frame critic for the baselines), behind one call.
+
+Every critic is a :class:`Critic`: ``score(motion, cond) -> (B,)`` reads a :class:`Motion` (the
+generator's output, or the real one) and a :class:`Condition` (scene feature, initial pose,
+camera); ``reads`` names the motion fields it reads, which are what its gradient penalty
+interpolates between real and fake (``penalty_fn``). The lower-level ``forward`` of each keeps
+its own tensor arguments.
 
 All critics return raw scores (B,) (no sigmoid), use no batch normalisation (the gradient
 penalty is per sample), and are conditioned on the scene feature f_scene, which they DETACH
@@ -15,12 +22,65 @@ coordinates follow ``grid_sample(align_corners=False)``: u_n = 2 u / W - 1, v_n 
 
 from __future__ import annotations
 
+from typing import Callable, NamedTuple
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from sgm.models.graph import BlurPool, GraphDownsample, STGraphBlock, graph_hierarchy
 from sgm.skeleton import JointSet
+
+
+class Motion(NamedTuple):
+    """A motion in the generator's convention: ``traj[:, t]`` is the root of frame t + 1 relative
+    to the start root (camera frame, metres), ``velocities`` its frame-to-frame differences,
+    ``poses`` root-relative joints."""
+
+    velocities: Tensor  # (N, T, 3)
+    traj: Tensor  # (N, T, 3)
+    poses: Tensor  # (N, T, J, 3)
+
+
+class Condition(NamedTuple):
+    """What the critics are conditioned on, one row per motion: the scene feature (detached
+    inside every critic), the initial pose, the camera (start root, crop intrinsics), the
+    estimated depth map (the context critic) and the frames the context critic reads (None: all)."""
+
+    feature: Tensor  # (N, F)
+    init_pose: Tensor  # (N, J, 3)
+    start_root: Tensor  # (N, 3)
+    intrinsics: Tensor  # (N, 3, 3)
+    depth: Tensor | None = None  # (N, 1, H, W)
+    frames: Tensor | None = None  # (k,) frame indices
+
+    def pairs(self, h: int) -> "Condition":
+        """The first ``h`` rows, each twice (the mode-seeking term's two samples per condition)."""
+        return Condition(*(v[:h].repeat_interleave(2, 0) if v is not None and name != "frames" else v
+                           for name, v in zip(self._fields, self)))
+
+
+class Critic(nn.Module):
+    """A critic: ``score(motion, cond) -> (B,)`` raw WGAN scores; ``reads`` the motion fields it
+    reads (and its gradient penalty interpolates)."""
+
+    reads: tuple[str, ...] = ()
+
+    def score(self, motion: Motion, cond: Condition) -> Tensor:
+        raise NotImplementedError
+
+    def inputs(self, motion: Motion) -> tuple[Tensor, ...]:
+        """The tensors of ``motion`` this critic reads, in ``reads`` order."""
+        return tuple(getattr(motion, f) for f in self.reads)
+
+    def penalty_fn(self, cond: Condition) -> Callable[..., Tensor]:
+        """``score`` as a function of the tensors it reads (the gradient penalty's argument)."""
+        empty = dict.fromkeys(Motion._fields)
+
+        def fn(*xs: Tensor) -> Tensor:
+            return self.score(Motion(**{**empty, **dict(zip(self.reads, xs))}), cond)
+
+        return fn
 
 
 def _size2(s: int | tuple[int, int]) -> tuple[int, int]:
@@ -71,7 +131,7 @@ def _down1d(hidden: int, slope: float, antialias: bool) -> list[nn.Module]:
     return [nn.Conv1d(hidden, hidden, 4, stride=2, padding=1), nn.LeakyReLU(slope)]
 
 
-class TrajectoryCritic(nn.Module):
+class TrajectoryCritic(Critic):
     """D_traj on velocities (B, T, 3): Conv1d stem, ``num_down`` stride-2 convs, time average.
 
     ``init_pose_joints`` > 0 also conditions on the flattened initial pose (B, J, 3).
@@ -98,6 +158,11 @@ class TrajectoryCritic(nn.Module):
         x = torch.cat([x, e[:, :, None].expand(-1, -1, x.shape[-1])], 1)
         return self.cond.score(self.net(x).mean(-1), e)
 
+    reads = ("velocities",)
+
+    def score(self, motion: Motion, cond: Condition) -> Tensor:
+        return self(motion.velocities, cond.feature, cond.init_pose)
+
 
 class _GraphCriticBody(nn.Module):
     """STGraphBlocks with temporal stride 2 and GraphDownsample J -> 10 -> 5 -> 1, then a
@@ -121,7 +186,7 @@ class _GraphCriticBody(nn.Module):
         return self.last(x).mean(dim=(2, 3))
 
 
-class PoseCritic(nn.Module):
+class PoseCritic(Critic):
     """D_pose on root-relative poses (B, T, J, 3) with the initial pose (B, J, 3).
 
     Per joint and frame the input is [P_t, P_0] (6 channels) plus the scene embedding. With
@@ -170,6 +235,13 @@ class PoseCritic(nn.Module):
         x = torch.cat([x, e[:, :, None, None].expand(-1, -1, T, J)], 1)
         return self.cond.score(self.body(x), e)
 
+    @property
+    def reads(self) -> tuple[str, ...]:  # type: ignore[override]
+        return ("poses", "velocities") if self.rich else ("poses",)
+
+    def score(self, motion: Motion, cond: Condition) -> Tensor:
+        return self(motion.poses, cond.init_pose, cond.feature, motion.velocities if self.rich else None)
+
 
 class MotionCritic(PoseCritic):
     """CSGN's single critic over the whole skeleton sequence (the fair ``ablation=csgn`` row):
@@ -198,8 +270,15 @@ class MotionCritic(PoseCritic):
         x = torch.cat([f.permute(0, 3, 1, 2), e[:, :, None, None].expand(-1, -1, T, J)], 1)
         return self.cond.score(self.body(x), e)
 
+    @property
+    def reads(self) -> tuple[str, ...]:  # type: ignore[override]
+        return ("poses", "velocities", "traj")
 
-class ProjectionCritic(nn.Module):
+    def score(self, motion: Motion, cond: Condition) -> Tensor:
+        return self(motion.poses, cond.init_pose, cond.feature, motion.velocities, motion.traj)
+
+
+class ProjectionCritic(Critic):
     """D_proj: the motion X = poses + start_root + traj (B, T, J, 3), camera frame, projected
     into the crop with its intrinsics.
 
@@ -236,8 +315,13 @@ class ProjectionCritic(nn.Module):
         x = torch.cat([x, e[:, :, None, None].expand(-1, -1, T, J)], 1)
         return self.cond.score(self.body(x), e)
 
+    reads = ("poses", "traj")
 
-class ContextCritic(nn.Module):
+    def score(self, motion: Motion, cond: Condition) -> Tensor:
+        return self(motion.poses, motion.traj, cond.start_root, cond.intrinsics, cond.feature, cond.init_pose)
+
+
+class ContextCritic(Critic):
     """D_context: local relative-depth crops of the (estimated) depth map along the motion.
 
     Root at step t: X_t = start_root + traj_t (the pose root is 0), projected to (u_t, v_t) with
@@ -312,3 +396,44 @@ class ContextCritic(nn.Module):
         e = self.cond.cond(scene, None)
         h = self.temporal(torch.cat([h, e[:, :, None].expand(-1, -1, T)], 1))
         return self.cond.score(h.mean(-1), e)
+
+    reads = ("traj",)
+
+    def score(self, motion: Motion, cond: Condition) -> Tensor:
+        """On the frames ``cond.frames`` (all when None) of the trajectory."""
+        traj = motion.traj if cond.frames is None else motion.traj[:, cond.frames]
+        return self(traj, cond.start_root, cond.intrinsics, cond.depth, cond.feature)
+
+
+class FrameCritic(Critic):
+    """Two-Stage GAN's spatial critic: scores single poses. Per frame an MLP reads the
+    root-relative pose, the initial pose and the (detached) scene embedding; the score is the
+    mean over frames. ``forward(poses (B, T, J, 3), init_pose (B, J, 3), scene (B, F)) -> (B,)``."""
+
+    def __init__(self, joint_set: JointSet, scene_dim: int, hidden: int = 128, embed: int = 64,
+                 slope: float = 0.2, pose_scale: float = 0.5):
+        super().__init__()
+        J = joint_set.num_joints
+        self.pose_scale = float(pose_scale)
+        self.embed = nn.Sequential(nn.Linear(scene_dim, embed), nn.LeakyReLU(slope))
+        self.net = nn.Sequential(nn.Linear(6 * J + embed, hidden), nn.LeakyReLU(slope),
+                                 nn.Linear(hidden, hidden), nn.LeakyReLU(slope), nn.Linear(hidden, 1))
+        self._embed_dim = int(embed)
+
+    def joint_layout(self) -> dict[str, dict[int, list]]:
+        """Where the per-joint blocks sit (sgm.training.init_from re-indexes them onto another joint set)."""
+        return {"net.0.weight": {1: ["3J", "3J", self._embed_dim]}}
+
+    def forward(self, poses: Tensor, init_pose: Tensor, scene: Tensor) -> Tensor:
+        B, T = poses.shape[:2]
+        e = self.embed(scene.detach())
+        x = torch.cat([poses.flatten(2) / self.pose_scale,
+                       (init_pose.flatten(1) / self.pose_scale)[:, None].expand(-1, T, -1),
+                       e[:, None].expand(-1, T, -1)], 2)
+        return self.net(x).squeeze(-1).mean(1)
+
+    reads = ("poses",)
+
+    def score(self, motion: Motion, cond: Condition) -> Tensor:
+        return self(motion.poses, cond.init_pose, cond.feature)
+

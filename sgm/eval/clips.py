@@ -4,7 +4,7 @@
 from every model (its own crop size as input, the same seed for all) and keeps the real motion;
 ``render_clips`` draws each motion as a GIF over a common, larger crop of the condition image
 (``sgm.viz.motion_clip``). The user study (``sgm.study``) and the HTML report
-(``sgm.report_html``) both use them, so a page shows exactly what raters see.
+(``sgm.eval.html``) both use them, so a page shows exactly what raters see.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import torch
 from sgm.data.datamodule import WindowDataset, collate_windows
 from sgm.data.io import read_index
 from sgm.data.windows import WindowSpec, check_root
+from sgm.metrics.protocol import pick_windows
 
 #: The name under which the real motions appear (the paper's "GT").
 GT = "GT"
@@ -50,8 +51,8 @@ def sample_conditions(ckpts: list[str], names: list[str], data_root: str | Path,
                       seed: int = 0, window_step: int = 5, crop_px: int | None = None, render_size: int = 128,
                       include_gt: bool = True, progress: Callable | None = None) -> Conditions:
     """Load every checkpoint, pick ``n`` windows of ``split`` and sample each model once per window."""
-    from sgm.evaluate import load_model
-    from sgm.module import absolute, real_motion
+    from sgm.eval import load_model
+    from sgm.training.module import absolute, real_motion
 
     ckpts, names = [str(c) for c in ckpts], [str(x) for x in names]
     if len(ckpts) != len(names):
@@ -71,8 +72,7 @@ def sample_conditions(ckpts: list[str], names: list[str], data_root: str | Path,
     render = WindowDataset(root, split, WindowSpec(length, int(window_step), crop_px, int(render_size)))
     if n > len(render):
         raise ValueError(f"n={n}: split {split!r} of {root} has only {len(render)} windows")
-    gen = torch.Generator().manual_seed(int(seed))
-    idx = torch.randperm(len(render), generator=gen)[:n].sort().values.tolist()
+    idx = pick_windows(len(render), n, torch.Generator().manual_seed(int(seed)))
     items = collate_windows([render[i] for i in idx])
     cond = Conditions(split=split, joint_set=js or render.joint_set, fps=fps,
                       windows=[{"index": i, "sequence": render.sequence_name(i), "start_frame": render.window(i)[1],

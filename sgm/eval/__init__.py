@@ -1,0 +1,30 @@
+"""Evaluation: the paper's metrics of a trained checkpoint (``evaluate``), the quick look at
+Fig. 7 (``fig7``), rendered clips (``clips``), the static HTML pages (``html``), the tables'
+columns (``columns``) and the results files (``report``). The one place a checkpoint is loaded
+for evaluation is :func:`load_model`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from sgm.training.module import SGMModule
+
+
+def load_model(ckpt: str | Path, map_location: str = "cpu") -> SGMModule:
+    """The model of a checkpoint file, weights only, in eval mode (one line naming the file when it
+    is missing or not an SGM checkpoint)."""
+    from sgm.safe_load import safe_globals
+    from sgm.training.module import SGMModule
+
+    p = Path(str(ckpt))
+    if not p.is_file():
+        raise FileNotFoundError(f"ckpt={p} does not exist")
+    try:
+        # weights only: a checkpoint a user was handed must not run code when it is read
+        with safe_globals():
+            model = SGMModule.load_from_checkpoint(str(p), map_location=map_location, weights_only=True)
+    except Exception as e:  # noqa: BLE001 - random bytes fail anywhere in the unpickler (IndexError ...)
+        raise ValueError(f"ckpt={p} is not a loadable SGM checkpoint ({type(e).__name__}: {str(e).splitlines()[0]})") from None
+    return model.eval()
