@@ -159,8 +159,6 @@ def motion_clip(rgb: np.ndarray, K: np.ndarray, motion: np.ndarray, joint_set: s
             for a, b in js.bones:
                 d.line([tuple(p[t, a]), tuple(p[t, b])], fill=255, width=width + 1)
         frames.append(canvas)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    frames[0].save(path, save_all=True, append_images=frames[1:], duration=round(1000 * frame_step / motion_fps),
-                   loop=0, optimize=False)
-    return path
+    from sgm.study.gif import write_gif  # every frame kept: the frame count says nothing of the method
+
+    return write_gif(frames, path, round(1000 * frame_step / motion_fps))

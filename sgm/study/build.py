@@ -10,7 +10,8 @@ Layout of ``<out>/``:
 - ``ratings.sqlite``  created by ``sgm-study serve``.
 
 Blinding: ids are ``secrets`` tokens drawn after sampling, so neither they nor the order carry
-the method; every method is drawn in the same colour over the same conditions.
+the method; every method is drawn in the same colour over the same conditions; every clip has
+the same number of frames and, padded (``sgm.study.gif``), the same size in bytes.
 """
 
 from __future__ import annotations
@@ -21,13 +22,12 @@ import random
 import secrets
 import shutil
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from omegaconf import DictConfig, OmegaConf
-from tqdm.auto import tqdm
-
-from sgm.clips import GT, render_clips, sample_conditions, scene_png
 from sgm.provenance import git_revision
+
+if TYPE_CHECKING:
+    from omegaconf import DictConfig
 
 #: The two scores of the paper's Table 5, in its column order.
 SCORES = ("scene", "motion")
@@ -46,6 +46,11 @@ def _token(used: set[str]) -> str:
 
 def build_study(cfg: DictConfig) -> dict[str, Any]:
     """Sample, render, shuffle and blind as ``cfg`` (sgm/configs/study.yaml) says; returns a summary."""
+    from omegaconf import OmegaConf
+    from tqdm.auto import tqdm
+
+    from sgm.clips import GT, render_clips, sample_conditions, scene_png  # torch: not for the server
+    from sgm.study.gif import pad_to_one_size
     if cfg.out is None:
         raise ValueError("out is required: the study folder to write")
     ckpts = [str(c) for c in (cfg.ckpts or [])]
@@ -81,9 +86,10 @@ def build_study(cfg: DictConfig) -> dict[str, Any]:
     try:
         (tmp / "clips").mkdir(parents=True)
         bar = tqdm(total=len(clip_of), desc="clips", disable=not cfg.progress)
-        render_clips(cond, tmp / "clips", lambda m, w: f"{clip_of[(m, w)]}.gif", scale=int(cfg.clip.scale),
-                     frame_step=int(cfg.clip.frame_step), progress=bar.update)
+        files = render_clips(cond, tmp / "clips", lambda m, w: f"{clip_of[(m, w)]}.gif", scale=int(cfg.clip.scale),
+                             frame_step=int(cfg.clip.frame_step), progress=bar.update)
         bar.close()
+        clip_bytes = pad_to_one_size(sorted(files.values()))  # a clip's size says nothing of its method
         for w, tok in enumerate(scene_of):
             scene_png(cond.rgb[w], tmp / "scenes" / f"{tok}.png", scale=int(cfg.clip.scale))
         order = list(clip_of.items())
@@ -105,7 +111,8 @@ def build_study(cfg: DictConfig) -> dict[str, Any]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return {"out": str(out), "clips": len(clip_of), "conditions": len(cond.windows), "methods": methods}
+    return {"out": str(out), "clips": len(clip_of), "conditions": len(cond.windows), "methods": methods,
+            "clip_bytes": clip_bytes}
 
 
 def load_public(study: Path) -> dict[str, Any]:
