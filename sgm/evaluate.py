@@ -54,6 +54,7 @@ from sgm.metrics.reference_rows import REFERENCE_LABELS, REFERENCE_ROWS, referen
 from sgm.metrics.scene_geometry import WindowGeometry
 from sgm.module import SGMModule, absolute, real_motion
 from sgm.safe_load import safe_globals
+from sgm.study.safety import defuse_links
 
 log = logging.getLogger("sgm.eval")
 
@@ -432,7 +433,7 @@ def _evaluate(cfg: DictConfig) -> dict[str, Any]:
             pool.shutdown(wait=True, cancel_futures=True)
     results["seconds"] = {k: round(v, 3) for k, v in t_all.s.items()}
     (out_dir / "results.json").write_text(json.dumps(results, indent=1))
-    (out_dir / "results.md").write_text(results_markdown(results))
+    (out_dir / "results.md").write_text(defuse_links(results_markdown(results)))  # names: no script links
     plot_results(results, out_dir)
     results["out"] = str(out_dir)
     return results

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from sgm.clips import GT, render_clips, sample_conditions
+from sgm.study.safety import html_link
 
 STYLE = """
 body{font:15px/1.45 system-ui,sans-serif;margin:0;background:#fafaf8;color:#222}
@@ -36,11 +37,12 @@ code{background:#f0f0ec;padding:0 .2rem}
 
 
 def _inline(text: str) -> str:
-    """Escape, then the Markdown our reports use inline: `code`, **bold**, [links](url)."""
+    """Escape, then the Markdown our reports use inline: `code`, **bold**, [links](url) (a link only
+    to a relative, ``#`` or ``http(s)`` target: ``sgm.study.safety.html_link``)."""
     t = html.escape(text, quote=False)
     t = re.sub(r"`([^`]+)`", r"<code>\1</code>", t)
     t = re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", t)
-    return re.sub(r"\[([^\]]+)\]\(([^)\s]+)\)", lambda m: f'<a href="{html.escape(m.group(2))}">{m.group(1)}</a>', t)
+    return re.sub(r"\[([^\]]+)\]\(([^)\s]+)\)", lambda m: html_link(m.group(1), m.group(2)), t)
 
 
 def markdown_to_html(md: str) -> str:

@@ -18,6 +18,7 @@ import numpy as np
 from sgm.study.alpha import coincidences, krippendorff_alpha
 from sgm.study.build import DB, SCORES, check_study, load_key
 from sgm.study.db import all_ratings
+from sgm.study.safety import md_text
 
 #: Table 5's column titles (the paper calls motion compatibility "Human").
 COLUMN = {"scene": "Scene ↑", "motion": "Human ↑"}
@@ -88,9 +89,12 @@ def study_report(study: str | Path, out: str | Path | None = None) -> dict[str, 
 
 
 def markdown(rep: dict[str, Any]) -> str:
-    """Table 5's layout (Method | Scene | Human, mean (std)) with counts and agreement."""
-    lines = [f"# User study: {rep['study']}", "",
-             f"{rep['conditions']} conditions of split `{rep['split']}`, each shown for every method "
+    """Table 5's layout (Method | Scene | Human, mean (std)) with counts and agreement.
+
+    Rater names are typed by whoever opened the page, and method names, the split and the path
+    come from files: every one goes through ``md_text``, so none is a link, a tag or a cell break."""
+    lines = [f"# User study: {md_text(rep['study'])}", "",
+             f"{rep['conditions']} conditions of split {md_text(rep['split'])}, each shown for every method "
              f"({rep['clips']} clips, equal counts per method); {rep['raters']} raters gave {rep['ratings']} ratings "
              f"({rep['complete_raters']} rated every clip). Scores from 1 (strongly abnormal) to 5 (strongly "
              f"compatible), written as mean (std) over all ratings of a method (std with ddof = 1); "
@@ -98,7 +102,7 @@ def markdown(rep: dict[str, Any]) -> str:
              "| Method | " + " | ".join(COLUMN[s] for s in SCORES) + " | ratings | raters |",
              "|---|" + "---|" * (len(SCORES) + 2)]
     for r in rep["table"]:
-        lines.append(f"| {r['method']} | " + " | ".join(_cell(r[s]) for s in SCORES)
+        lines.append(f"| {md_text(r['method'])} | " + " | ".join(_cell(r[s]) for s in SCORES)
                      + f" | {r['ratings']} | {r['raters']} |")
     lines += ["", "Inter-rater agreement (Krippendorff's alpha over clips x raters; 1 = perfect, 0 = chance):", "",
               "| score | alpha (ordinal) | alpha (interval) | clips rated by >= 2 raters |", "|---|---|---|---|"]
@@ -107,5 +111,6 @@ def markdown(rep: dict[str, Any]) -> str:
         lines.append(f"| {COLUMN[s].rstrip(' ↑')} | {_alpha(a['ordinal'])} | {_alpha(a['interval'])} | "
                      f"{a['pairable_clips']} |")
     if rep["per_rater"]:
-        lines += ["", "Ratings per rater: " + ", ".join(f"{r} {n}" for r, n in rep["per_rater"].items()) + "."]
+        lines += ["", "Ratings per rater: " + ", ".join(f"{md_text(r)} {n}" for r, n in rep["per_rater"].items())
+                  + "."]
     return "\n".join(lines) + "\n"

@@ -13,6 +13,7 @@ import numpy as np
 import optuna
 
 from sgm.provenance import git_revision
+from sgm.study.safety import defuse_links
 from sgm.sweep.spec import Sweep, SweepError, load_sweep
 from sgm.sweep.stats import METRICS, SCENE_AGNOSTIC, Unit, claimed_direction, load_unit, paired_interval, \
     row_interval, verdict
@@ -432,7 +433,7 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
     notes = sweep.report.get("notes")
     tail = [Path(notes).read_text().rstrip(), ""] if notes and Path(notes).is_file() else []
     local = ["Optuna plots: " + ", ".join(f"`{p.name}`" for p in plots) + f" in `{out_dir}`.", ""] if plots else []
-    text = "\n".join(lines + local + tail)
+    text = defuse_links("\n".join(lines + local + tail))  # names from sweep files: no script links
     (out_dir / "table.md").write_text(text)
     target = out or sweep.report.get("out")
     if target:  # the committed copy carries its plots in <out without .md>/
@@ -444,7 +445,7 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
             for p in plots:
                 shutil.copyfile(p, plot_dir / p.name)
         links = ["Optuna plots: " + " ".join(f"![{p.stem}]({plot_dir.name}/{p.name})" for p in plots), ""] if plots else []
-        text = "\n".join(lines + links + tail)
+        text = defuse_links("\n".join(lines + links + tail))
         Path(target).parent.mkdir(parents=True, exist_ok=True)
         Path(target).write_text(text)
     return {"markdown": text, "tables": tables, "plots": [str(p) for p in plots], "out": str(target or out_dir / "table.md"),
