@@ -1,4 +1,5 @@
-"""Writes docs/bad_inputs.md from the catalogue in tests/test_bad_inputs.py (``CASES``):
+"""Writes docs/bad_inputs.md from the catalogues in tests/test_bad_inputs.py (``CASES``, the
+commands) and tests/test_study_security.py (``PROBES``, the study server):
 ``python docs/bad_inputs_table.py > docs/bad_inputs.md``. The test suite checks that the file
 is up to date (it never writes it)."""
 
@@ -32,9 +33,49 @@ def table(cases) -> str:
     return HEAD + "\n".join(rows) + "\n"
 
 
+SERVER_HEAD = """
+## The study server: what a stranger's request gets
+
+`sgm-study serve` answers each request below with the status shown and one line of JSON,
+`{"error": "..."}`, that contains the text in the last column; nothing is stored or changed and
+the server goes on serving. `tests/test_study_security.py` sends each one (`PROBES`) to a server
+on loopback with two raters, alice and bob (`{alice}`, `{bob}`: their tokens; `{clip}`, `{scene}`:
+a clip and a scene of the study; `{port}`: the server's port); a request carries the right `Host` header and, when it has a body, a
+`Content-Length`, unless the row says otherwise. The same file also checks what a table cannot
+show: tokens and invitation links, a non-loopback `--host` (refused without `--public`, a
+warning with it), stalled connections (dropped after the socket timeout), bursts (8 raters x 50
+ratings, up to 96 posts at once: every one answered, one row per rater and clip with the last
+score), `kill -9` of the server mid-burst (no acknowledged rating lost), rater names in
+`report.md`, links in pages and Markdown, and clips whose frame count and size are the same for
+every method.
+
+| # | kind | probe | request | answer | the error names |
+|---|---|---|---|---|---|
+"""
+
+
+def _request(p) -> str:
+    parts = [p.request] + [f"{k}: {v}" if v else f"no {k} header" for k, v in p.headers.items()]
+    if p.body is not None:
+        body = repr(p.body.encode("utf-8", "surrogateescape"))[2:-1]  # the bytes sent
+        parts.append("body " + (body if len(body) <= 60 else body[:40] + f"... ({len(p.body)} characters)"))
+    return "; ".join(parts)
+
+
+def server_table(probes) -> str:
+    rows = [f"| {i + 1} | {p.kind} | {_cell(p.what)} | `{_cell(_request(p))}` | {p.status} | `{_cell(p.names)}` |"
+            for i, p in enumerate(probes)]
+    return SERVER_HEAD + "\n".join(rows) + "\n"
+
+
+def document(cases, probes) -> str:
+    return table(cases) + server_table(probes)
+
+
 if __name__ == "__main__":
     tests = Path(__file__).resolve().parents[1] / "tests"
     sys.path.insert(0, str(tests))
     from test_bad_inputs import CASES
+    from test_study_security import PROBES
 
-    sys.stdout.write(table(CASES))
+    sys.stdout.write(document(CASES, PROBES))

@@ -324,12 +324,14 @@ def test_the_catalogue_covers_every_command_and_kind():
 
 
 def test_docs_table_is_the_catalogue():
+    from test_study_security import PROBES
+
     sys.path.insert(0, str(REPO / "docs"))
     try:
-        from bad_inputs_table import table
+        from bad_inputs_table import document
     finally:
         sys.path.pop(0)
-    assert (REPO / "docs" / "bad_inputs.md").read_text() == table(CASES), \
+    assert (REPO / "docs" / "bad_inputs.md").read_text() == document(CASES, PROBES), \
         "docs/bad_inputs.md is stale: run python docs/bad_inputs_table.py > docs/bad_inputs.md"
 
 

@@ -44,17 +44,19 @@ def fresh_copy(study, tmp_path):
     return dst
 
 
-def _get(url):
+def _get(url, token=None):
+    req = urllib.request.Request(url, headers={"X-Rater-Token": token} if token else {})
     try:
-        with urllib.request.urlopen(url, timeout=10) as r:
+        with urllib.request.urlopen(req, timeout=10) as r:
             return r.status, r.read(), r.headers.get("Content-Type")
     except urllib.error.HTTPError as e:
         return e.code, e.read(), e.headers.get("Content-Type")
 
 
-def _post(url, body, raw=None):
+def _post(url, body, raw=None, token=None):
     data = raw if raw is not None else json.dumps(body).encode()
-    req = urllib.request.Request(url, data=data, headers={"Content-Type": "application/json"}, method="POST")
+    headers = {"Content-Type": "application/json", **({"X-Rater-Token": token} if token else {})}
+    req = urllib.request.Request(url, data=data, headers=headers, method="POST")
     try:
         with urllib.request.urlopen(req, timeout=10) as r:
             return r.status, json.loads(r.read())
@@ -122,15 +124,19 @@ def test_build_is_blinded_and_balanced(study):
     for secret in (*NAMES, "ckpt", "csgn", "mdpc"):
         assert not any(secret.encode().lower() in b.lower() for b in served), secret
     assert "GT" not in json.dumps(public) and "method" not in json.dumps(public)
-    # the GIFs carry no comment or other text, and all play the 64 frames for the same time
+    # the GIFs carry no comment or other text, and all play the 64 frames for the same time; every
+    # clip has the same frames (also when a motion stands still) and the same size in bytes
+    shape = set()
     for p in (study / "clips").iterdir():
         im = Image.open(p)
         total = 0
-        for f in range(im.n_frames):  # identical frames (a motion standing still) are merged
+        for f in range(im.n_frames):
             im.seek(f)
             total += im.info["duration"]
             assert "comment" not in im.info
         assert abs(total - 1000 * 64 / 30) <= 10 * im.n_frames
+        shape.add((im.n_frames, p.stat().st_size))
+    assert len(shape) == 1 and next(iter(shape))[0] == 32, shape  # frames 0, 2, ..., 62
     # the shuffled order is not grouped by method: not all clips of a method in one run
     runs = [key["clips"][i]["method"] for i in ids]
     assert not all(runs[k:k + N] == [runs[k]] * N for k in range(0, 3 * N, N))
@@ -158,7 +164,7 @@ def test_build_refuses_bad_input_in_one_line(study, tiny_synth, tiny_ckpts, tmp_
                                                                     "does not exist"]
     for argv, msg in ((["report", str(tmp_path / "nostudy")], f"study {tmp_path / 'nostudy'} does not exist"),
                       (["serve", str(study), "--port", "-5"], "--port -5: give a port from 0 to 65535"),
-                      (["rate"], "'rate' is not a command; choose one of build, serve, report"),
+                      (["rate"], "'rate' is not a command; choose one of build, serve, invite, report"),
                       (["build", "n"], "'n': give key=value"), (["build", "nosuchkey=1"], "Could not override")):
         monkeypatch.setattr(sys, "argv", ["sgm-study", *argv])
         with pytest.raises(SystemExit) as e:
@@ -173,24 +179,28 @@ def test_api_stores_changes_resumes_and_refuses_bad_input(server):
     status, body, ctype = _get(url + "/api/study")
     info = json.loads(body)
     assert status == 200 and info["clips"] == 3 * N and [s["key"] for s in info["scores"]] == ["scene", "motion"]
-    s = json.loads(_get(url + "/api/session?rater=alice")[1])
+    alice = _post(url + "/api/login", {"rater": "alice"})[1]["token"]
+    s = json.loads(_get(url + "/api/session", alice)[1])
     order = [c["id"] for c in s["order"]]
     assert s["done"] == 0 and s["total"] == 3 * N and sorted(order) == sorted(
         c["id"] for c in json.loads((path / "study.json").read_text())["clips"])
     first, second = order[0], order[1]
-    assert _post(url + "/api/rate", {"rater": "alice", "clip": first, "scene": 3, "motion": 4}) == (
+    assert _post(url + "/api/rate", {"clip": first, "scene": 3, "motion": 4}, token=alice) == (
         200, {"ok": True, "rater": "alice", "clip": first, "scene": 3, "motion": 4, "done": 1, "total": 3 * N})
     # a changed score replaces the old one: one row per rater x clip
-    assert _post(url + "/api/rate", {"rater": "alice", "clip": first, "scene": 5, "motion": 2})[1]["done"] == 1
-    assert _post(url + "/api/rate", {"rater": "alice", "clip": second, "scene": 1, "motion": 1})[1]["done"] == 2
+    assert _post(url + "/api/rate", {"clip": first, "scene": 5, "motion": 2}, token=alice)[1]["done"] == 1
+    assert _post(url + "/api/rate", {"rater": "alice", "clip": second, "scene": 1, "motion": 1},
+                 token=alice)[1]["done"] == 2
     rows = sqlite3.connect(path / "ratings.sqlite").execute("SELECT rater, clip, scene, motion FROM ratings "
                                                             "ORDER BY scene").fetchall()
     assert rows == [("alice", second, 1, 1), ("alice", first, 5, 2)]
-    # resume: the same order and the scores given, for the same name (surrounding spaces ignored)
-    again = json.loads(_get(url + "/api/session?rater=%20alice%20")[1])
+    # resume: the same order and the scores given, for the same name (spaces and case folded) and token
+    assert _post(url + "/api/login", {"rater": " Alice "}, token=alice)[1] == {"rater": "alice", "token": alice,
+                                                                                "new": False}
+    again = json.loads(_get(url + "/api/session", alice)[1])
     assert [c["id"] for c in again["order"]] == order and again["done"] == 2
     assert again["ratings"] == {first: {"scene": 5, "motion": 2}, second: {"scene": 1, "motion": 1}}
-    other = json.loads(_get(url + "/api/session?rater=bob")[1])
+    other = json.loads(_get(url + "/api/session", _post(url + "/api/login", {"rater": "bob"})[1]["token"])[1])
     assert other["done"] == 0 and [c["id"] for c in other["order"]] != order  # each rater has an own order
     # bad input: a clear one-line message, nothing stored
     bad = [({"rater": "alice", "clip": first, "scene": 7, "motion": 2}, 400, "scene must be a whole number from 1 to 5, got 7"),
@@ -199,16 +209,17 @@ def test_api_stores_changes_resumes_and_refuses_bad_input(server):
            ({"rater": "alice", "clip": first, "scene": True, "motion": 2}, 400, "scene must be a whole number"),
            ({"rater": "alice", "clip": first, "scene": 2}, 400, "motion is required"),
            ({"rater": "alice", "clip": "0123456789abcdef", "scene": 2, "motion": 2}, 404, "unknown clip '0123456789abcdef'"),
-           ({"clip": first, "scene": 2, "motion": 2}, 400, "rater is required: enter your name"),
            ({"rater": "  ", "clip": first, "scene": 2, "motion": 2}, 400, "rater is required: enter your name"),
+           ({"rater": "bob", "clip": first, "scene": 2, "motion": 2}, 403, "this token is 'alice''s"),
            ({"rater": "alice", "scene": 2, "motion": 2}, 400, "clip is required"),
            ({"rater": "alice", "clip": first, "scene": 2, "motion": 2, "method": "x"}, 400, "unknown field(s) method"),
            ([1, 2], 400, "the request body must be a JSON object")]
     for body, code, msg in bad:
-        status, err = _post(url + "/api/rate", body)
+        status, err = _post(url + "/api/rate", body, token=alice)
         assert status == code and err["error"].startswith(msg) and "\n" not in err["error"], (body, err)
-    assert _post(url + "/api/rate", None, raw=b"{not json")[1] == {"error": "the request body is not JSON"}
-    assert _get(url + "/api/session")[0] == 400
+    assert _post(url + "/api/rate", None, raw=b"{not json", token=alice)[1] == {"error": "the request body is not JSON"}
+    assert _post(url + "/api/rate", {"clip": first, "scene": 2, "motion": 2})[0] == 401  # no token
+    assert _get(url + "/api/session")[0] == 401 and _get(url + "/api/session?rater=alice")[0] == 401
     assert sqlite3.connect(path / "ratings.sqlite").execute("SELECT COUNT(*) FROM ratings").fetchone()[0] == 2
     # the key and anything not a study token stay unreachable
     for p in ("/key.json", "/clips/../key.json", "/clips/%2e%2e/key.json", "/ratings.sqlite",
@@ -223,9 +234,11 @@ def test_two_raters_at_once(server):
     order = [c["id"] for c in json.loads((path / "study.json").read_text())["clips"]]
     errors = []
 
+    tokens = {r: _post(url + "/api/login", {"rater": r})[1]["token"] for r in ("r1", "r2")}
+
     def rate(rater):
         for k, clip in enumerate(order):
-            status, body = _post(url + "/api/rate", {"rater": rater, "clip": clip, "scene": 1 + k % 5, "motion": 2})
+            status, body = _post(url + "/api/rate", {"clip": clip, "scene": 1 + k % 5, "motion": 2}, token=tokens[rater])
             if status != 200:
                 errors.append(body)
 
@@ -326,9 +339,9 @@ def test_rate_three_clips_in_the_browser_and_find_them_in_the_report(server):
     assert not any(name in page for name in NAMES)
     rep = study_report(path)
     key = json.loads((path / "key.json").read_text())
-    assert rep["per_rater"] == {"Dana": 3}
+    assert rep["per_rater"] == {"dana": 3}  # names are folded: "Dana" and "dana" are one rater
     rows = sqlite3.connect(path / "ratings.sqlite").execute("SELECT clip, scene, motion FROM ratings "
-                                                            "WHERE rater = 'Dana'").fetchall()
+                                                            "WHERE rater = 'dana'").fetchall()
     assert sorted(rows) == sorted([(seen[0], 4, 2), (seen[1], 1, 5), (seen[2], 3, 5)])
     per_method = Counter(key["clips"][c]["method"] for c in seen)
     assert {r["method"]: r["ratings"] for r in rep["table"]} == {m: per_method.get(m, 0) for m in key["methods"]}

@@ -1,10 +1,34 @@
 // The rating page of sgm-study: one clip at a time, two 1-5 scores, back, stop and resume.
+// A rater's token (from /api/login at the first visit, or an invitation link /#t=TOKEN) is kept
+// in this browser's localStorage per name and sent as X-Rater-Token: only its owner reads or
+// changes that rater's scores.
 "use strict";
 (function () {
   const $ = (id) => document.getElementById(id);
+  const TOKENS = "sgm-study-tokens";
   let info = null;      // /api/study
   let session = null;   // /api/session: order and the scores given so far
+  let token = null;     // the current rater's token
   let pos = 0;          // index into session.order
+
+  // the same folding as the server's (NFKC, case, runs of spaces), close enough to find a token
+  const nameKey = (name) => name.normalize("NFKC").toLowerCase().split(/\s+/).filter(Boolean).join(" ");
+
+  function tokens() {
+    try {
+      const t = JSON.parse(localStorage.getItem(TOKENS) || "{}");
+      return t && typeof t === "object" ? t : {};
+    } catch (err) {
+      return {};
+    }
+  }
+
+  function keepToken(names, tok) {
+    const t = tokens();
+    for (const name of names) t[nameKey(name)] = tok;
+    localStorage.setItem(TOKENS, JSON.stringify(t));
+    localStorage.setItem("sgm-study-rater", names[0]);
+  }
 
   function showError(msg) {
     const e = $("error");
@@ -12,9 +36,15 @@
     e.hidden = !msg;
   }
 
-  async function api(path, body) {
-    const opts = body === undefined ? {} : {method: "POST", headers: {"Content-Type": "application/json"},
-                                           body: JSON.stringify(body)};
+  async function api(path, body, tok) {
+    const headers = {};
+    if (tok) headers["X-Rater-Token"] = tok;
+    const opts = {headers: headers};
+    if (body !== undefined) {
+      opts.method = "POST";
+      headers["Content-Type"] = "application/json";
+      opts.body = JSON.stringify(body);
+    }
     let r;
     try {
       r = await fetch(path, opts);
@@ -103,23 +133,32 @@
     showError("");
     const name = $("rater").value.trim();
     try {
-      session = await api("/api/session?rater=" + encodeURIComponent(name));
+      const login = await api("/api/login", {rater: name}, tokens()[nameKey(name)]);
+      await begin(login.token, name);
     } catch (err) {
       showError(err.message);
-      return;
     }
-    localStorage.setItem("sgm-study-rater", session.rater);
+  }
+
+  async function begin(tok, typed) {
+    session = await api("/api/session", undefined, tok);
+    token = tok;
+    keepToken(typed ? [typed, session.rater] : [session.rater], tok);
     pos = firstUnrated();
     render();
+  }
+
+  function resumeLink() {
+    return location.origin + "/#t=" + token;
   }
 
   async function next() {
     showError("");
     const clip = session.order[pos];
-    const body = {rater: session.rater, clip: clip.id};
+    const body = {clip: clip.id};
     for (const s of info.scores) body[s.key] = chosen(s.key);
     try {
-      await api("/api/rate", body);
+      await api("/api/rate", body, token);
     } catch (err) {
       showError(err.message);
       return;
@@ -142,6 +181,9 @@
     show("login");
     $("rater").value = session ? session.rater : "";
     $("instructions").textContent = "Your scores so far are saved. Enter the same name to go on where you stopped.";
+    $("resume").textContent = "To go on in another browser, open your own link (keep it to yourself): " +
+      resumeLink();
+    $("resume").hidden = false;
   }
 
   async function init() {
@@ -162,6 +204,15 @@
     $("stop").addEventListener("click", stop);
     $("review").addEventListener("click", () => { pos = 0; render(); });
     show("login");
+    const m = /^#t=([A-Za-z0-9_-]{16,64})$/.exec(location.hash);
+    if (m) {  // an invitation (or resume) link: the token is the rater's key; drop it from the address bar
+      history.replaceState(null, "", location.pathname);
+      try {
+        await begin(m[1]);
+      } catch (err) {
+        showError(err.message);
+      }
+    }
   }
 
   init();
