@@ -607,6 +607,9 @@ def test_served_clips_of_all_methods_have_one_frame_count_and_size(running):
 # ---- the page in a browser: the token stays with its rater --------------------------------------------
 @pytest.mark.browser
 def test_a_second_browser_cannot_take_a_name_but_the_link_resumes(running):
+    from browser import require_browser
+
+    require_browser()  # skips (fails in CI) before selenium is imported
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support import expected_conditions as EC
     from selenium.webdriver.support.ui import WebDriverWait

@@ -122,7 +122,10 @@ class Study:
         return name
 
     def login(self, body: Any, token: str | None) -> dict[str, Any]:
-        """A rater's token: a new one for a new name, the same one for its owner; 403 otherwise."""
+        """A rater's token: a new one for a new name, the same one for its owner; 403 otherwise.
+
+        Ratings saved before raters had tokens (a name with no row in ``raters``) belong to the
+        first login with that name."""
         if not isinstance(body, dict) or set(body) - {"rater"}:
             raise RequestError(HTTPStatus.BAD_REQUEST, "the request body must be a JSON object {rater}")
         name = normalise_rater(body.get("rater"))
