@@ -50,6 +50,7 @@ from sgm.metrics.multimodal import multimodal_gt_apd
 from sgm.metrics.protocol import pick_windows, sample_seed
 from sgm.metrics.reference_rows import REFERENCE_LABELS, REFERENCE_ROWS, reference_motions
 from sgm.metrics.scene_geometry import WindowGeometry
+from sgm.safety import defuse_links
 from sgm.training.module import SGMModule, absolute, real_motion
 
 log = logging.getLogger("sgm.eval")
@@ -226,7 +227,7 @@ def _evaluate(cfg: DictConfig) -> dict[str, Any]:
             pool.shutdown(wait=True, cancel_futures=True)
     results["seconds"] = t_all.rounded()
     (out_dir / "results.json").write_text(json.dumps(results, indent=1))
-    (out_dir / "results.md").write_text(results_markdown(results))
+    (out_dir / "results.md").write_text(defuse_links(results_markdown(results)))  # names: no script links
     plot_results(results, out_dir)
     results["out"] = str(out_dir)
     return results
