@@ -235,7 +235,7 @@ def test_fig7_errors(tiny_ckpts, tiny_synth, tmp_path):
     with pytest.raises(ValueError, match="num_samples must be >= 2"):
         fig7([tiny_ckpts["hp_gan"]], None, tiny_synth, tmp_path / "x.png", num_samples=1, progress=False)
     # the command line: one line, exit 2, nothing written (every checkpoint is loaded before sampling)
-    r = subprocess.run([sys.executable, "-m", "sgm.eval.fig7", f"ckpts=[{tiny_ckpts['hp_gan']},{tmp_path}/missing.ckpt]",
+    r = subprocess.run([sys.executable, "-m", "sgm.cli.fig7", f"ckpts=[{tiny_ckpts['hp_gan']},{tmp_path}/missing.ckpt]",
                         f"data.root={tiny_synth}", f"out={tmp_path}/x.png"], capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [f"sgm-fig7: error: ckpt={tmp_path}/missing.ckpt "
                                                                    "does not exist"]
