@@ -20,7 +20,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Sampler, default_collate, get_worker_info
 
 from sgm.data.format import Sequence, load_sequence
-from sgm.data.io import read_index
+from sgm.data.root import DataRoot
 from sgm.data.stats import compute_stats, load_stats, save_stats, stats_match
 from sgm.data.windows import (
     WindowSpec,
@@ -28,7 +28,6 @@ from sgm.data.windows import (
     check_root,
     extract_window,
     format_skips,
-    sequence_path,
     split_entries,
 )
 from sgm.geometry import depth_to_points
@@ -109,14 +108,13 @@ class WindowDataset(Dataset):
         if sequences is None:
             if root is None:
                 raise ValueError("WindowDataset needs a root or sequences")
-            check_root(root)
-            index = read_index(root)
-            entries = split_entries(index, split)
+            data = DataRoot.open(root)
+            entries = data.entries(split)
             if not entries:
-                present = sorted({e.get("split") for e in index["sequences"]})
+                present = sorted({e.get("split") for e in data.index["sequences"]})
                 raise EmptySplitError(f"{root}: split {split!r} has no sequences (splits present: {present})")
-            sequences = [load_sequence(sequence_path(root, e)) for e in entries]
-            all_scenes = sorted({e["scene_id"] for e in index["sequences"]})
+            sequences = [load_sequence(data.sequence_path(e)) for e in entries]
+            all_scenes = list(data.scene_names)
         else:
             sequences = list(sequences)
             all_scenes = sorted({s.scene_id for s in sequences})
@@ -233,21 +231,25 @@ class SceneMotionDataModule(L.LightningDataModule):
         self.val_set: WindowDataset | None = None
         self.test_sets: dict[str, WindowDataset] = {}
         self.stats: dict[str, Any] | None = None
-        self._index: dict[str, Any] | None = None
+        self._data: DataRoot | None = None
         self._tests_built = False
         self._val_built = False
 
     # ---- index-level facts (available before setup) ------------------------------------------
     @property
+    def data(self) -> DataRoot:
+        """The opened root (checked and its index read once, then handed to every dataset)."""
+        if self._data is None:
+            self._data = DataRoot.open(self.root)
+        return self._data
+
+    @property
     def index(self) -> dict[str, Any]:
-        if self._index is None:
-            check_root(self.root)
-            self._index = read_index(self.root)
-        return self._index
+        return self.data.index
 
     @property
     def scene_names(self) -> tuple[str, ...]:
-        return tuple(sorted({e["scene_id"] for e in self.index["sequences"]}))
+        return self.data.scene_names
 
     def _split_present(self, split: str | None) -> bool:
         return split is not None and bool(split_entries(self.index, split))
@@ -272,7 +274,7 @@ class SceneMotionDataModule(L.LightningDataModule):
 
     # ---- setup -----------------------------------------------------------------------------------
     def _dataset(self, split: str) -> WindowDataset:
-        return WindowDataset(self.root, split, self.spec, scene_names=self.scene_names)
+        return WindowDataset(self.data, split, self.spec, scene_names=self.scene_names)
 
     def setup(self, stage: str | None = None) -> None:
         check_root(self.root)

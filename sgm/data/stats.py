@@ -28,14 +28,12 @@ from typing import Any, Sequence as TypingSequence
 import numpy as np
 
 from sgm.data.format import DataFormatError, Sequence, load_sequence
-from sgm.data.io import read_index
 from sgm.data.windows import (
     WindowSpec,
     build_window_index,
     check_root,
     format_skips,
     sequence_path,
-    split_entries,
     window_motion,
 )
 from sgm.skeleton import JointSet, get_joint_set
@@ -89,7 +87,9 @@ def npz_array_shape(path: str | os.PathLike, key: str) -> tuple[int, ...]:
 
 def load_motion_only(root: Path, split: str) -> tuple[list[Sequence], list[tuple[int, int]]]:
     """Sequences of a split without their images, and each one's (H, W) image size."""
-    entries = split_entries(read_index(root), split)
+    from sgm.data.root import DataRoot
+
+    entries = DataRoot.open(root).entries(split)
     seqs, sizes = [], []
     for e in entries:
         path = sequence_path(root, e)

@@ -37,7 +37,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from sgm.data.datamodule import WindowDataset, collate_windows
-from sgm.data.io import read_index
+from sgm.data.root import DataRoot
 from sgm.data.windows import WindowSpec, check_root
 from sgm.eval import load_model
 from sgm.eval.families import (CollisionFamily, DiversityFamily, FidFamily, QualityFamily, Timer, bootstrap, plain_fid,
@@ -178,12 +178,12 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
 def _evaluate(cfg: DictConfig) -> dict[str, Any]:
     model = load_model(cfg.ckpt)
     hp = model.hparams
-    root = check_root(str(cfg.data.root))
+    root = DataRoot.open(str(cfg.data.root))  # checked and read once, handed to every reader below
     bundle_path = Path(str(cfg.erd.path)) if cfg.erd.path else default_bundle_path(root)
     if not bundle_path.is_file():
         raise FileNotFoundError(f"no ERD feature extractors at {bundle_path}: train them first with "
                                 f"sgm-eval task=train_erd data.root={root}")
-    data_js = {e["joint_set"] for e in read_index(root)["sequences"]}
+    data_js = root.joint_sets
     if data_js != {model.js.name}:
         raise ValueError(f"data.root={root} holds joint set(s) {', '.join(sorted(data_js))}, the checkpoint was "
                          f"trained on {model.js.name}")

@@ -305,10 +305,12 @@ def load_window_motions(root: str | os.PathLike, split: str = "train", spec=None
     (all valid windows), ``index_hash``, ``split``.
     """
     from sgm.data.stats import load_motion_only, single_joint_set
-    from sgm.data.windows import WindowSpec, build_window_index, check_root, window_motion
+    from sgm.data.windows import WindowSpec, build_window_index, window_motion
 
     spec = WindowSpec() if spec is None else spec
-    root = check_root(root)
+    from sgm.data.root import DataRoot
+
+    root = DataRoot.open(root)
     seqs, sizes = load_motion_only(root, split)
     js = single_joint_set(seqs, str(root), split)
     index, _ = build_window_index(seqs, spec, sizes)
