@@ -225,3 +225,18 @@ def test_val_loader_is_one_fixed_shuffle(root):
     assert first == again and sorted(first) == list(range(len(dm.val_set)))
     if len(first) > 3:
         assert first != sorted(first)
+
+
+def test_the_data_root_is_opened_once(tiny_synth, monkeypatch):
+    """Training, validation and test datasets share one opened root: index.json is read once
+    (not once per dataset, statistics and reference as before the DataRoot)."""
+    import sgm.data.root as root_mod
+
+    calls = []
+    real = root_mod.read_index
+    monkeypatch.setattr(root_mod, "read_index", lambda p: calls.append(p) or real(p))
+    dm = SceneMotionDataModule(tiny_synth, batch_size=4, seed=0, **DM_KW)
+    dm.setup(None)
+    assert dm.train_set is not None and dm.val_set is not None and dm.test_sets
+    assert len(calls) == 1, calls
+    assert {type(ds.data) for ds in (dm.train_set, dm.val_set, *dm.test_sets.values())} == {root_mod.DataRoot}

@@ -25,7 +25,6 @@ from sgm.data.stats import compute_stats, load_stats, save_stats, stats_match
 from sgm.data.windows import (
     WindowSpec,
     build_window_index,
-    check_root,
     extract_window,
     format_skips,
     split_entries,
@@ -103,12 +102,13 @@ class WindowDataset(Dataset):
                  sequences: TypingSequence[Sequence] | None = None,
                  scene_names: TypingSequence[str] | None = None):
         self.root = None if root is None else Path(root)
+        self.data: DataRoot | None = None  # the opened root (None for given sequences)
         self.split = split
         self.spec = spec
         if sequences is None:
             if root is None:
                 raise ValueError("WindowDataset needs a root or sequences")
-            data = DataRoot.open(root)
+            data = self.data = DataRoot.open(root)
             entries = data.entries(split)
             if not entries:
                 present = sorted({e.get("split") for e in data.index["sequences"]})
@@ -277,7 +277,7 @@ class SceneMotionDataModule(L.LightningDataModule):
         return WindowDataset(self.data, split, self.spec, scene_names=self.scene_names)
 
     def setup(self, stage: str | None = None) -> None:
-        check_root(self.root)
+        _ = self.data.index  # the folder checked (one line when missing) and its index read, once
         if stage in (None, "fit") and self.train_set is None:
             self.train_set = self._dataset(self.train_split)
         if stage in (None, "fit", "validate") and not self._val_built:
