@@ -104,10 +104,9 @@ def write_gif(frames: Sequence[Image.Image], path: str | Path, duration_ms: int)
         out += [gce, _image_block(f_block, f_gct, gct, box[0], box[1])]
         prev = cur
     out.append(TRAILER)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(b"".join(out))
-    return path
+    from sgm.atomic import write_bytes
+
+    return write_bytes(path, b"".join(out))
 
 
 def padding(n: int) -> bytes:
@@ -134,6 +133,8 @@ def pad_to_one_size(paths: Sequence[str | Path]) -> int:
         if not d.endswith(TRAILER) or d[:6] not in (b"GIF87a", b"GIF89a"):
             raise ValueError(f"{f}: not a complete GIF (no trailer): cannot pad it")
     target = max(len(d) for d in data) + PAD_MIN + 2
+    from sgm.atomic import write_bytes
+
     for f, d in zip(files, data):
-        f.write_bytes(d[:-1] + padding(target - len(d)) + TRAILER)
+        write_bytes(f, d[:-1] + padding(target - len(d)) + TRAILER)
     return target

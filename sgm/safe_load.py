@@ -36,6 +36,12 @@ def safe_globals() -> Iterator[None]:
 
 def load(path: str | os.PathLike, map_location: Any = "cpu", mmap: bool | None = None) -> Any:
     """``torch.load`` that runs no code from the file (raises on anything not allow-listed);
-    ``mmap`` maps the tensors instead of reading them (a quick look into a large checkpoint)."""
+    ``mmap`` maps the tensors instead of reading them (a quick look into a large checkpoint).
+    A file path is verified first (``sgm.atomic.verify_torch_file``: every record's CRC-32), so a
+    corrupted file raises ``sgm.atomic.CorruptFileError`` naming it instead of loading."""
+    if isinstance(path, (str, os.PathLike)):
+        from sgm.atomic import verify_torch_file
+
+        verify_torch_file(path)
     with safe_globals():
         return torch.load(path, map_location=map_location, weights_only=True, mmap=mmap)

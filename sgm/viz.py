@@ -74,8 +74,9 @@ def sample_sheet(rgb: np.ndarray, K: np.ndarray, real: np.ndarray, fake: np.ndar
     fig.canvas.draw()
     arr = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
     if path is not None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=100)
+        from sgm.atomic import save_figure
+
+        save_figure(fig, path, dpi=100)
     plt.close(fig)
     return arr
 
@@ -114,11 +115,10 @@ def motion_gif(rgb: np.ndarray, K: np.ndarray, real: np.ndarray, fake: np.ndarra
                 for a, b in js.bones:
                     d.line([tuple(p[t, a]), tuple(p[t, b])], fill=col, width=2)
         frames.append(canvas)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    frames[0].save(path, save_all=True, append_images=frames[1:], duration=round(1000 * frame_step / motion_fps),
-                   loop=0)
-    return path
+    from sgm.atomic import save_image
+
+    return save_image(frames[0], path, format="GIF", save_all=True, append_images=frames[1:],
+                      duration=round(1000 * frame_step / motion_fps), loop=0)
 
 
 #: One colour for every motion of a blinded clip (the validation GIF draws the truth green).

@@ -56,6 +56,11 @@ def check_data_config(cfg: DictConfig) -> Path:
     return out
 
 
+def _overwrite(cfg: DictConfig) -> bool | str:
+    """``overwrite`` as the writers take it: ``"all"`` also replaces the ERD bundle (keep_erd=false)."""
+    return bool(cfg.overwrite) and (True if cfg.get("keep_erd", True) else "all")
+
+
 def run_data(cfg: DictConfig) -> dict:
     """Build/convert as ``cfg`` says (the same function the CLI and the tests call)."""
     out = check_data_config(cfg)
@@ -65,7 +70,7 @@ def run_data(cfg: DictConfig) -> dict:
         if cfg.preset not in PRESETS:
             raise ValueError(f"preset={cfg.preset!r} is not a synthetic preset; choose one of {', '.join(PRESETS)}")
         result = build_synth(out, preset=cfg.preset, seed=int(cfg.seed), workers=cfg.workers,
-                             overwrite=bool(cfg.overwrite), progress=bool(cfg.progress),
+                             overwrite=_overwrite(cfg), progress=bool(cfg.progress),
                              summary=bool(cfg.summary))
     elif cfg.source == "prox":
         from sgm.data.prox import convert_prox
@@ -79,7 +84,7 @@ def run_data(cfg: DictConfig) -> dict:
                               height=p.height, window_step=p.window_step, min_frames=p.min_frames,
                               splits=OmegaConf.to_container(p.splits) or None, split_file=p.split_file,
                               default_split=p.default_split, recordings=recs,
-                              overwrite=bool(cfg.overwrite), progress=bool(cfg.progress))
+                              overwrite=_overwrite(cfg), progress=bool(cfg.progress))
         result.update(finalize(out, bool(cfg.summary)))
     else:
         from sgm.data.gta_im import convert_gta_im
@@ -90,7 +95,7 @@ def run_data(cfg: DictConfig) -> dict:
         g = cfg.gta_im
         result = convert_gta_im(Path(str(cfg.raw)), out, height=g.height, window_step=g.window_step,
                                 splits=OmegaConf.to_container(g.splits) or None, default_split=g.default_split,
-                                overwrite=bool(cfg.overwrite), progress=bool(cfg.progress), fps=g.fps,
+                                overwrite=_overwrite(cfg), progress=bool(cfg.progress), fps=g.fps,
                                 min_frames=g.min_frames, scenes=g.get("scenes"),
                                 split_file=g.get("split_file"))
         result.update(finalize(out, bool(cfg.summary)))

@@ -4,7 +4,8 @@
 #   sgm-data source=prox raw=/path/to/PROX out=data/prox prox.smplx_dir=/path/to/models
 source: synth          # synth | gta_im | prox
 out: data/${source}_${preset}
-overwrite: false
+overwrite: false       # true: replace a processed root (only what sgm-data wrote; other files are kept)
+keep_erd: true         # with overwrite: keep <out>/erd/ (the trained ERD bundle); false replaces it too
 progress: true
 summary: true          # write summary.json and contact_sheet.png into out
 

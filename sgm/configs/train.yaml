@@ -21,6 +21,8 @@ init_from: null          # start from this checkpoint's weights only (fresh opti
 sample_sheet: true       # after training: samples on test windows -> <run_dir>/samples/final.png
 val_samples: 3           # K motions per validation window (diversity and the image log)
 checkpoint_every: 200    # also keep checkpoints/batch_000200.ckpt ... every this many batches (null: off)
+last_checkpoint_minutes: 5  # also write checkpoints/last.ckpt every this many minutes of training, so a kill
+                         # loses at most that (0: after every batch; null: only at epoch ends and on SIGTERM/SIGINT)
 quick_eval:              # at every validation: Motion FID, non-collision, diversity on fixed val windows
   windows: 128           # 0: off
   num_samples: 3

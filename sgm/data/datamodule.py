@@ -42,9 +42,16 @@ class EpochShuffleSampler(Sampler[int]):
 
     def __init__(self, n: int, seed: int):
         self.n, self.seed, self.epoch = int(n), int(seed), 0
+        self._resume: tuple[int, int] | None = None
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
+
+    def resume_at(self, epoch: int, start: int) -> None:
+        """The next iteration over ``epoch`` starts at its ``start``-th index (a run resumed
+        mid-epoch: those windows were trained before the checkpoint); once, then every epoch is
+        whole again. ``__len__`` stays the whole epoch's (Lightning counts the batches so)."""
+        self.epoch, self._resume = int(epoch), (int(epoch), int(start))
 
     def __len__(self) -> int:
         return self.n
@@ -52,7 +59,38 @@ class EpochShuffleSampler(Sampler[int]):
     def __iter__(self):
         g = torch.Generator()
         g.manual_seed(self.seed * 1_000_003 + self.epoch)
-        return iter(torch.randperm(self.n, generator=g).tolist())
+        order = torch.randperm(self.n, generator=g).tolist()
+        resume, self._resume = self._resume, None
+        if resume is not None and resume[0] == self.epoch:
+            order = order[resume[1]:]
+        return iter(order)
+
+
+class ResumableLoader(DataLoader):
+    """The training loader: Lightning keeps its ``state_dict()`` in every checkpoint (the sampler's
+    epoch and how many of its batches were trained, read from the trainer through ``position``)
+    and hands it back to ``load_state_dict()`` on resume, where the sampler skips those batches, so
+    that a run resumed mid-epoch trains on the batches an uninterrupted run would."""
+
+    position = None  #: callable -> batches of the current epoch trained so far (set by the datamodule)
+
+    def state_dict(self) -> dict[str, Any]:
+        s = self.sampler
+        if not isinstance(s, EpochShuffleSampler) or self.position is None:
+            return {}
+        return {"epoch": int(s.epoch), "batches": int(self.position()), "batch_size": int(self.batch_size),
+                "windows": len(s)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        s = self.sampler
+        if not state or not isinstance(s, EpochShuffleSampler):
+            return
+        if int(state["windows"]) != len(s) or int(state["batch_size"]) != int(self.batch_size):
+            log.warning("the checkpoint's training loader had %s windows in batches of %s, this one %d in batches "
+                        "of %d: the resumed epoch starts from its beginning", state["windows"], state["batch_size"],
+                        len(s), self.batch_size)
+            return
+        s.resume_at(int(state["epoch"]), int(state["batches"]) * int(self.batch_size))
 
 
 class FixedShuffleSampler(EpochShuffleSampler):
@@ -302,12 +340,15 @@ class SceneMotionDataModule(L.LightningDataModule):
             stats = load_stats(self.root)
         except FileNotFoundError:
             stats = None
+        except ValueError as e:  # a cache: a corrupted or unreadable one is rebuilt
+            log.warning("%s; recomputing it", e)
+            stats = None
         if stats is not None and stats_match(stats, self.spec, self.joint_set) and stats.get("split") == self.train_split:
             return stats
         fresh = compute_stats(self.root, self.spec, sequences=train_seqs, split=self.train_split)
         if stats is None:
-            save_stats(self.root, fresh)
-            log.info("%s: computed and saved stats.json (%d training windows)", self.root, fresh["num_windows"])
+            path = save_stats(self.root, fresh)
+            log.info("%s: computed and saved %s (%d training windows)", self.root, path, fresh["num_windows"])
         else:
             log.warning("%s: stats.json was computed for other windows (%s, split %r); using statistics "
                         "recomputed in memory for length %d step %d", self.root, stats.get("window"),
@@ -319,9 +360,20 @@ class SceneMotionDataModule(L.LightningDataModule):
         sampler = EpochShuffleSampler(len(ds), int(self.seed)) if train and self.seed is not None else None
         if spread:  # one fixed shuffle: a few val batches then cover many sequences, not one
             sampler = FixedShuffleSampler(len(ds), 12345 if self.seed is None else int(self.seed))
-        return DataLoader(ds, batch_size=self.batch_size, shuffle=train and sampler is None, drop_last=train,
-                          sampler=sampler, num_workers=self.num_workers, pin_memory=self.pin_memory,
-                          persistent_workers=self.num_workers > 0, collate_fn=collate_windows)
+        cls = ResumableLoader if isinstance(sampler, EpochShuffleSampler) and train else DataLoader
+        loader = cls(ds, batch_size=self.batch_size, shuffle=train and sampler is None, drop_last=train,
+                     sampler=sampler, num_workers=self.num_workers, pin_memory=self.pin_memory,
+                     persistent_workers=self.num_workers > 0, collate_fn=collate_windows)
+        if cls is ResumableLoader:
+            loader.position = self._trained_batches
+        return loader
+
+    def _trained_batches(self) -> int:
+        """Batches of the current epoch that finished their training step (Lightning's count)."""
+        trainer = getattr(self, "trainer", None)
+        if trainer is None:
+            return 0
+        return int(trainer.fit_loop.epoch_loop.batch_progress.current.processed)
 
     def train_dataloader(self) -> DataLoader:
         if self.train_set is None:

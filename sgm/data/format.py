@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -219,15 +218,10 @@ def save_sequence(seq: Sequence, path: str | os.PathLike) -> Path:
     """Validate and write ``seq`` to ``path`` (a ``.npz``), atomically (temp file + rename)."""
     path = Path(path)
     validate_sequence(seq, path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            _write_npz(f, sequence_to_arrays(seq))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    from sgm.atomic import atomic_file
+
+    with atomic_file(path, "wb") as f:
+        _write_npz(f, sequence_to_arrays(seq))
     return path
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import multiprocessing
 import os
 import shutil
@@ -22,17 +23,31 @@ from typing import Any, Iterator
 
 from sgm.data.format import FORMAT_VERSION, DataFormatError, Sequence
 
+log = logging.getLogger(__name__)
+
 INDEX_NAME = "index.json"
 SEQUENCE_DIR = "sequences"
 
 
+#: What sgm-data writes into a processed root (besides the sequences its index lists): an older
+#: root without a manifest is taken to hold these (``overwrite=true`` replaces only them).
+DATA_FILES = (INDEX_NAME, "stats.json", "summary.json", "contact_sheet.png")
+#: The ERD bundle's folder (``sgm-eval task=train_erd``): kept by ``overwrite=true`` unless asked.
+ERD_DIR = "erd"
+
+
 @contextlib.contextmanager
-def atomic_output_dir(out: str | os.PathLike, overwrite: bool = False) -> Iterator[Path]:
+def atomic_output_dir(out: str | os.PathLike, overwrite: bool | str = False) -> Iterator[Path]:
     """Yield a temporary sibling folder of ``out``; on success it replaces ``out``.
 
     On any exception the temporary folder is removed and ``out`` is left as it was, so a
-    failed or interrupted build never leaves a half-written dataset behind.
+    failed or interrupted build never leaves a half-written dataset behind. Replacing an existing
+    root (``overwrite``) replaces only what sgm-data wrote there (its manifest, see
+    :func:`own_entries`): everything else in it -- and its ``erd/`` bundle unless ``overwrite`` is
+    ``"all"`` -- is moved into the new root, and named in one logged line.
     """
+    from sgm.atomic import normal_mode, start_manifest
+
     out = Path(out).resolve()
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} already exists (pass overwrite=true to replace it)")
@@ -41,17 +56,84 @@ def atomic_output_dir(out: str | os.PathLike, overwrite: bool = False) -> Iterat
     with _sigterm_as_interrupt():  # installed before the temporary folder exists
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
         try:
+            os.chmod(tmp, normal_mode(folder=True))  # mkdtemp's 0o700 would make the dataset private
+            start_manifest(tmp, "sgm-data")
             yield tmp
             if out.exists():
+                kept = _carry_over(out, tmp, keep_erd=overwrite != "all")
                 old = out.with_name(f".{out.name}.old-{os.getpid()}")
                 os.replace(out, old)
                 os.replace(tmp, out)
                 shutil.rmtree(old, ignore_errors=True)
+                if kept:
+                    log.warning("overwrite=true: replaced the processed dataset in %s; kept %s", out, kept)
             else:
                 os.replace(tmp, out)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
+
+
+def own_entries(root: Path) -> set[str]:
+    """The top-level entries and sequence files sgm-data wrote in ``root``: its manifest's, or
+    (an older root) the index, statistics, summary and the sequences the index lists."""
+    from sgm.atomic import manifest_entries
+
+    listed = manifest_entries(root)
+    if listed:
+        return {e.rstrip("/") for e in listed}
+    own = set(DATA_FILES)
+    try:
+        index = json.loads((root / INDEX_NAME).read_text())
+        own |= {e["file"] if "/" in e["file"] else f"{SEQUENCE_DIR}/{e['file']}" for e in index.get("sequences", [])}
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    return own
+
+
+def _carry_over(old: Path, new: Path, keep_erd: bool) -> str:
+    """Move what sgm-data did not write in ``old`` (and ``erd/`` when ``keep_erd``) into ``new``;
+    returns the words naming what was kept ("" for nothing)."""
+    from sgm.atomic import MANIFEST, record_written
+
+    own = own_entries(old)
+
+    def is_own(rel: str) -> bool:
+        return rel in own or any(rel.startswith(o + "/") for o in own)
+
+    keep: list[str] = []
+    for p in sorted(old.iterdir()):
+        if p.name == MANIFEST:
+            continue
+        if p.name == ERD_DIR:
+            if keep_erd:
+                keep.append(ERD_DIR)
+        elif p.name == SEQUENCE_DIR and p.is_dir() and not p.is_symlink():
+            keep += [f"{SEQUENCE_DIR}/{q.name}" for q in sorted(p.iterdir()) if not is_own(f"{SEQUENCE_DIR}/{q.name}")]
+        elif not is_own(p.name):
+            keep.append(p.name)
+    moved, renamed = [], []
+    for rel in keep:
+        target = new / rel
+        if target.exists() or target.is_symlink():
+            target = target.with_name(target.name + ".kept")
+            renamed.append(f"{rel} -> {target.relative_to(new).as_posix()}")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(old / rel, target)
+        if rel == ERD_DIR:
+            record_written(target, folder=True)
+        else:
+            moved.append(rel + ("/" if target.is_dir() else ""))
+    words = []
+    if ERD_DIR in keep:
+        words.append(f"{ERD_DIR}/ (the ERD bundle, trained on the previous data: train it again with sgm-eval "
+                     f"task=train_erd data.root={old}, or let overwrite replace it too with keep_erd=false)")
+    if moved:
+        words.append(f"{len(moved)} entries sgm-data did not write: " + ", ".join(moved[:6])
+                     + (f" (+{len(moved) - 6} more)" if len(moved) > 6 else ""))
+    if renamed:
+        words.append("renamed beside the new files of the same name: " + ", ".join(renamed))
+    return "; ".join(words)
 
 
 def is_processed_root(path: str | os.PathLike) -> bool:
@@ -103,11 +185,11 @@ def index_entry(seq: Sequence, file: str) -> dict[str, Any]:
 
 
 def write_index(root: Path, source: str, entries: list[dict[str, Any]], info: dict[str, Any]) -> Path:
+    from sgm.atomic import write_json
+
     index = {"format_version": FORMAT_VERSION, "source": source, "info": info,
              "sequences": sorted(entries, key=lambda e: e["name"])}
-    path = Path(root) / INDEX_NAME
-    path.write_text(json.dumps(index, indent=1, sort_keys=True))
-    return path
+    return write_json(Path(root) / INDEX_NAME, index, indent=1, sort_keys=True)
 
 
 def conversion_summary(out: str | os.PathLike, source: str, entries: list[dict[str, Any]],

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any, Sequence as TypingSequence
@@ -178,30 +177,47 @@ def _to_json(v):
     return v
 
 
+def _digest(content: dict[str, Any]) -> str:
+    import hashlib
+
+    return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()
+
+
 def save_stats(root: str | os.PathLike, stats: dict[str, Any]) -> Path:
-    """Write ``<root>/stats.json`` atomically (temp file in the same folder + rename)."""
-    root = Path(root)
-    path = root / STATS_NAME
-    fd, tmp = tempfile.mkstemp(prefix=".stats-", suffix=".json.tmp", dir=root)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(_to_json(stats), f, indent=1, sort_keys=True)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    """Write ``<root>/stats.json`` atomically (temp file in the same folder + rename), with the
+    SHA-256 of its content inside (``sha256``). A root that is not writable (a shared, read-only
+    dataset) gets it in its cache folder instead (``sgm.atomic.writable_folder``, logged)."""
+    from sgm.atomic import writable_folder, write_json
+
+    content = _to_json({k: v for k, v in stats.items() if k != "sha256"})
+    folder = writable_folder(Path(root), "the normalisation statistics (stats.json)")
+    return write_json(folder / STATS_NAME, {**content, "sha256": _digest(content)}, indent=1, sort_keys=True)
+
+
+def stats_path(root: str | os.PathLike) -> Path:
+    """Where ``stats.json`` of ``root`` is: in the root, else in its cache folder (read-only roots)."""
+    from sgm.atomic import cache_candidates
+
+    cands = [c / STATS_NAME for c in cache_candidates(Path(root))]
+    return next((c for c in cands if c.is_file()), cands[0])
 
 
 def load_stats(root: str | os.PathLike) -> dict[str, Any]:
-    """Read ``<root>/stats.json`` (arrays back as numpy float64, ``bones`` as int64)."""
-    path = Path(root) / STATS_NAME
+    """Read ``<root>/stats.json`` (arrays back as numpy float64, ``bones`` as int64); its content
+    is checked against the SHA-256 written inside (DataFormatError naming the file on a mismatch)."""
+    path = stats_path(root)
     if not path.is_file():
         raise FileNotFoundError(f"{path} does not exist (compute it with sgm.data.stats.compute_stats)")
     try:
         stats = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise DataFormatError(path, None, f"not valid JSON ({e})") from None
+    if not isinstance(stats, dict):
+        raise DataFormatError(path, None, "not a JSON object")
+    digest = stats.pop("sha256", None)
+    if digest is not None and digest != _digest(stats):
+        raise DataFormatError(path, "sha256", "the content does not match its SHA-256: the file changed after it "
+                                              "was written")
     for k in _ARRAY_KEYS:
         if k not in stats:
             raise DataFormatError(path, k, "missing")

@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-import json
 from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
@@ -112,8 +111,9 @@ def contact_sheet(root: str | Path, path: str | Path, max_tiles: int = 16, per_t
         ax.set_xlim(0, w)
         ax.set_ylim(h, 0)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
+    from sgm.atomic import save_figure
+
+    path = save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -123,5 +123,7 @@ def write_summary(root: str | Path, spec: WindowSpec = WindowSpec()) -> dict[str
     summary = summarize(root, spec)
     contact_sheet(root, root / "contact_sheet.png")
     summary["contact_sheet"] = "contact_sheet.png"
-    (root / "summary.json").write_text(json.dumps(summary, indent=1))
+    from sgm.atomic import write_json
+
+    write_json(root / "summary.json", summary, indent=1)
     return summary

@@ -112,6 +112,6 @@ def scene_png(rgb: np.ndarray, path: Path, scale: int = 2) -> Path:
 
     img = (np.clip(np.transpose(rgb, (1, 2, 0)), 0, 1) * 255).astype(np.uint8)
     S = img.shape[0]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(img).resize((S * scale, S * scale), Image.NEAREST).save(path)
-    return path
+    from sgm.atomic import save_image
+
+    return save_image(Image.fromarray(img).resize((S * scale, S * scale), Image.NEAREST), path)

@@ -25,7 +25,6 @@ above) and plots into ``out``.
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -36,6 +35,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
+from sgm.atomic import atomic_group, write_json, write_text
 from sgm.data.datamodule import WindowDataset, collate_windows
 from sgm.data.root import DataRoot
 from sgm.data.windows import WindowSpec, check_root
@@ -69,9 +69,11 @@ def train_erd(cfg: DictConfig) -> dict[str, Any]:
 def validate_eval_config(cfg: DictConfig, files: bool = True) -> None:
     """Check eval.yaml's values before any work (one line naming the key); with ``files`` also that
     ``ckpt`` (task=eval) and ``data.root`` exist. The sweep driver runs it before any trial."""
-    from sgm.training.checks import check_creatable, get_checked
+    from sgm.training.checks import check_creatable, check_finite, get_checked
     from sgm.data.format import SPLITS
     from sgm.errors import ConfigError
+
+    check_finite(OmegaConf.to_container(cfg, resolve=False))  # NaN / inf in any key
 
     for key in ("data.window_step", "data.crop_px"):  # "ckpt" (the training value), or a number
         if OmegaConf.select(cfg, key) != FROM_CKPT:
@@ -226,11 +228,19 @@ def _evaluate(cfg: DictConfig) -> dict[str, Any]:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
     results["seconds"] = t_all.rounded()
-    (out_dir / "results.json").write_text(json.dumps(results, indent=1))
-    (out_dir / "results.md").write_text(defuse_links(results_markdown(results)))  # names: no script links
-    plot_results(results, out_dir)
+    write_results(results, out_dir)
     results["out"] = str(out_dir)
     return results
+
+
+def write_results(results: dict[str, Any], out_dir: Path) -> None:
+    """results.json, results.md and plots.png, each written beside its target and fsync'd, then
+    all three renamed into place: a failed write (disk full, a file-size limit) replaces none of
+    the previous evaluation's files (``sgm.atomic.atomic_group``)."""
+    with atomic_group() as g:
+        write_json(out_dir / "results.json", results, group=g, indent=1)
+        write_text(out_dir / "results.md", defuse_links(results_markdown(results)), group=g)  # names: no script links
+        plot_results(results, out_dir, group=g)
 
 
 class _Inline:

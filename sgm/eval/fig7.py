@@ -14,7 +14,6 @@ writes the plot and, beside it, ``<out>.json`` (curves, names, checkpoints, sett
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -72,9 +71,9 @@ def plot_fig7(curves: Sequence[Sequence[float]], names: Sequence[str], out: str 
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
+    from sgm.atomic import save_figure
+
+    out = save_figure(fig, Path(out), dpi=120)
     plt.close(fig)
     return out
 
@@ -102,6 +101,8 @@ def fig7(ckpts: Sequence[str], names: Sequence[str] | None, root: str | Path, ou
     png = plot_fig7([r["curve"] for r in rows], labels, out, fps.pop(), num_samples)
     res = {"rows": rows, "data_root": str(root), "split": split, "num_samples": num_samples,
            "max_windows": max_windows, "seed": seed, "batch_size": batch_size, "png": str(png)}
-    png.with_suffix(".json").write_text(json.dumps(res, indent=1))
+    from sgm.atomic import write_json
+
+    write_json(png.with_suffix(".json"), res, indent=1)
     return res
 

@@ -19,6 +19,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+from sgm.atomic import write_text
 from sgm.eval.clips import GT, render_clips, sample_conditions
 from sgm.safety import html_link
 
@@ -179,7 +180,7 @@ def eval_page(eval_dir: str | Path, out: str | Path | None = None, samples: int 
              _plots([eval_dir / "plots.png"], assets)]
     if samples > 0:
         parts.append(samples_html([ckpt], [name], root, assets, split or splits[0], int(samples), seed))
-    (out / "index.html").write_text(_page(f"Evaluation: {name}", parts))
+    write_text(out / "index.html", _page(f"Evaluation: {name}", parts))
     return out / "index.html"
 
 
@@ -198,5 +199,5 @@ def sweep_page(sweep, report: dict[str, Any], runs: tuple[list[str], list[str], 
     elif samples > 0:
         parts.append("<h2>Samples</h2><p class='note'>Not drawn: no finished trial with a checkpoint and an "
                      "evaluation.</p>")
-    (out / "index.html").write_text(_page(f"Sweep: {sweep.name}", parts))
+    write_text(out / "index.html", _page(f"Sweep: {sweep.name}", parts))
     return out / "index.html"

@@ -56,7 +56,10 @@ def results_markdown(results: dict[str, Any]) -> str:
     return "\n".join(md)
 
 
-def plot_results(results: dict[str, Any], out_dir: Path) -> None:
+def plot_results(results: dict[str, Any], out_dir: Path, group=None) -> None:
+    """plots.png (atomically; ``group``: an ``sgm.atomic.AtomicGroup`` it joins)."""
+    from sgm.atomic import save_figure
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -77,5 +80,5 @@ def plot_results(results: dict[str, Any], out_dir: Path) -> None:
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(out_dir / "plots.png", dpi=110)
+    save_figure(fig, Path(out_dir) / "plots.png", group=group, dpi=110)
     plt.close(fig)

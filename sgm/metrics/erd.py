@@ -61,7 +61,6 @@ import copy
 import hashlib
 import math
 import os
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -72,6 +71,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from sgm.atomic import CorruptFileError
 from sgm.safe_load import load as safe_load
 
 __all__ = [
@@ -611,15 +611,9 @@ def save_erd_bundle(bundle: ERDBundle, path: str | os.PathLike) -> Path:
                    for L, m in bundle.models.items()},
         "norms": {L: n.to_dict() for L, n in bundle.norms.items()},
     }
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    from sgm.atomic import save_torch
+
+    return save_torch(payload, path)  # beside the target, fsync'd, renamed; its CRC-32s verified on load
 
 
 def _one_line(e: BaseException) -> str:
@@ -639,7 +633,9 @@ def load_erd_bundle(path: str | os.PathLike, joint_set: str | None = None,
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no ERD bundle (train one with sgm.metrics.erd.train_erd_bundle)")
     try:
-        payload = safe_load(path, map_location=map_location)
+        payload = safe_load(path, map_location=map_location)  # verified first (sgm.atomic.verify_torch_file)
+    except CorruptFileError as e:
+        raise ValueError(f"ERD bundle {e}: train it again with sgm-eval task=train_erd") from None
     except Exception as e:  # corrupted / truncated / not a torch file
         raise ValueError(f"{path}: not a readable ERD bundle ({_one_line(e)})") from None
     if not isinstance(payload, dict) or payload.get("format") != BUNDLE_FORMAT:

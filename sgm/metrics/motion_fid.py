@@ -25,7 +25,7 @@ covariance estimate is singular (the distance stays finite but is biased; report
 
 from __future__ import annotations
 
-import os
+import logging
 import time
 import warnings
 from pathlib import Path
@@ -37,6 +37,8 @@ from torchmetrics import Metric
 from sgm.metrics.erd import ERDBundle, motion_frame_features, torch_threads
 from sgm.metrics.frechet import frechet_distance, gaussian_from_features, gaussian_from_sums
 from sgm.safe_load import load as safe_load
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "CLIP_LENGTHS",
@@ -445,6 +447,10 @@ def reference_fid(bundle: ERDBundle, bundle_path: str | Path, root: str | Path, 
     t0 = time.perf_counter()
     fid = MotionFID(bundle, num_threads=num_threads, amp=amp)
     path = reference_cache_path(bundle_path, root, spec, windows, seed, amp) if cache else None
+    if path is not None:  # a read-only bundle folder keeps its cache in the cache home (sgm.atomic)
+        from sgm.atomic import cache_candidates
+
+        path = next((c / path.name for c in cache_candidates(path.parent) if (c / path.name).is_file()), path)
     if path is not None and path.is_file():
         try:
             states = safe_load(path)  # weights only (sgm.safe_load): a cache from elsewhere runs no code
@@ -456,8 +462,9 @@ def reference_fid(bundle: ERDBundle, bundle_path: str | Path, root: str | Path, 
                 n = int(getattr(fid, MotionFID._state("real", "n", fid.extractor_lengths[0], c)))
                 return fid, {"windows": n // max(1, (spec.length - 1) // c), "cached": True, "path": str(path),
                              "seconds": time.perf_counter() - t0}
-        except Exception:  # an unreadable cache is rebuilt, never trusted
-            pass
+        except Exception as e:  # an unreadable or corrupted cache is rebuilt, never trusted
+            log.warning("Motion FID reference cache %s is unreadable (%s): rebuilding it", path,
+                        str(e).splitlines()[0][:200] if str(e) else type(e).__name__)
         fid = MotionFID(bundle, num_threads=num_threads, amp=amp)
     ref, _ = load_window_motions(root, "train", spec, max_windows=int(windows), seed=int(seed))
     x = torch.from_numpy(ref)
@@ -469,11 +476,9 @@ def reference_fid(bundle: ERDBundle, bundle_path: str | Path, root: str | Path, 
     for s in it:
         fid.update(x[s:s + step], real=True)
     if path is not None:
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        try:
-            torch.save({k: getattr(fid, k).cpu() for k in fid._defaults}, tmp)
-            tmp.replace(path)
-        finally:
-            tmp.unlink(missing_ok=True)
+        from sgm.atomic import save_torch, writable_folder
+
+        folder = writable_folder(Path(bundle_path).parent, "Motion FID reference caches")
+        path = save_torch({k: getattr(fid, k).cpu() for k in fid._defaults}, folder / path.name)
     return fid, {"windows": int(x.shape[0]), "cached": False, "path": None if path is None else str(path),
                  "seconds": time.perf_counter() - t0}

@@ -9,7 +9,6 @@ alpha per score over the clips (units) and raters (coders), ordinal and interval
 from __future__ import annotations
 
 import datetime as dt
-import json
 from pathlib import Path
 from typing import Any
 
@@ -82,8 +81,11 @@ def study_report(study: str | Path, out: str | Path | None = None) -> dict[str, 
     report["markdown"] = markdown(report)
     target = Path(str(out)) if out is not None else path
     target.mkdir(parents=True, exist_ok=True)
-    (target / "report.md").write_text(report["markdown"])
-    (target / "report.json").write_text(json.dumps({k: v for k, v in report.items() if k != "markdown"}, indent=1))
+    from sgm.atomic import atomic_group, write_json, write_text
+
+    with atomic_group() as g:
+        write_text(target / "report.md", report["markdown"], group=g)
+        write_json(target / "report.json", {k: v for k, v in report.items() if k != "markdown"}, group=g, indent=1)
     report["out"] = str(target)
     return report
 

@@ -424,7 +424,9 @@ def run_sweep(sweep: Sweep, max_trials: int | None = None) -> optuna.Study:
     check_compose(sweep)
     revision = git_revision()  # when the worker starts: the code its trials run
     study = open_study(sweep)
-    (sweep.dir / "sweep.json").write_text(json.dumps(sweep.raw, indent=1, default=str))
+    from sgm.atomic import write_json
+
+    write_json(sweep.dir / "sweep.json", sweep.raw, indent=1, default=str)
     done_here, failures = 0, 0
     TS = optuna.trial.TrialState
     while max_trials is None or done_here < max_trials:

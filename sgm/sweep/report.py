@@ -263,8 +263,10 @@ def interval_section(records: list[dict[str, Any]], group_by: list[str], split: 
 
 
 def write_csv(rows: list[dict[str, Any]], cols: list[Column], path: Path) -> None:
+    from sgm.atomic import atomic_file
+
     keys = list(rows[0]["key"]) if rows else []
-    with open(path, "w", newline="") as f:
+    with atomic_file(path, "w") as f:
         w = csv.writer(f)
         w.writerow(keys + [x for c in cols for x in (f"{c.key}_mean", f"{c.key}_std")] + ["runs"])
         for r in rows:
@@ -337,8 +339,9 @@ def optuna_plots(study: optuna.Study, out_dir: Path) -> list[Path]:
             width = 4.5 * len(done[0].params) + 1.5 if name == "slices" else 6.0
             fig.set_size_inches(max(width, fig.get_size_inches()[0]), max(4.0, fig.get_size_inches()[1]))
             fig.tight_layout()
-        path = out_dir / f"{name}.png"
-        fig.savefig(path, dpi=100)
+        from sgm.atomic import save_figure
+
+        path = save_figure(fig, out_dir / f"{name}.png", dpi=100)
         plt.close(fig)
         saved.append(path)
     return saved
@@ -441,20 +444,19 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
     tail = [Path(notes).read_text().rstrip(), ""] if notes and Path(notes).is_file() else []
     local = ["Optuna plots: " + ", ".join(f"`{p.name}`" for p in plots) + f" in `{out_dir}`.", ""] if plots else []
     text = defuse_links("\n".join(lines + local + tail))  # names from sweep files: no script links
-    (out_dir / "table.md").write_text(text)
+    from sgm.atomic import write_bytes, write_text
+
+    write_text(out_dir / "table.md", text)
     target = out or sweep.report.get("out")
     if target:  # the committed copy carries its plots in <out without .md>/
-        import shutil
-
         plot_dir = Path(target).with_suffix("")
         if plots:
             plot_dir.mkdir(parents=True, exist_ok=True)
             for p in plots:
-                shutil.copyfile(p, plot_dir / p.name)
+                write_bytes(plot_dir / p.name, Path(p).read_bytes())
         links = ["Optuna plots: " + " ".join(f"![{p.stem}]({plot_dir.name}/{p.name})" for p in plots), ""] if plots else []
         text = defuse_links("\n".join(lines + links + tail))
-        Path(target).parent.mkdir(parents=True, exist_ok=True)
-        Path(target).write_text(text)
+        write_text(target, text)
     return {"markdown": text, "tables": tables, "plots": [str(p) for p in plots], "out": str(target or out_dir / "table.md"),
             "records": len(records)}
 

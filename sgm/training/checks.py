@@ -81,7 +81,26 @@ def check_against(cfg: DictConfig, reference: DictConfig, exempt: tuple[str, ...
     of another kind than the reference's (``model.alpha: expected a float, got 'abc'``)."""
     ref = OmegaConf.to_container(reference, resolve=False)
     got = OmegaConf.to_container(cfg, resolve=False)
+    check_finite(got)
     _walk(got, ref, "", exempt)
+
+
+def check_finite(node: Any, prefix: str = "", skip: tuple[str, ...] = ("hydra",)) -> None:
+    """Every number in a config is finite: ConfigError naming the first key that holds NaN or an
+    infinity (``model.alpha: expected a finite number, got nan``), ``trainer.*`` included. No key
+    of the suite means "no limit" by infinity (null does)."""
+    import math
+
+    if isinstance(node, dict):
+        for k, v in node.items():
+            if not prefix and k in skip:
+                continue
+            check_finite(v, f"{prefix}{k}.", skip)
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            check_finite(v, f"{prefix[:-1]}[{i}].", skip)
+    elif isinstance(node, float) and not math.isfinite(node):
+        raise ConfigError(f"{prefix[:-1]}: expected a finite number, got {node}")
 
 
 def _walk(got: Any, ref: Any, prefix: str, exempt: tuple[str, ...]) -> None:
@@ -155,6 +174,8 @@ def get_checked(cfg: DictConfig, key: str, kind: type, low: float | None = None,
     if not ok or isinstance(v, bool):
         what = "a number" if kind is float else "an integer"
         raise ConfigError(f"{key}: expected {what}{' or null' if nullable else ''}, got {v!r}")
+    if isinstance(v, float) and v != v or v in (float("inf"), float("-inf")):
+        raise ConfigError(f"{key}: expected a finite number, got {v}")
     if low is not None and (v <= low if above else v < low):
         raise ConfigError(f"{key} must be {'>' if above else '>='} {low:g}, got {v}")
     return v

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import os
-import shutil
+import signal
 import sys
 import time
 import zipfile
@@ -21,13 +20,17 @@ from omegaconf import DictConfig, OmegaConf
 from sgm.data.datamodule import SceneMotionDataModule
 from sgm.data.io import read_index
 from sgm.data.windows import check_root, sequence_path
-from sgm.training.checks import check_creatable, get_checked
+from sgm.training.checks import check_creatable, check_finite, get_checked
+from sgm.training.checkpoint_io import AtomicCheckpointIO
+from sgm.training.interrupt import LastCheckpoint, StopSignals, TrainingInterrupted, _Stop
+from sgm.atomic import CorruptFileError, record_written, write_json
 from sgm.errors import ConfigError, first_line
 from sgm.safe_load import load as safe_load
 from sgm.safe_load import safe_globals
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
 from sgm.models.build import check_arch
 from sgm.training.module import SGMModule, absolute, describe, real_motion
+from sgm.training.run_dir import check_reads_survive, previous_run, replace_previous_run, resume_hint
 
 log = logging.getLogger("sgm.training.train")
 
@@ -85,34 +88,24 @@ def check_run_dir(cfg: DictConfig) -> Path:
     check_creatable(run_dir, "run_dir")
     if previous_run(run_dir) and not cfg.get("overwrite") and cfg.get("ckpt_path") is None:
         raise ConfigError(f"run_dir={run_dir} holds another run ({previous_run(run_dir)}): choose another "
-                          "run_dir, resume it with ckpt_path=last, or replace it with overwrite=true")
+                          f"run_dir, resume it with {resume_hint(run_dir)}, or replace it with overwrite=true")
+    if previous_run(run_dir) and cfg.get("overwrite") and cfg.get("ckpt_path") is None:
+        check_reads_survive(run_dir, files_read(cfg))
     return run_dir
 
 
-#: What a finished or started run leaves in its run_dir (``overwrite=true`` deletes these first).
-RUN_OUTPUTS = ("checkpoints", "samples", "csv", "eval", "result.json")
-
-
-def previous_run(run_dir: Path) -> str | None:
-    """The first output of an earlier run found in ``run_dir`` (None for an empty or fresh one)."""
-    if (run_dir / "result.json").is_file():
-        return "result.json"
-    ck = run_dir / "checkpoints"
-    if ck.is_dir() and any(ck.glob("*.ckpt")):
-        return "checkpoints/" + sorted(p.name for p in ck.glob("*.ckpt"))[0]
-    return None
+def files_read(cfg: DictConfig) -> dict[str, Any]:
+    """The files this training command reads (``overwrite=true`` never deletes them)."""
+    q = cfg.get("quick_eval") or {}
+    return {"init_from": cfg.get("init_from"), "ckpt_path": cfg.get("ckpt_path") if cfg.get("ckpt_path") != "last" else None,
+            "model.scene_encoder.pretrained_path": OmegaConf.select(cfg, "model.scene_encoder.pretrained_path"),
+            "quick_eval.bundle_path": q.get("bundle_path"), "data.root": cfg.data.root}
 
 
 def _prepare_run_dir(cfg: DictConfig) -> Path:
     run_dir = check_run_dir(cfg)
     if cfg.get("overwrite") and cfg.get("ckpt_path") is None and previous_run(run_dir):
-        log.warning("overwrite=true: replacing the run in %s", run_dir)
-        for name in RUN_OUTPUTS:
-            p = run_dir / name
-            if p.is_dir():
-                shutil.rmtree(p)
-            elif p.exists():
-                p.unlink()
+        log.warning("%s", replace_previous_run(run_dir, files_read(cfg)))
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -144,6 +137,7 @@ def check_resume(cfg: DictConfig, module: SGMModule, ckpt: str) -> None:
 def validate_config(cfg: DictConfig) -> None:
     """Check every value that would otherwise fail late (or silently); one line per problem."""
     m, a, d = cfg.model, cfg.ablation, cfg.data
+    check_finite(OmegaConf.to_container(cfg, resolve=False))  # NaN / inf in any key, trainer.* too
     for k in ABLATION_KEYS:
         if k not in a:
             raise ConfigError(f"ablation.{k} is missing (ablation options: csgn, csgn_split, m, md, mdp, mdc, mdpc, "
@@ -187,6 +181,7 @@ def validate_config(cfg: DictConfig) -> None:
     get_checked(cfg, "seed", int)
     get_checked(cfg, "val_samples", int, 1)
     get_checked(cfg, "checkpoint_every", int, 1, nullable=True)
+    get_checked(cfg, "last_checkpoint_minutes", float, 0, nullable=True)
     get_checked(cfg, "data.batch_size", int, 1)
     get_checked(cfg, "data.num_workers", int, 0)
     get_checked(cfg, "data.window_step", int, 1)
@@ -258,6 +253,8 @@ def _load_resume(p: Path) -> dict:
         raise ConfigError(f"ckpt_path={p} does not exist")
     try:
         state = safe_load(p)
+    except CorruptFileError as e:
+        raise ConfigError(f"ckpt_path={e} (resume from another checkpoint of the run)") from None
     except Exception as e:
         raise ConfigError(f"ckpt_path={p} is not a loadable checkpoint ({type(e).__name__}: {first_line(e)[:200]})") from None
     if not isinstance(state, dict) or not isinstance(state.get("state_dict"), dict):
@@ -328,6 +325,7 @@ def _trainer_kwargs(cfg: DictConfig) -> dict[str, Any]:
 def make_trainer(cfg: DictConfig, run_dir: Path, loggers, callbacks: list, fast: bool) -> L.Trainer:
     """The Lightning Trainer of ``cfg.trainer``; its refusals name the ``trainer.*`` key."""
     kw = _trainer_kwargs(cfg)
+    kw.setdefault("plugins", [AtomicCheckpointIO()])  # every checkpoint save atomic, every load verified
     try:
         return L.Trainer(default_root_dir=str(run_dir), logger=loggers, callbacks=callbacks,
                          enable_checkpointing=not fast, **kw)
@@ -390,8 +388,18 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
     ``callbacks`` are added to the trainer's (the sweep driver passes its pruning and budget
     callbacks). With ``finish_wandb=False`` the wandb run stays open (``result["wandb_run"]``)
     so that the caller can log evaluation results into the same run and finish it.
+
+    The run holds its run_dir's lock throughout (``sgm.training.run_dir``); SIGTERM / SIGINT save
+    ``last.ckpt`` and raise ``TrainingInterrupted`` (``sgm.training.interrupt``).
     """
+    from sgm.training.run_dir import session
+
     validate_config(cfg)
+    with StopSignals() as signals, session(check_run_dir(cfg)):
+        return _train(cfg, callbacks, finish_wandb, signals)
+
+
+def _train(cfg: DictConfig, callbacks: list[L.Callback] | None, finish_wandb: bool, signals: StopSignals) -> dict[str, Any]:
     L.seed_everything(int(cfg.seed), workers=True)
     run_dir = _prepare_run_dir(cfg)
     dm = make_datamodule(cfg)
@@ -415,7 +423,7 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
     ckpt = cfg.get("ckpt_path")
     if ckpt == "last":
         ckpt = str(run_dir / "checkpoints" / "last.ckpt")
-    loggers = make_loggers(cfg, run_dir, resume_id=wandb_id_of(ckpt) if cfg.logger.kind == "wandb" else None)
+    loggers = _recorded_loggers(cfg, run_dir, ckpt)
     callbacks = list(callbacks or [])
     if cfg.get("max_batches"):
         callbacks.append(StopAfterBatches(int(cfg.max_batches)))
@@ -423,7 +431,12 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
     if not fast:
         from lightning.pytorch.callbacks import ModelCheckpoint
 
-        callbacks.append(ModelCheckpoint(dirpath=str(run_dir / "checkpoints"), save_last=True, save_top_k=0))
+        callbacks.append(ModelCheckpoint(dirpath=str(run_dir / "checkpoints"), save_last=True, save_top_k=0,
+                                         enable_version_counter=False))  # last.ckpt is LastCheckpoint's too
+    last = LastCheckpoint(None if fast else run_dir / "checkpoints" / "last.ckpt", cfg.get("last_checkpoint_minutes"),
+                          signals)
+    callbacks.append(last)
+    if not fast:
         if cfg.get("checkpoint_every"):
             callbacks.append(BatchCheckpoints(run_dir / "checkpoints", int(cfg.checkpoint_every)))
         q = cfg.get("quick_eval")
@@ -452,7 +465,7 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
     t0 = time.time()
     try:
         with safe_globals():  # resume runs no code from the file
-            trainer.fit(module, datamodule=dm, ckpt_path=ckpt, weights_only=True)
+            _fit(trainer, module, dm, ckpt, last, signals, run_dir)
     finally:
         result["fit_seconds"] = time.time() - t0
         result["batches_seen"] = module.batches_seen
@@ -474,13 +487,46 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
         final = run_dir / "checkpoints" / "final.ckpt"
         trainer.save_checkpoint(final)
         result["checkpoint"] = str(final)
+        io_seconds = trainer.strategy.checkpoint_io.seconds if isinstance(trainer.strategy.checkpoint_io,
+                                                                         AtomicCheckpointIO) else []
+        result["checkpoint_write_seconds"] = [round(x, 3) for x in io_seconds]
     if evidence:
         result["stats_final"] = statistics_on(module, dm.val_dataloader(), seed=int(cfg.seed))
         result["sample_sheet"] = str(write_sample_sheet(module, dm, run_dir / "samples" / "final.png", int(cfg.seed)))
     if not fast:
-        (run_dir / "result.json").write_text(
-            json.dumps({k: v for k, v in result.items() if k != "wandb_run"}, indent=1, default=str))
+        write_json(run_dir / "result.json", {k: v for k, v in result.items() if k != "wandb_run"}, indent=1, default=str)
     return result
+
+
+def _fit(trainer: L.Trainer, module: SGMModule, dm, ckpt, last: LastCheckpoint, signals: StopSignals,
+         run_dir: Path) -> None:
+    """``trainer.fit`` where a stop signal (SIGTERM / SIGINT) ends in ``TrainingInterrupted`` with
+    ``last.ckpt`` saved at the end of the batch it arrived in (``sgm.training.interrupt``)."""
+    try:
+        trainer.fit(module, datamodule=dm, ckpt_path=ckpt, weights_only=True)
+    except (_Stop, TrainingInterrupted, SystemExit) as e:  # Lightning turns a KeyboardInterrupt into sys.exit(1)
+        if signals.signum is None and not isinstance(e, _Stop):
+            raise
+        raise TrainingInterrupted(signals.signum or signal.SIGINT, run_dir, last.saved, module.batches_seen) from None
+    if signals.signum is not None:  # the signal came after the last batch: save where the loop ended
+        last.save(trainer)
+        raise TrainingInterrupted(signals.signum, run_dir, last.saved, module.batches_seen)
+
+
+def _recorded_loggers(cfg: DictConfig, run_dir: Path, ckpt):
+    """``make_loggers``, with what the loggers create in run_dir listed in its manifest."""
+    from sgm.training.run_dir import record_new
+
+    if cfg.logger.kind == "csv":
+        for f in ("metrics.csv", "hparams.yaml"):
+            record_written(run_dir / "csv" / f)
+    before = {p.name for p in (run_dir / "wandb").iterdir()} if (run_dir / "wandb").is_dir() else set()
+    loggers = make_loggers(cfg, run_dir, resume_id=wandb_id_of(ckpt) if cfg.logger.kind == "wandb" else None)
+    for lg in loggers or []:
+        if type(lg).__name__ == "WandbLogger":
+            _ = lg.experiment  # wandb creates its run folder now
+            record_new(run_dir, "wandb", before)
+    return loggers
 
 
 @torch.no_grad()
