@@ -149,6 +149,12 @@ def atomic_file(path: str | os.PathLike, mode: str = "wb", *, group: AtomicGroup
             group.pending.append((tmp, path))
             return
         os.replace(tmp, path)
+    except OSError as e:  # disk full, a file-size limit ...: named by the target, which is left as it was
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        if e.filename in (None, str(tmp)) and e.errno is not None:
+            raise type(e)(e.errno, f"{e.strerror or e} (nothing replaced)", str(path)) from None
+        raise
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
@@ -187,8 +193,31 @@ def save_torch(obj: Any, path: str | os.PathLike, *, group: AtomicGroup | None =
     import torch
 
     with atomic_file(path, "wb", group=group) as f:
-        torch.save(obj, f)
+        w = _KeepWriteError(f)
+        try:
+            torch.save(obj, w)
+        except RuntimeError:  # torch's zip writer hides the OSError of a failed write (disk full ...)
+            if w.error is not None:
+                raise w.error from None
+            raise
     return Path(path)
+
+
+class _KeepWriteError:
+    """A file object that remembers the OSError of a failed ``write`` (see :func:`save_torch`)."""
+
+    def __init__(self, f):
+        self._f, self.error = f, None
+
+    def write(self, b):
+        try:
+            return self._f.write(b)
+        except OSError as e:
+            self.error = e
+            raise
+
+    def __getattr__(self, name):
+        return getattr(self._f, name)
 
 
 def save_figure(fig, path: str | os.PathLike, *, group: AtomicGroup | None = None, **savefig_kw: Any) -> Path:

@@ -129,7 +129,8 @@ def _carry_over(old: Path, new: Path, keep_erd: bool) -> str:
         words.append(f"{ERD_DIR}/ (the ERD bundle, trained on the previous data: train it again with sgm-eval "
                      f"task=train_erd data.root={old}, or let overwrite replace it too with keep_erd=false)")
     if moved:
-        words.append(f"{len(moved)} entries sgm-data did not write: " + ", ".join(moved[:6])
+        words.append(f"{len(moved)} {'entry' if len(moved) == 1 else 'entries'} sgm-data did not write: "
+                     + ", ".join(moved[:6])
                      + (f" (+{len(moved) - 6} more)" if len(moved) > 6 else ""))
     if renamed:
         words.append("renamed beside the new files of the same name: " + ", ".join(renamed))

@@ -18,9 +18,15 @@ def load_model(ckpt: str | Path, map_location: str = "cpu") -> SGMModule:
     from sgm.safe_load import safe_globals
     from sgm.training.module import SGMModule
 
+    from sgm.atomic import CorruptFileError, verify_torch_file
+
     p = Path(str(ckpt))
     if not p.is_file():
         raise FileNotFoundError(f"ckpt={p} does not exist")
+    try:
+        verify_torch_file(p)  # every record's CRC-32: a corrupted file is refused, not evaluated
+    except CorruptFileError as e:
+        raise ValueError(f"ckpt={e}") from None
     try:
         # weights only: a checkpoint a user was handed must not run code when it is read
         with safe_globals():

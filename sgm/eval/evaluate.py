@@ -35,14 +35,13 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
-from sgm.atomic import atomic_group, write_json, write_text
 from sgm.data.datamodule import WindowDataset, collate_windows
 from sgm.data.root import DataRoot
 from sgm.data.windows import WindowSpec, check_root
 from sgm.eval import load_model
 from sgm.eval.families import (CollisionFamily, DiversityFamily, FidFamily, QualityFamily, Timer, bootstrap, plain_fid,
                                plain_nc, reference_bootstrap)
-from sgm.eval.report import plot_results, results_markdown
+from sgm.eval.report import results_markdown, write_results  # noqa: F401 (results_markdown: sgm.eval.html reads it here)
 from sgm.metrics.bootstrap import fold_assignment
 from sgm.metrics.erd import default_bundle_path, load_erd_bundle, train_erd_bundle
 from sgm.metrics.motion_fid import MotionFID, reference_fid
@@ -50,7 +49,6 @@ from sgm.metrics.multimodal import multimodal_gt_apd
 from sgm.metrics.protocol import pick_windows, sample_seed
 from sgm.metrics.reference_rows import REFERENCE_LABELS, REFERENCE_ROWS, reference_motions
 from sgm.metrics.scene_geometry import WindowGeometry
-from sgm.safety import defuse_links
 from sgm.training.module import SGMModule, absolute, real_motion
 
 log = logging.getLogger("sgm.eval")
@@ -101,6 +99,11 @@ def validate_eval_config(cfg: DictConfig, files: bool = True) -> None:
         vals = list(OmegaConf.select(cfg, key) or [])
         if not vals or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in vals):
             raise ConfigError(f"{key} must be a non-empty list of positive numbers, got {vals}")
+    longest = WindowSpec().length - 1  # the generated frames of a window: the longest ERD clip
+    for i, v in enumerate(OmegaConf.select(cfg, "erd.lengths") or []):
+        if not (isinstance(v, int) and 2 <= v <= longest):
+            raise ConfigError(f"erd.lengths[{i}]={v}: an ERD is trained on clips of 2 to {longest} frames (the "
+                              "generated frames of a window)")
     try:
         _settings(cfg)
     except ValueError as e:
@@ -231,16 +234,6 @@ def _evaluate(cfg: DictConfig) -> dict[str, Any]:
     write_results(results, out_dir)
     results["out"] = str(out_dir)
     return results
-
-
-def write_results(results: dict[str, Any], out_dir: Path) -> None:
-    """results.json, results.md and plots.png, each written beside its target and fsync'd, then
-    all three renamed into place: a failed write (disk full, a file-size limit) replaces none of
-    the previous evaluation's files (``sgm.atomic.atomic_group``)."""
-    with atomic_group() as g:
-        write_json(out_dir / "results.json", results, group=g, indent=1)
-        write_text(out_dir / "results.md", defuse_links(results_markdown(results)), group=g)  # names: no script links
-        plot_results(results, out_dir, group=g)
 
 
 class _Inline:

@@ -56,6 +56,20 @@ def results_markdown(results: dict[str, Any]) -> str:
     return "\n".join(md)
 
 
+def write_results(results: dict[str, Any], out_dir: str | Path) -> None:
+    """results.json, results.md and plots.png into ``out_dir``, each written beside its target and
+    fsync'd, then all three renamed into place: a failed write (disk full, a file-size limit)
+    replaces none of the previous evaluation's files (``sgm.atomic.atomic_group``)."""
+    from sgm.atomic import atomic_group, write_json, write_text
+    from sgm.safety import defuse_links
+
+    out_dir = Path(out_dir)
+    with atomic_group() as g:
+        write_json(out_dir / "results.json", results, group=g, indent=1)
+        write_text(out_dir / "results.md", defuse_links(results_markdown(results)), group=g)  # names: no script links
+        plot_results(results, out_dir, group=g)
+
+
 def plot_results(results: dict[str, Any], out_dir: Path, group=None) -> None:
     """plots.png (atomically; ``group``: an ``sgm.atomic.AtomicGroup`` it joins)."""
     from sgm.atomic import save_figure

@@ -171,6 +171,13 @@ def load_sweep(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
             _set_dotted(raw, key, yaml.safe_load(value) if value != "" else None)
         else:
             extra_train.append(ov)
+    from sgm.errors import ConfigError
+    from sgm.training.checks import check_finite
+
+    try:
+        check_finite(raw)  # NaN / inf anywhere in the sweep file (bounds, constraints, budgets ...)
+    except ConfigError as e:
+        raise SweepError(f"{path}: {e}") from None
     unknown = sorted(set(raw) - KNOWN_KEYS)
     if unknown:
         raise SweepError(f"{path}: unknown key {unknown[0]!r} (known: {', '.join(sorted(KNOWN_KEYS))})")

@@ -99,6 +99,25 @@ def acquire(run_dir: str | os.PathLike) -> None:
     _LOCKS[key] = _Held(path, fd)
 
 
+def check_not_busy(run_dir: str | os.PathLike) -> None:
+    """ConfigError naming the holder's pid when another process holds ``run_dir``'s lock (a probe:
+    nothing is created or kept)."""
+    path = Path(run_dir) / LOCK_NAME
+    if holds_lock(run_dir) or not path.is_file():
+        return
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
+    except OSError:
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        raise ConfigError(f"run_dir={run_dir} is in use by another sgm-train (pid {_holder(path)}, lock "
+                          f"{path}): one writer per run_dir; wait for it to end or choose another run_dir") from None
+    finally:
+        os.close(fd)  # closing drops the probe's lock
+
+
 def release(run_dir: str | os.PathLike) -> None:
     """Give the lock back (the last release of this process removes the lock file)."""
     key = _key(run_dir)
@@ -181,16 +200,23 @@ def check_reads_survive(run_dir: str | os.PathLike, reads: dict[str, str | os.Pa
                               "run_dir")
 
 
+def check_replaceable_run(run_dir: str | os.PathLike, reads: dict[str, str | os.PathLike | None]) -> None:
+    """Before ``overwrite=true`` touches a run_dir holding a run: it must have a manifest (else
+    nothing tells the run's files from the user's), and no file the command reads may be one the
+    run writes again (:func:`check_reads_survive`). ConfigError in one line otherwise."""
+    run_dir = Path(run_dir)
+    if not (run_dir / MANIFEST).is_file():
+        raise ConfigError(f"run_dir={run_dir} holds {previous_run(run_dir) or 'files'} but no {MANIFEST} (a run of "
+                          "an older sgm version, or files not written by sgm-train): overwrite=true deletes only the "
+                          "files a run listed there; move them away or choose another run_dir")
+    check_reads_survive(run_dir, reads)
+
+
 def replace_previous_run(run_dir: str | os.PathLike, reads: dict[str, str | os.PathLike | None]) -> str:
     """``overwrite=true``: delete the files ``run_dir``'s manifest lists (except those the command
     reads, ``reads``: key -> path) and return the one line saying what was deleted and kept."""
     run_dir = Path(run_dir)
-    what = previous_run(run_dir)
-    if not (run_dir / MANIFEST).is_file():
-        raise ConfigError(f"run_dir={run_dir} holds {what or 'files'} but no {MANIFEST} (a run of an older sgm "
-                          "version, or files not written by sgm-train): overwrite=true deletes only the files a run "
-                          "listed there; move them away or choose another run_dir")
-    check_reads_survive(run_dir, reads)
+    check_replaceable_run(run_dir, reads)
     protected = {k: Path(os.path.realpath(Path(str(v)).expanduser())) for k, v in reads.items() if v}
     root = Path(os.path.realpath(run_dir))
     deleted, kept_read, remaining = [], [], []
@@ -223,7 +249,7 @@ def replace_previous_run(run_dir: str | os.PathLike, reads: dict[str, str | os.P
     if kept_read:
         parts.append(f"kept {_shown(kept_read)}")
     if others:
-        parts.append(f"kept {len(others)} files it did not write: {_shown(others)}")
+        parts.append(f"kept {len(others)} {'file' if len(others) == 1 else 'files'} it did not write: {_shown(others)}")
     return "; ".join(parts)
 
 

@@ -30,7 +30,8 @@ from sgm.safe_load import safe_globals
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
 from sgm.models.build import check_arch
 from sgm.training.module import SGMModule, absolute, describe, real_motion
-from sgm.training.run_dir import check_reads_survive, previous_run, replace_previous_run, resume_hint
+from sgm.training.run_dir import (check_not_busy, check_replaceable_run, previous_run, replace_previous_run,
+                                   resume_hint)
 
 log = logging.getLogger("sgm.training.train")
 
@@ -86,11 +87,12 @@ def check_run_dir(cfg: DictConfig) -> Path:
     if run_dir.exists() and not run_dir.is_dir():
         raise ConfigError(f"run_dir={run_dir} is a file, not a folder")
     check_creatable(run_dir, "run_dir")
+    check_not_busy(run_dir)  # another sgm-train writing there: one line naming its pid
     if previous_run(run_dir) and not cfg.get("overwrite") and cfg.get("ckpt_path") is None:
         raise ConfigError(f"run_dir={run_dir} holds another run ({previous_run(run_dir)}): choose another "
                           f"run_dir, resume it with {resume_hint(run_dir)}, or replace it with overwrite=true")
     if previous_run(run_dir) and cfg.get("overwrite") and cfg.get("ckpt_path") is None:
-        check_reads_survive(run_dir, files_read(cfg))
+        check_replaceable_run(run_dir, files_read(cfg))
     return run_dir
 
 
@@ -183,6 +185,9 @@ def validate_config(cfg: DictConfig) -> None:
     get_checked(cfg, "checkpoint_every", int, 1, nullable=True)
     get_checked(cfg, "last_checkpoint_minutes", float, 0, nullable=True)
     get_checked(cfg, "data.batch_size", int, 1)
+    if int(d.batch_size) < 2:
+        raise ConfigError(f"data.batch_size must be >= 2, got {d.batch_size} (the scene encoder's batch norm needs "
+                          "at least two windows per training batch)")
     get_checked(cfg, "data.num_workers", int, 0)
     get_checked(cfg, "data.window_step", int, 1)
     get_checked(cfg, "data.crop_px", int, 1, nullable=True)
@@ -252,7 +257,7 @@ def _load_resume(p: Path) -> dict:
     if not p.is_file():
         raise ConfigError(f"ckpt_path={p} does not exist")
     try:
-        state = safe_load(p)
+        state = safe_load(p, mmap=True)  # verified first (every record's CRC-32); tensors mapped, not read
     except CorruptFileError as e:
         raise ConfigError(f"ckpt_path={e} (resume from another checkpoint of the run)") from None
     except Exception as e:
