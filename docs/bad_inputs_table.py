@@ -1,5 +1,6 @@
 """Writes docs/bad_inputs.md from the catalogues in tests/test_bad_inputs.py (``CASES``, the
-commands) and tests/test_study_security.py (``PROBES``, the study server):
+commands), tests/test_nothing_lost.py (``SAFETY``: kills, corruption, overwrite, concurrency,
+resource limits) and tests/test_study_security.py (``PROBES``, the study server):
 ``python docs/bad_inputs_table.py > docs/bad_inputs.md``. The test suite checks that the file
 is up to date (it never writes it)."""
 
@@ -10,7 +11,7 @@ from pathlib import Path
 
 HEAD = """# Bad inputs: what each command says
 
-Every case below ends with exit status 2 and one line `<command>: error: <message>` that contains
+Every case of the first table ends with exit status 2 and one line `<command>: error: <message>` that contains
 the text in the last column (the key, value or file at fault); no traceback, nothing written or
 changed on disk, and no code run from the malicious files. `tests/test_bad_inputs.py` runs each
 case (the arguments are appended to a valid base command line: for `sgm-train` a tiny dataset and
@@ -68,14 +69,41 @@ def server_table(probes) -> str:
     return SERVER_HEAD + "\n".join(rows) + "\n"
 
 
-def document(cases, probes) -> str:
-    return table(cases) + server_table(probes)
+SAFETY_HEAD = """
+## Nothing lost: kills, corruption, overwrite, concurrency, resource limits
+
+What a run, a dataset or an evaluation goes through on a bad day, and what is left afterwards.
+Every row is run by the test named in its last column (`tests/test_nothing_lost.py`, whose `SAFETY`
+list this is; corrupted files given on the command line are rows of the table above, kind
+`corrupted file`). Artifacts are written beside their target and renamed into place
+(`sgm/atomic.py`), torch files are verified before they are trusted (the CRC-32 of every record),
+a run_dir has one writer (`sgm/training/run_dir.py`: a lock the OS releases when its holder dies)
+and a manifest of its own files, and a stopped run resumes exactly (`sgm/training/interrupt.py`).
+"""
+
+
+def safety_table(rows) -> str:
+    out = [SAFETY_HEAD]
+    families = list(dict.fromkeys(r.family for r in rows))
+    n = 0
+    for fam in families:
+        out.append(f"\n### {fam[0].upper() + fam[1:]}\n\n| # | case | what the user gets | test |\n|---|---|---|---|")
+        for r in rows:
+            if r.family == fam:
+                n += 1
+                out.append(f"| {n} | {_cell(r.case)} | {_cell(r.outcome)} | `{_cell(r.test)}` |")
+    return "\n".join(out) + "\n"
+
+
+def document(cases, probes, safety=()) -> str:
+    return table(cases) + (safety_table(safety) if safety else "") + server_table(probes)
 
 
 if __name__ == "__main__":
     tests = Path(__file__).resolve().parents[1] / "tests"
     sys.path.insert(0, str(tests))
     from test_bad_inputs import CASES
+    from test_nothing_lost import SAFETY
     from test_study_security import PROBES
 
-    sys.stdout.write(document(CASES, PROBES))
+    sys.stdout.write(document(CASES, PROBES, SAFETY))

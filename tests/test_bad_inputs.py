@@ -82,6 +82,12 @@ CASES = [
     Case("sgm-train", "config", "data.batch_size=100000", "data.batch_size=100000 is larger than the", "a batch larger than the training split"),
     Case("sgm-train", "config", "data.train_split=training", "data.train_split='training' has no sequences", "a training split the data does not have"),
     Case("sgm-train", "config", "trainer=gpu", "trainer.accelerator=gpu but this machine has no CUDA GPU", "trainer=gpu without a GPU"),
+    Case("sgm-train", "config", "model.alpha=nan", "model.alpha: expected a finite number, got nan", "NaN for a float key (was: accepted, every comparison false)"),
+    Case("sgm-train", "config", "model.loss.weights.traj=inf", "model.loss.weights.traj: expected a finite number, got inf", "an infinite loss weight"),
+    Case("sgm-train", "config", "model.ema.decay=nan", "model.ema.decay: expected a finite number, got nan", "NaN EMA decay (was: the EMA silently off)"),
+    Case("sgm-train", "config", "+trainer.gradient_clip_val=nan", "trainer.gradient_clip_val: expected a finite number, got nan", "NaN for a Trainer argument"),
+    Case("sgm-train", "config", "last_checkpoint_minutes=-1", "last_checkpoint_minutes must be >= 0", "a negative checkpoint interval"),
+    Case("sgm-train", "config", "data.batch_size=1", "data.batch_size must be >= 2", "a batch of one window (was: batch norm failed at the first step)"),
     Case("sgm-train", "config", "model.scene_encoder.pretrained_path={cwd}/resnet18.pth",
          "model.scene_encoder.pretrained_path=", "missing pretrained ResNet weights"),
     # ---- sgm-train: data files, checkpoints, disk -------------------------------------------------
@@ -94,6 +100,9 @@ CASES = [
     Case("sgm-train", "checkpoint", "ckpt_path={cwd}/missing.ckpt", "ckpt_path=", "resume from a missing file"),
     Case("sgm-train", "checkpoint", "ckpt_path=last", "last.ckpt does not exist", "ckpt_path=last in a fresh run_dir"),
     Case("sgm-train", "checkpoint", "ablation=mdpc ckpt_path={ckpt}", "is a checkpoint of ablation=md, not ablation=mdpc", "resume with another ablation's checkpoint"),
+    Case("sgm-train", "corrupted file", "ablation=md ckpt_path={corrupt_ckpt}", "corrupt.ckpt: corrupted (its record", "resume from a checkpoint with 64 KB overwritten (was: resumed)"),
+    Case("sgm-train", "corrupted file", "ablation=md init_from={corrupt_ckpt}", "corrupt.ckpt: corrupted (its record", "init_from a checkpoint with 64 KB overwritten"),
+    Case("sgm-train", "corrupted file", "ablation=md ckpt_path={truncated_ckpt}", "ckpt_path=", "resume from a truncated checkpoint"),
     Case("sgm-train", "disk", "run_dir={run}", "holds another run", "a run_dir holding another run"),
     Case("sgm-train", "disk", "run_dir={file}/run", "run_dir=", "a run_dir that cannot be created (under a file)"),
     Case("sgm-train", "disk", "run_dir={file}", "is a file, not a folder", "a run_dir that is a file"),
@@ -126,12 +135,18 @@ CASES = [
     Case("sgm-eval", "config", "references.rows=[walk]", "references.rows", "an unknown reference row"),
     Case("sgm-eval", "config", "+num_sample=3", "num_sample is not a config key (did you mean num_samples?)", "a typo added with +"),
     Case("sgm-eval", "config", "quality.bone_radius_m=-1", "quality.bone_radius_m must be >= 0", "a negative capsule radius"),
+    Case("sgm-eval", "config", "quality.skating_speed_m_s=nan", "quality.skating_speed_m_s: expected a finite number, got nan", "NaN threshold (was: a metric reading 0.000)"),
+    Case("sgm-eval", "config", "bootstrap.level=inf", "bootstrap.level: expected a finite number, got inf", "an infinite interval level"),
+    Case("sgm-eval", "config", "task=train_erd erd.lengths=[16,128]", "erd.lengths[1]=128: an ERD is trained on clips of 2 to 64 frames", "ERD clips longer than a window (was: a late error naming no key)"),
     Case("sgm-eval", "checkpoint", "ckpt={cwd}/none.ckpt", "ckpt=", "a checkpoint that does not exist"),
     Case("sgm-eval", "checkpoint", "ckpt={junk}", "is not a loadable SGM checkpoint", "a checkpoint of random bytes"),
     Case("sgm-eval", "checkpoint", "ckpt={evil_pickle}", "is not a loadable SGM checkpoint", "a malicious pickle renamed .ckpt"),
     Case("sgm-eval", "checkpoint", "ckpt={evil_ckpt}", "is not a loadable SGM checkpoint", "a torch.save file holding a malicious object"),
     Case("sgm-eval", "checkpoint", "ckpt={erd}", "is not a loadable SGM checkpoint", "an ERD bundle given as the checkpoint"),
     Case("sgm-eval", "data file", "erd.path={junk}", "not a readable ERD bundle", "an ERD bundle of random bytes"),
+    Case("sgm-eval", "corrupted file", "ckpt={corrupt_ckpt}", "corrupt.ckpt: corrupted (its record", "a checkpoint with 64 KB overwritten (was: evaluated)"),
+    Case("sgm-eval", "corrupted file", "ckpt={truncated_ckpt}", "truncated or corrupted", "a truncated checkpoint"),
+    Case("sgm-eval", "corrupted file", "erd.path={corrupt_erd}", "corrupt_erd.pt: corrupted (its record", "an ERD bundle with bytes overwritten (was: used)"),
     Case("sgm-eval", "data file", "erd.path={evil_ckpt}", "not a readable ERD bundle", "a malicious ERD bundle"),
     Case("sgm-eval", "data file", "data.root={cwd}/nope", "does not exist", "a data root that does not exist"),
     Case("sgm-eval", "disk", "out={file}/eval", "out=", "an out folder that cannot be created"),
@@ -143,6 +158,7 @@ CASES = [
     Case("sgm-sweep", "sweep file", "{sweep} objective.metric=test_view/fid_ave", "objective.metric='test_view/fid_ave' is not a metric", "an objective on a split the evaluation leaves out"),
     Case("sgm-sweep", "sweep file", "{sweep_constraint}", "objective.constraints[0].metric='test/nc_avg'", "a misspelt constraint metric"),
     Case("sgm-sweep", "sweep file", "{sweep} eval.max_windows=0", "eval.max_windows must be >= 1", "an eval key out of range"),
+    Case("sgm-sweep", "sweep file", "{sweep_nan}", "space.model.alpha.low: expected a finite number, got nan", "a search-space bound of NaN"),
     Case("sgm-sweep", "sweep file", "{sweep} eval.num_sample=2", "eval.num_sample is not a config key", "an unknown eval key"),
     Case("sgm-sweep", "sweep file", "{sweep_grid_typo}", "model.alpah is not a config key", "a grid over a misspelt key"),
     Case("sgm-sweep", "sweep file", "{sweep_grid_type}", "model.alpha: expected a float, got 'abc'", "a grid value of the wrong type"),
@@ -211,6 +227,19 @@ def env(tiny_synth, tiny_erd, tmp_path_factory):
     p["evil_pickle"] = root / "evil.ckpt"
     torch.save({"state_dict": {"w": torch.zeros(1)}, "payload": Payload(marker)}, root / "evil_torch.ckpt")
     p["evil_ckpt"] = root / "evil_torch.ckpt"
+    corrupt = root / "corrupt.ckpt"
+    shutil.copyfile(ckpt, corrupt)
+    data = bytearray(corrupt.read_bytes())
+    mid = len(data) // 2
+    data[mid:mid + 65536] = bytes(255 - b for b in data[mid:mid + 65536])  # 64 KB inside a weight record
+    corrupt.write_bytes(bytes(data))
+    p["corrupt_ckpt"] = corrupt
+    (root / "truncated.ckpt").write_bytes(Path(ckpt).read_bytes()[:len(data) // 3])
+    p["truncated_ckpt"] = root / "truncated.ckpt"
+    erd = bytearray(Path(tiny_erd).read_bytes())
+    erd[len(erd) // 2:len(erd) // 2 + 4096] = bytes(4096)
+    (root / "corrupt_erd.pt").write_bytes(bytes(erd))
+    p["corrupt_erd"] = root / "corrupt_erd.pt"
     (root / "a_file.txt").write_text("not a folder")
     p["file"] = root / "a_file.txt"
     (root / "empty").mkdir()
@@ -250,6 +279,7 @@ def env(tiny_synth, tiny_erd, tmp_path_factory):
     p["sweep_constraint"] = sweep_file("constraint", objective={"metric": "test/fid_ave", "constraints": [
         {"metric": "test/nc_avg", "min": 0.5}]})
     p["sweep_grid_typo"] = sweep_file("grid_typo", grid={"model.alpah": [0.1]})
+    p["sweep_nan"] = sweep_file("nan", grid=None, space={"model.alpha": {"type": "float", "low": float("nan"), "high": 0.1}})
     p["sweep_grid_type"] = sweep_file("grid_type", grid={"model.alpha": ["abc"]})
     (root / "yaml_error.yaml").write_text("name: x\nbase: [a=1\n")
     p["sweep_yaml_error"] = root / "yaml_error.yaml"
@@ -320,10 +350,11 @@ def test_the_catalogue_covers_every_command_and_kind():
     assert len(CASES) >= 60
     assert {c.prog for c in CASES} == {"sgm-data", "sgm-train", "sgm-eval", "sgm-sweep", "sgm-report"}
     assert {c.kind for c in CASES} == {"config", "data file", "raw dataset", "checkpoint", "sweep file", "storage",
-                                       "disk"}
+                                       "disk", "corrupted file"}
 
 
 def test_docs_table_is_the_catalogue():
+    from test_nothing_lost import SAFETY
     from test_study_security import PROBES
 
     sys.path.insert(0, str(REPO / "docs"))
@@ -331,7 +362,7 @@ def test_docs_table_is_the_catalogue():
         from bad_inputs_table import document
     finally:
         sys.path.pop(0)
-    assert (REPO / "docs" / "bad_inputs.md").read_text() == document(CASES, PROBES), \
+    assert (REPO / "docs" / "bad_inputs.md").read_text() == document(CASES, PROBES, SAFETY), \
         "docs/bad_inputs.md is stale: run python docs/bad_inputs_table.py > docs/bad_inputs.md"
 
 

@@ -74,14 +74,17 @@ SAFETY = [
         "test_a_stopped_build_leaves_no_temporary_folder"),
     Row("kills", "an error after start-up (a resume checkpoint of another shape) into an empty or missing run_dir",
         "one line; no `.hydra/`, `train.log`, manifest or lock left: the folder as it was",
-        "test_an_error_after_start_up_leaves_the_run_dir_as_it_was"),
+        "test_an_error_after_start_up_leaves_the_run_dir_as_it_was, test_resume_with_weights_of_another_shape_is_one_line"),
+    Row("kills", "a SIGKILL with the default settings", "at most `last_checkpoint_minutes` (5, train.yaml) of training "
+        "lost: last.ckpt is written on that clock; a run_dir without last.ckpt is told to resume from a checkpoint "
+        "that exists", "test_last_ckpt_follows_the_clock_and_the_hint_names_a_checkpoint_that_exists"),
     Row("corruption", "64 KB of `last.ckpt` overwritten, then `ckpt_path=` / `init_from=` / `sgm-eval ckpt=`",
         "one line naming the file: `corrupted (its record ... fails its CRC-32 check ...)`",
-        "test_bad_input (sgm-train / sgm-eval, kind `corrupted file`)"),
+        "test_bad_input: the cases of kind corrupted file"),
     Row("corruption", "a truncated checkpoint", "one line naming the file: `truncated or corrupted`",
-        "test_bad_input (sgm-eval, kind `corrupted file`)"),
+        "test_bad_input: the cases of kind corrupted file"),
     Row("corruption", "a corrupted ERD bundle", "one line naming the file and how to rebuild it",
-        "test_bad_input (sgm-eval, kind `corrupted file`)"),
+        "test_bad_input: the cases of kind corrupted file"),
     Row("corruption", "a corrupted cache (`stats.json` edited, a Motion FID reference cache overwritten)",
         "a warning naming the file, and the cache rebuilt", "test_corrupted_caches_are_rebuilt"),
     Row("overwrite", "`overwrite=true` on a run_dir holding the user's own files beside a run (samples/, eval/, csv/, "
@@ -103,8 +106,8 @@ SAFETY = [
     Row("concurrency", "the lock holder killed with SIGKILL", "the lock is free at once (released by the OS)",
         "test_the_lock_names_its_holder_and_dies_with_it"),
     Row("resource limits", "a file-size limit (or a full disk) while `sgm-eval` writes its results",
-        "one line naming the file; the previous results.json, results.md and plots.png unchanged (none replaced), "
-        "no temporary file left", "test_a_write_failure_during_eval_keeps_the_previous_results"),
+        "an error naming the file (sgm-eval's line `<file>: File too large (nothing replaced)`); the previous "
+        "results.json, results.md and plots.png unchanged (none replaced), no temporary file left", "test_a_write_failure_during_eval_keeps_the_previous_results"),
     Row("resource limits", "a file-size limit while a checkpoint is saved",
         "the previous `last.ckpt` unchanged and verified; no temporary file left, none in the system temp folder",
         "test_a_write_failure_during_a_checkpoint_save_keeps_the_previous_one"),
@@ -280,6 +283,35 @@ def test_kill_loop_ends_resumable_with_the_uninterrupted_weights(tiny_synth, tmp
     assert not (run / ".sgm.lock").exists()
     assert list(systmp.iterdir()) == [], "nothing in the system temp folder"
     print("kill loop:", json.dumps(report), "uninterrupted checkpoint writes (s):", uninterrupted["write_seconds"])
+
+
+def test_last_ckpt_follows_the_clock_and_the_hint_names_a_checkpoint_that_exists(tmp_path, monkeypatch):
+    import sgm.training.interrupt as it
+    from sgm.training.run_dir import resume_hint
+
+    class Trainer:  # what LastCheckpoint uses of Lightning's
+        world_size, saves = 1, []
+
+        def save_checkpoint(self, path):
+            self.saves.append(now[0])
+
+    now = [1000.0]
+    monkeypatch.setattr(it.time, "monotonic", lambda: now[0])
+    signals = it.StopSignals()
+    cb = it.LastCheckpoint(tmp_path / "last.ckpt", 5, signals)
+    with signals:
+        cb.on_train_start(Trainer(), None)
+        for t in range(0, 1260, 30):  # a batch every 30 s for 21 minutes
+            now[0] = 1000.0 + t
+            cb.on_train_batch_end(Trainer(), None, None, None, 0)
+        cb.on_train_end(Trainer(), None)
+    assert [s - 1000 for s in Trainer.saves] == [300, 600, 900, 1200], "every 5 minutes of training"
+    (tmp_path / "run" / "checkpoints").mkdir(parents=True)
+    (tmp_path / "run" / "checkpoints" / "batch_000200.ckpt").write_bytes(b"x")
+    assert resume_hint(tmp_path / "run") == f"ckpt_path={tmp_path}/run/checkpoints/batch_000200.ckpt", \
+        "not ckpt_path=last, which does not exist"
+    (tmp_path / "run" / "checkpoints" / "last.ckpt").write_bytes(b"x")
+    assert resume_hint(tmp_path / "run") == "ckpt_path=last"
 
 
 def test_an_error_after_start_up_leaves_the_run_dir_as_it_was(tiny_synth, tmp_path, uninterrupted):
