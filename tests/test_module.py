@@ -165,11 +165,14 @@ def test_cli_one_line_errors(tmp_path, args, needle):
     assert len(lines) == 1 and needle in lines[0], p.stderr
 
 
-def test_divergence_stops_with_saved_state(tiny_synth, tmp_path):
+def test_divergence_stops_with_saved_state(tiny_synth, tmp_path, monkeypatch):
+    import sgm.training.module as mod
     from sgm.training.module import DivergenceError
 
+    # a NaN in the config is refused before training (model.loss.gp_weight=nan): diverge in the loss itself
+    monkeypatch.setattr(mod, "critic_loss", lambda real, fake, drift=0.0: (real.mean() - fake.mean()) * float("nan"))
     cfg = compose_cfg(tiny_synth, tmp_path, "ablation=m", "trainer.max_steps=6", "trainer.limit_val_batches=0",
-                      "model.loss.gp_weight=nan", "sample_sheet=false")
+                      "sample_sheet=false")
     with pytest.raises(DivergenceError, match="non-finite critic_loss.*saved to"):
         train(cfg)
     assert (tmp_path / "run" / "diverged.ckpt").is_file()

@@ -48,6 +48,18 @@ def _key(run_dir: str | os.PathLike) -> str:
     return os.path.realpath(run_dir)
 
 
+def secondary_rank() -> bool:
+    """A process of a multi-process run other than its first (Lightning's re-launched DDP ranks,
+    torchrun / SLURM tasks): rank 0 holds the run_dir and writes there; the others leave it alone."""
+    for k in ("RANK", "LOCAL_RANK", "NODE_RANK", "SLURM_PROCID"):
+        try:
+            if int(os.environ.get(k, "0")) > 0:
+                return True
+        except ValueError:
+            pass
+    return False
+
+
 # ---- the lock --------------------------------------------------------------------------------------------
 class _Held:
     def __init__(self, path: Path, fd: int):
@@ -77,6 +89,8 @@ def acquire(run_dir: str | os.PathLike) -> None:
     if held is not None:
         held.count += 1
         return
+    if secondary_rank():
+        return
     folder = make_folder(run_dir)
     path = folder / LOCK_NAME
     while True:
@@ -103,7 +117,7 @@ def check_not_busy(run_dir: str | os.PathLike) -> None:
     """ConfigError naming the holder's pid when another process holds ``run_dir``'s lock (a probe:
     nothing is created or kept)."""
     path = Path(run_dir) / LOCK_NAME
-    if holds_lock(run_dir) or not path.is_file():
+    if holds_lock(run_dir) or not path.is_file() or secondary_rank():
         return
     try:
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
@@ -267,6 +281,8 @@ def _state(p: Path) -> str:
 def note_before(run_dir: str | os.PathLike) -> None:
     """Remember what ``run_dir`` was before this command wrote anything there (``sgm-train`` calls
     it before Hydra creates its files)."""
+    if secondary_rank():
+        return
     _BEFORE.setdefault(_key(run_dir), _state(Path(run_dir)))
 
 
@@ -330,6 +346,9 @@ def session(run_dir: str | os.PathLike) -> Iterator[Path]:
     (Hydra's files listed), temporary files of killed writers removed; on an exception before the
     run saved anything into a folder that was empty before, what it wrote there is removed."""
     run_dir = Path(run_dir)
+    if secondary_rank():  # rank 0 holds the folder
+        yield run_dir
+        return
     before = _BEFORE.get(_key(run_dir)) or _state(run_dir)
     acquire(run_dir)
     try:
