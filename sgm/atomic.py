@@ -49,7 +49,11 @@ MANIFEST_DEPTH = 4
 
 
 class CorruptFileError(ValueError):
-    """A file's content does not match the checksums written with it (the message names it)."""
+    """A file's content does not match the checksums written with it: ``<path>: <detail>``."""
+
+    def __init__(self, path: str | os.PathLike, detail: str):
+        self.path, self.detail = str(path), detail
+        super().__init__(f"{path}: {detail}")
 
 
 # ---- permissions -------------------------------------------------------------------------------------
@@ -339,11 +343,11 @@ def verify_torch_file(path: str | os.PathLike) -> None:
         with zipfile.ZipFile(p) as z:
             bad = z.testzip()
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as e:
-        raise CorruptFileError(f"{p}: truncated or corrupted ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}; "
-                               "it cannot be trusted)") from None
+        raise CorruptFileError(p, f"truncated or corrupted ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}; "
+                                  "it cannot be trusted)") from None
     if bad is not None:
-        raise CorruptFileError(f"{p}: corrupted (its record {bad} fails its CRC-32 check: the file changed after it "
-                               "was written; it cannot be trusted)")
+        raise CorruptFileError(p, f"corrupted (its record {bad} fails its CRC-32 check: the file changed after it "
+                                  "was written; it cannot be trusted)")
     _VERIFIED[key] = True
 
 

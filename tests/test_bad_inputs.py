@@ -146,7 +146,7 @@ CASES = [
     Case("sgm-eval", "data file", "erd.path={junk}", "not a readable ERD bundle", "an ERD bundle of random bytes"),
     Case("sgm-eval", "corrupted file", "ckpt={corrupt_ckpt}", "corrupt.ckpt: corrupted (its record", "a checkpoint with 64 KB overwritten (was: evaluated)"),
     Case("sgm-eval", "corrupted file", "ckpt={truncated_ckpt}", "truncated or corrupted", "a truncated checkpoint"),
-    Case("sgm-eval", "corrupted file", "erd.path={corrupt_erd}", "corrupt_erd.pt: corrupted (its record", "an ERD bundle with bytes overwritten (was: used)"),
+    Case("sgm-eval", "corrupted file", "erd.path={corrupt_erd}", "corrupt_erd.pt: not a readable ERD bundle, corrupted (its record", "an ERD bundle with bytes overwritten (was: used)"),
     Case("sgm-eval", "data file", "erd.path={evil_ckpt}", "not a readable ERD bundle", "a malicious ERD bundle"),
     Case("sgm-eval", "data file", "data.root={cwd}/nope", "does not exist", "a data root that does not exist"),
     Case("sgm-eval", "disk", "out={file}/eval", "out=", "an out folder that cannot be created"),

@@ -635,7 +635,8 @@ def load_erd_bundle(path: str | os.PathLike, joint_set: str | None = None,
     try:
         payload = safe_load(path, map_location=map_location)  # verified first (sgm.atomic.verify_torch_file)
     except CorruptFileError as e:
-        raise ValueError(f"ERD bundle {e}: train it again with sgm-eval task=train_erd") from None
+        raise ValueError(f"{path}: not a readable ERD bundle, {e.detail}: train it again with sgm-eval "
+                         "task=train_erd") from None
     except Exception as e:  # corrupted / truncated / not a torch file
         raise ValueError(f"{path}: not a readable ERD bundle ({_one_line(e)})") from None
     if not isinstance(payload, dict) or payload.get("format") != BUNDLE_FORMAT:
