@@ -243,9 +243,27 @@ def save_image(image, path: str | os.PathLike, *, group: AtomicGroup | None = No
     return write_bytes(path, buf.getvalue(), group=group)
 
 
-def remove_stale_temps(folder: str | os.PathLike, recursive: bool = True) -> list[Path]:
-    """Remove the temporary files of writes that a killed process left in ``folder`` (call it only
-    while holding the folder's lock, so that no live writer's file is taken). Returns them."""
+def _writer_alive(tmp: Path) -> bool:
+    """Whether the process named in a temporary file's name (``...sgm-tmp-<pid>-...``) still runs."""
+    try:
+        pid = int(tmp.name.split(TMP_MARK, 1)[1].split("-", 1)[0])
+    except (IndexError, ValueError):
+        return True
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True
+    return True
+
+
+def remove_stale_temps(folder: str | os.PathLike, recursive: bool = True, dead_only: bool = False) -> list[Path]:
+    """Remove the temporary files of writes that a killed process left in ``folder``: all of them
+    while holding the folder's lock (no live writer can own one), else (``dead_only``) those whose
+    writer's pid no longer runs. Returns them."""
     folder = Path(folder)
     if not folder.is_dir():
         return []
@@ -253,7 +271,7 @@ def remove_stale_temps(folder: str | os.PathLike, recursive: bool = True) -> lis
     removed = []
     for p in found:
         with contextlib.suppress(OSError):
-            if p.is_file() and not p.is_symlink():
+            if p.is_file() and not p.is_symlink() and not (dead_only and _writer_alive(p)):
                 p.unlink()
                 removed.append(p)
     return removed

@@ -60,10 +60,11 @@ def write_results(results: dict[str, Any], out_dir: str | Path) -> None:
     """results.json, results.md and plots.png into ``out_dir``, each written beside its target and
     fsync'd, then all three renamed into place: a failed write (disk full, a file-size limit)
     replaces none of the previous evaluation's files (``sgm.atomic.atomic_group``)."""
-    from sgm.atomic import atomic_group, write_json, write_text
+    from sgm.atomic import atomic_group, remove_stale_temps, write_json, write_text
     from sgm.safety import defuse_links
 
     out_dir = Path(out_dir)
+    remove_stale_temps(out_dir, recursive=False, dead_only=True)  # of an evaluation killed while writing
     with atomic_group() as g:
         write_json(out_dir / "results.json", results, group=g, indent=1)
         write_text(out_dir / "results.md", defuse_links(results_markdown(results)), group=g)  # names: no script links
