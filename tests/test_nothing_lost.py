@@ -498,7 +498,12 @@ def test_sgm_data_overwrite_keeps_the_erd_bundle_and_what_it_did_not_write(tmp_p
     assert (out / "mine" / "notes.txt").read_text() == "keep"
     line = next(r.getMessage() for r in caplog.records if "overwrite=true: replaced" in r.getMessage())
     assert "kept erd/ (the ERD bundle" in line and "1 entry sgm-data did not write: mine/" in line, line
-    build("overwrite=true", "keep_erd=false")
+    from sgm.cli.data import _overwrite
+    from sgm.data.io import atomic_output_dir, write_index
+
+    replace_all = _overwrite(compose("data", ["overwrite=true", "keep_erd=false"]))  # what build() would pass
+    with atomic_output_dir(out, replace_all) as tmp:  # (a third build costs seconds: the writer it would call)
+        write_index(tmp, "synth", [], {})
     assert not (out / "erd").exists() and (out / "mine" / "notes.txt").read_text() == "keep"
 
 

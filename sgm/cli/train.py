@@ -75,8 +75,13 @@ def _hold_run_dir(cfg: DictConfig) -> None:
 def _interrupted(e: KeyboardInterrupt, cfg: DictConfig) -> None:
     from sgm.training.interrupt import TrainingInterrupted
 
+    from pathlib import Path
+
     if not isinstance(e, TrainingInterrupted):
         e = TrainingInterrupted(2)
+    last = Path(str(cfg.run_dir)) / "checkpoints" / "last.ckpt"
+    if not e.saved and last.is_file():  # stopped outside the training loop (start-up, the final files)
+        e = TrainingInterrupted(e.signum, cfg.run_dir, last, e.batches)
     if e.saved:
         print(f"sgm-train: {e.describe()}; resume with: {resume_command(_ARGV, cfg.run_dir)}", file=sys.stderr)
     else:
