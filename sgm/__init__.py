@@ -4,7 +4,10 @@ from pathlib import Path
 
 __version__ = "0.1.0"
 
+_PACKAGE = Path(__file__).resolve().parent
 #: Repository root for an editable install (the checkout).
-PROJECT_ROOT = Path(__file__).resolve().parents[1]
-#: The Hydra configs, shipped inside the package (package data): an installed sgm-train works anywhere.
-CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+PROJECT_ROOT = _PACKAGE.parent
+#: The Hydra configs: ``configs/`` at the top of the checkout (a checkout, an editable install),
+#: or the same files inside an installed wheel (``sgm/configs/``, mapped there from ``configs/``
+#: by pyproject.toml's package-dir), so an installed ``sgm-train`` works from any folder.
+CONFIG_DIR = _PACKAGE / "configs" if (_PACKAGE / "configs" / "train.yaml").is_file() else PROJECT_ROOT / "configs"

@@ -1,4 +1,4 @@
-"""The one way the package composes its Hydra configs (``sgm/configs/``) outside a Hydra app's
+"""The one way the package composes its Hydra configs (``configs/``) outside a Hydra app's
 own entry: the CLIs' pre-checks, the sweep driver, sgm-study, the tests and the notebooks.
 Inside a running Hydra app the app's initialised search path is used; otherwise a fresh one
 for this call only."""

@@ -1,5 +1,7 @@
-"""A non-editable ``pip install .`` into a fresh virtual environment ships the configs: the
-installed ``sgm-train`` (not this checkout) trains from an unrelated folder."""
+"""A non-editable ``pip install .`` into a fresh virtual environment ships the top-level
+``configs/`` inside the package (pyproject's package-dir mapping): the installed ``sgm-train``
+(not this checkout) trains from an unrelated folder. An editable install of the same sources
+reads the checkout's ``configs/`` itself."""
 
 import json
 import os
@@ -23,7 +25,8 @@ def test_a_non_editable_install_trains_from_an_unrelated_folder(tiny_synth, tmp_
     src.mkdir()
     for f in ("pyproject.toml", "README.md"):
         shutil.copy(REPO / f, src / f)
-    shutil.copytree(REPO / "sgm", src / "sgm", ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    for d in ("sgm", "configs"):
+        shutil.copytree(REPO / d, src / d, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     # a fresh venv; its dependencies (torch, lightning, ...) come from this interpreter's
     # site-packages through a .pth line: site processes .pth files only in site directories, so
     # this environment's own sgm (an editable install) stays invisible there
@@ -51,3 +54,14 @@ def test_a_non_editable_install_trains_from_an_unrelated_folder(tiny_synth, tmp_
     out = json.loads(p.stdout.strip().splitlines()[-1])
     assert out["batches_seen"] == 1 and out["run_dir"] == str(run)
     assert (run / ".hydra" / "config.yaml").is_file()
+
+    # an editable install of the same sources: the package is the checkout's, its configs are the
+    # top-level configs/ (no copy), and a composed config reads them
+    p = subprocess.run([str(vpy), "-m", "pip", "install", "--quiet", "--no-deps", "--no-index", "--no-build-isolation",
+                        "-e", str(src)], capture_output=True, text=True, env=env, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    probe = ("import sgm; from sgm.config import compose; print(sgm.__file__); print(sgm.CONFIG_DIR); "
+             "print(compose('train', ['ablation=md']).ablation.name)")
+    where = subprocess.run([str(vpy), "-c", probe], cwd=elsewhere, check=True, capture_output=True, text=True,
+                           env=env).stdout.split()
+    assert where == [str(src / "sgm" / "__init__.py"), str(src / "configs"), "md"], where

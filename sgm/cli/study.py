@@ -2,7 +2,7 @@
 
   sgm-study build ckpts=[a.ckpt,b.ckpt] names=[CSGN,CSGN+M+G] data.root=DIR n=10 out=STUDY
       samples the same n test conditions for every checkpoint plus the ground truth, renders
-      blinded clips and writes the study folder (keys: sgm/configs/study.yaml)
+      blinded clips and writes the study folder (keys: configs/study.yaml)
   sgm-study serve STUDY [--host 127.0.0.1] [--port 8000] [--invite-only] [--public] [--allow-host NAME]
       the rating page at http://HOST:PORT/ (ratings go to STUDY/ratings.sqlite); a rater gets a
       token at the first visit (kept by the browser), or an invitation link; a host other than
@@ -34,7 +34,7 @@ def _compose(overrides: list[str]):
 
     bad = [a for a in overrides if "=" not in a]
     if bad:
-        raise ValueError(f"{bad[0]!r}: give key=value (keys: sgm/configs/study.yaml)")
+        raise ValueError(f"{bad[0]!r}: give key=value (keys: configs/study.yaml)")
     try:
         return compose("study", overrides)
     except (HydraException, OmegaConfBaseException) as e:

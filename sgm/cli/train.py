@@ -1,4 +1,4 @@
-"""``sgm-train``: train SGM with Hydra configs (``sgm/configs/train.yaml``)."""
+"""``sgm-train``: train SGM with Hydra configs (``configs/train.yaml``)."""
 
 from __future__ import annotations
 

@@ -458,7 +458,7 @@ class _SplitRule:
 
 def split_from_file(path: str | os.PathLike, scenes: Mapping[str, str], label: str = "gta_im.split_file"
                     ) -> dict[str, list[str]]:
-    """Apply a split file (``gta_im.split_file``, e.g. ``sgm/configs/data/splits/gta_im_paper.yaml``).
+    """Apply a split file (``gta_im.split_file``, e.g. ``splits/gta_im_paper.yaml``).
 
     The file names scenes by role: ``train_scenes``, ``test_scenes`` (exclusive: every sequence
     -> ``test``) and ``test_view.scenes`` (training scenes whose last ``test_view.fraction`` of
@@ -637,7 +637,7 @@ def convert_gta_im(raw: str | os.PathLike, out: str | os.PathLike, *, height: in
     ``raw`` is a folder of sequence folders, or one sequence folder. ``splits`` maps a split name
     (``sgm.data.format.SPLITS``) to room ids and/or sequence names; unlisted sequences get
     ``default_split``. ``split_file`` (exclusive with ``splits``) is a split file such as the
-    committed ``sgm/configs/data/splits/gta_im_paper.yaml`` (:func:`split_from_file`). ``scenes``
+    committed ``splits/gta_im_paper.yaml`` (:func:`split_from_file`). ``scenes``
     maps sequence name -> scene id (a YAML/JSON path or a mapping) for releases whose
     ``realtimeinfo.gz`` holds no room id. ``height=None`` keeps the native resolution. Only the
     30 fps release converts. Returns a summary dict (``converted``, ``skipped``,

@@ -45,7 +45,7 @@ def _token(used: set[str]) -> str:
 
 
 def build_study(cfg: DictConfig) -> dict[str, Any]:
-    """Sample, render, shuffle and blind as ``cfg`` (sgm/configs/study.yaml) says; returns a summary."""
+    """Sample, render, shuffle and blind as ``cfg`` (configs/study.yaml) says; returns a summary."""
     from omegaconf import OmegaConf
     from tqdm.auto import tqdm
 
