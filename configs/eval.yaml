@@ -23,6 +23,11 @@ bootstrap:               # confidence intervals over test windows (sgm/metrics/b
   replicates: 0          # 0: off; sweeps use 200
   folds: 20              # windows are dealt into this many folds; a replicate draws folds with replacement
   level: 0.95
+wandb:                   # the evaluation as a wandb run (job_type eval) in the training run's group (sgm-eval only)
+  enabled: true          # false: log nothing
+  offline: true          # no network: the run is written to <out>/wandb/offline-run-*; wandb sync it later
+  project: null          # default: the training run's project (recorded in the checkpoint), else sgm
+  group: null            # default: the training run's group (recorded in the checkpoint)
 html: false              # also write <out>/html/index.html: a static page with the tables, plots and samples
 html_samples: 4          # conditions animated on that page (the model and GT side by side)
 collision:

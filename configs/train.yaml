@@ -7,6 +7,7 @@ defaults:
   - ablation: mdpc
   - trainer: cpu
   - logger: wandb
+  - callbacks: none
   - _self_
   - experiment: null
   - debug: null
@@ -27,7 +28,8 @@ quick_eval:              # at every validation: Motion FID, non-collision, diver
   reference_windows: 1000  # training windows of the Motion FID reference
   bundle_path: null      # default <data.root>/erd/erd_bundle.pt (no bundle: no val/fid_ave)
   amp: bf16              # ERD features under bf16 autocast (null: float32); FID within 0.1 % of float32
-group: null              # wandb group (sweeps set it)
+group: null              # wandb group (sweeps set it; default: the run's own, <name>-<wandb id>)
+callbacks: {}            # Lightning callbacks from config: callbacks=lr_monitor, +callbacks.<name>._target_=...
 
 hydra:
   run:

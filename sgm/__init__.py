@@ -11,3 +11,12 @@ PROJECT_ROOT = _PACKAGE.parent
 #: or the same files inside an installed wheel (``sgm/configs/``, mapped there from ``configs/``
 #: by pyproject.toml's package-dir), so an installed ``sgm-train`` works from any folder.
 CONFIG_DIR = _PACKAGE / "configs" if (_PACKAGE / "configs" / "train.yaml").is_file() else PROJECT_ROOT / "configs"
+
+
+def _register_resolvers() -> None:
+    from sgm.ablation import register_resolver
+
+    register_resolver()
+
+
+_register_resolvers()  # ``${ablation_name:}`` in configs/ablation/*.yaml: the row name follows the flags

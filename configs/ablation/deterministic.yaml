@@ -2,7 +2,7 @@
 # regression from the same inputs (scene crop + initial pose). No critic; no D.
 defaults:
   - override /model@_global_.model: deterministic
-name: deterministic
+name: ${ablation_name:}   # the row name follows the flags (sgm/ablation.py)
 arch: deterministic
 separate: false
 depth: false

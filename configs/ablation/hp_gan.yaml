@@ -2,7 +2,7 @@
 # recurrent generator and one critic over the whole sequence (as the csgn row's). No M, D, P, C.
 defaults:
   - override /model@_global_.model: hp_gan
-name: hp_gan
+name: ${ablation_name:}   # the row name follows the flags (sgm/ablation.py)
 arch: hp_gan
 separate: false
 depth: false

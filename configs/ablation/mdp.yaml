@@ -1,6 +1,6 @@
 # Table 1 row: M=true (separate trajectory/pose generators), D=true (depth supervision),
 # P=true (projection critic), C=false (context critic)
-name: mdp
+name: ${ablation_name:}   # the row name follows the flags (sgm/ablation.py)
 separate: true
 depth: true
 projection: true

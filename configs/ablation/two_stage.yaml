@@ -3,7 +3,7 @@
 # a per-frame pose critic. No M, D, P, C.
 defaults:
   - override /model@_global_.model: two_stage
-name: two_stage
+name: ${ablation_name:}   # the row name follows the flags (sgm/ablation.py)
 arch: two_stage
 separate: false
 depth: false

@@ -93,7 +93,10 @@ def check_group_overrides(prog: str, argv: list[str]) -> None:
         group = CONFIG_DIR / key
         if "." in key or not group.is_dir() or value in ("null", "") or (multirun and "(" in value):
             continue
-        for v in value.split(",") if multirun else [value]:
+        several = value.startswith("[") and value.endswith("]")  # several options of one group: callbacks=[a,b]
+        options_given = [v.strip() for v in value[1:-1].split(",") if v.strip()] if several else \
+            value.split(",") if multirun else [value]
+        for v in options_given:
             if v != "null" and not (group / f"{v}.yaml").is_file():
                 options = ", ".join(sorted(p.stem for p in group.glob("*.yaml")))
                 print(f"{prog}: error: {key}={v!r} is not a known {key} option; choose one of {options}",

@@ -41,6 +41,11 @@ def _main(cfg: DictConfig) -> None:
     res = evaluate(cfg)
     print((Path(res["out"]) / "results.md").read_text())
     out = {"out": res["out"]}
+    from sgm.eval.wandb_log import log_eval_run
+
+    wandb_dir = log_eval_run(cfg, res)  # eval.yaml's wandb: a job_type=eval run in the training run's group
+    if wandb_dir is not None:
+        out["wandb"] = str(wandb_dir)
     if cfg.get("html"):
         from sgm.eval.html import eval_page
 

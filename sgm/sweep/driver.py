@@ -248,8 +248,12 @@ def suggest(trial: optuna.Trial, sweep: Sweep) -> dict[str, Any]:
     return params
 
 
-def trial_label(number: int, params: dict[str, Any]) -> str:
-    """A folder and wandb run name: ``t003-mdpc-seed1`` (no characters Hydra would parse)."""
+def trial_label(number: int, params: dict[str, Any], row: str | None = None) -> str:
+    """A folder and wandb run name: ``t003-mdpc-seed1`` (no characters Hydra would parse). ``row``:
+    the composed ``ablation.name`` (the flags' row), which names the run when it differs from the
+    swept ``ablation`` option (a base override toggled a flag)."""
+    if row is not None and "ablation" in params:
+        params = {**params, "ablation": row}
     parts = []
     for k, v in params.items():
         v = f"{v:.4g}" if isinstance(v, float) else str(v)
@@ -336,18 +340,11 @@ class TrialCallback(L.Callback):
 
 
 def log_to_wandb(run, metrics: dict[str, float], results: dict[str, Any], eval_dir: Path) -> None:
-    """Evaluation into the trial's wandb run: summary metrics, the results table, the plots."""
-    import wandb
+    """Evaluation into the trial's wandb run: summary metrics, the tables, the plots and the
+    results.json artifact (``sgm.eval.wandb_log``, as ``sgm-eval`` logs its own run)."""
+    from sgm.eval.wandb_log import log_evaluation
 
-    run.log({f"eval/{k}": v for k, v in metrics.items() if math.isfinite(v)})
-    for k, v in metrics.items():
-        run.summary[f"eval/{k}"] = v
-    from sgm.eval.columns import wandb_rows
-
-    cols, data = wandb_rows(results)
-    run.log({"eval/results": wandb.Table(columns=cols, data=data)})
-    if (eval_dir / "plots.png").is_file():
-        run.log({"eval/plots": wandb.Image(str(eval_dir / "plots.png"))})
+    log_evaluation(run, results, eval_dir, metrics)
 
 
 def run_trial(trial: optuna.Trial, sweep: Sweep, on_params: Callable[[dict], None] | None = None,
@@ -361,7 +358,8 @@ def run_trial(trial: optuna.Trial, sweep: Sweep, on_params: Callable[[dict], Non
     params = suggest(trial, sweep)
     if on_params is not None:
         on_params(params)
-    label = trial_label(trial.number, params)
+    row = str(train_config(sweep, params, sweep.dir / "trials" / "probe", "probe").ablation.name)
+    label = trial_label(trial.number, params, row)
     run_dir = sweep.dir / "trials" / label
     trial.set_user_attr("run_dir", str(run_dir))
     trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")

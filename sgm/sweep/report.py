@@ -42,10 +42,15 @@ def _fmt(m: float, s: float, n: int, nd: int) -> str:
 
 
 def collect(study: optuna.Study) -> list[dict[str, Any]]:
-    """One record per COMPLETE trial: its params, user attrs and flat metrics."""
+    """One record per COMPLETE trial: its params, user attrs and flat metrics. The ``ablation``
+    param is the row the trial trained (its ``ablation.name``, which follows the flags), so a base
+    override that toggled a flag (``ablation.context=true`` on ``md``) reports as that row."""
     out = []
     for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)):
-        out.append({"number": t.number, "params": dict(t.params), "metrics": dict(t.user_attrs.get("metrics", {})),
+        params = dict(t.params)
+        if "ablation" in params and t.user_attrs.get("ablation"):
+            params["ablation"] = t.user_attrs["ablation"]
+        out.append({"number": t.number, "params": params, "metrics": dict(t.user_attrs.get("metrics", {})),
                     "value": t.value, "seconds": t.user_attrs.get("seconds"), "run_dir": t.user_attrs.get("run_dir"),
                     "constraint": t.user_attrs.get("constraint", []),
                     "start": t.datetime_start, "end": t.datetime_complete})

@@ -6,8 +6,10 @@ later change adds) is known, and its default says what kind of value it takes. A
 only in the composed config was added by a ``+key=value`` override (Hydra's own suggestion for a
 typo such as ``+model.alpah=0.1``) and would be ignored without a word: it fails instead.
 
-Exempt: ``hydra.*``, and ``trainer.*`` whose keys are Lightning ``Trainer`` arguments (that
-class rejects unknown ones itself, see ``sgm.training.train``). An empty mapping in the defaults
+Exempt: ``hydra.*``, ``trainer.*`` whose keys are Lightning ``Trainer`` arguments (that
+class rejects unknown ones itself, see ``sgm.training.train``), and ``callbacks.*``, Hydra
+``_target_`` entries whose arguments the target's own signature checks
+(``sgm.training.callbacks``). An empty mapping in the defaults
 (``gta_im.splits: {}``) is free-form. A default of null, or an interpolation, accepts anything.
 """
 
@@ -24,7 +26,7 @@ from sgm.config import compose
 from sgm.errors import ConfigError, first_line
 
 #: Top-level keys not checked here (see the module docstring).
-EXEMPT = ("hydra", "trainer")
+EXEMPT = ("hydra", "trainer", "callbacks")
 
 
 _REFERENCES: dict[tuple, DictConfig] = {}

@@ -167,6 +167,8 @@ class SGMModule(L.LightningModule):
         for lg in self.loggers if self._trainer is not None else []:
             if type(lg).__name__ == "WandbLogger":  # a resumed run continues this wandb run
                 checkpoint["sgm_state"]["wandb_id"] = str(lg.version)
+                init = getattr(lg, "_wandb_init", None) or {}  # the group and project sgm-eval logs into
+                checkpoint["sgm_state"].update({f"wandb_{k}": str(init[k]) for k in ("group", "project") if init.get(k)})
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         s = checkpoint.get("sgm_state")

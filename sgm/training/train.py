@@ -18,9 +18,11 @@ import torch
 from lightning.fabric.utilities.exceptions import MisconfigurationException
 from omegaconf import DictConfig, OmegaConf
 
+from sgm.ablation import check_name as check_ablation_name
 from sgm.data.datamodule import SceneMotionDataModule
 from sgm.data.io import read_index
 from sgm.data.windows import check_root, sequence_path
+from sgm.training.callbacks import make_callbacks
 from sgm.training.checks import check_creatable, get_checked
 from sgm.errors import ConfigError, first_line
 from sgm.safe_load import load as safe_load
@@ -61,13 +63,36 @@ def check_accelerator(cfg: DictConfig) -> None:
             raise ConfigError(f"trainer.devices={dev} but this machine has {n} GPU(s)")
 
 
+#: Trainer arguments that train() sets itself, and where to give them instead
+MANAGED_TRAINER_KEYS = {
+    "callbacks": "Lightning callbacks come from the callbacks group: callbacks=lr_monitor, "
+                 "'callbacks=[lr_monitor,early_stopping]' or +callbacks.<name>._target_=<class>",
+    "logger": "the logger comes from the logger group: logger=wandb, logger=csv or logger=none",
+    "default_root_dir": "the run's folder is run_dir=...",
+    "enable_checkpointing": "checkpoints are train()'s own (checkpoint_every=..., callbacks=best_checkpoint)",
+}
+#: Trainer arguments Lightning refuses under manual optimisation (every SGM row optimises by hand:
+#: n_critic critic steps, then one generator step, per batch)
+MANUAL_OPTIMISATION_REFUSES = {"gradient_clip_val": lambda v: v is not None and v > 0,
+                               "accumulate_grad_batches": lambda v: v != 1}
+
+
 def check_trainer_keys(cfg: DictConfig) -> None:
-    """``trainer.*`` keys are Lightning Trainer arguments (``+trainer.gradient_clip_val=1`` is a
-    legitimate addition); a key that is not one fails here rather than inside the Trainer."""
+    """``trainer.*`` keys are Lightning Trainer arguments (``+trainer.detect_anomaly=true`` is a
+    legitimate addition); a key that is not one, one that
+    train() sets itself (``trainer.callbacks``) or one that Lightning refuses under manual
+    optimisation (``trainer.gradient_clip_val``) fails here, in one line, rather than inside the
+    Trainer."""
     import inspect
 
     known = set(inspect.signature(L.Trainer.__init__).parameters) - {"self"}
     for k in cfg.trainer:
+        if k in MANAGED_TRAINER_KEYS:
+            raise ConfigError(f"trainer.{k} is set by sgm-train itself: {MANAGED_TRAINER_KEYS[k]}")
+        if k in MANUAL_OPTIMISATION_REFUSES and MANUAL_OPTIMISATION_REFUSES[k](cfg.trainer[k]):
+            raise ConfigError(f"trainer.{k}={cfg.trainer[k]}: Lightning supports it only under automatic "
+                              f"optimisation, and SGM's GAN step optimises manually (n_critic critic steps, then "
+                              f"one generator step per batch); leave trainer.{k} out")
         if k not in known:
             import difflib
 
@@ -148,6 +173,7 @@ def validate_config(cfg: DictConfig) -> None:
         if k not in a:
             raise ConfigError(f"ablation.{k} is missing (ablation options: csgn, csgn_split, m, md, mdp, mdc, mdpc, "
                               f"hp_gan, two_stage, deterministic)")
+    check_ablation_name(OmegaConf.to_container(a, resolve=True))  # a hand-set name must be the flags' row
     try:
         arch = check_arch(OmegaConf.to_container(m, resolve=True), OmegaConf.to_container(a, resolve=True))
     except ValueError as e:
@@ -193,6 +219,7 @@ def validate_config(cfg: DictConfig) -> None:
     get_checked(cfg, "data.crop_px", int, 1, nullable=True)
     check_accelerator(cfg)
     check_trainer_keys(cfg)
+    make_callbacks(cfg)  # every callbacks.* entry builds (one line naming a bad _target_)
     if cfg.logger.kind not in ("wandb", "csv", "none"):
         raise ConfigError(f"logger.kind={cfg.logger.kind!r} is not one of wandb, csv, none")
     pre = m.scene_encoder.pretrained_path
@@ -310,12 +337,15 @@ def make_loggers(cfg: DictConfig, run_dir: Path, resume_id: str | None = None):
         os.environ.setdefault("WANDB_DISABLE_GIT", "true")
         from lightning.pytorch.loggers import WandbLogger
 
+        from sgm.training.wandb_run import new_run_id, run_group
+
         tags = [str(cfg.ablation.name), Path(str(cfg.data.root)).name, *map(str, cfg.logger.tags)]
         if cfg.get("group"):
             tags.append(str(cfg.group))
-        kw: dict[str, Any] = {"id": resume_id, "resume": "allow"} if resume_id else {}
+        run_id = resume_id or new_run_id()  # known before the run starts: the default group names it
+        kw: dict[str, Any] = {"id": run_id, "resume": "allow"} if resume_id else {"id": run_id}
         return [WandbLogger(project=cfg.logger.project, save_dir=str(run_dir), offline=bool(cfg.logger.offline),
-                            name=str(cfg.name), group=cfg.get("group"), job_type=str(cfg.logger.job_type),
+                            name=str(cfg.name), group=run_group(cfg, run_id), job_type=str(cfg.logger.job_type),
                             tags=list(dict.fromkeys(tags)), config=OmegaConf.to_container(cfg, resolve=True), **kw)]
     raise ConfigError(f"logger.kind={kind!r} is not one of wandb, csv, none")
 
@@ -385,6 +415,18 @@ class StopAfterBatches(L.Callback):
 
 
 def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wandb: bool = True) -> dict[str, Any]:
+    """``_train`` (below), and a wandb run it left open when it failed after fitting is finished."""
+    try:
+        return _train(cfg, callbacks, finish_wandb)
+    except BaseException:
+        import wandb
+
+        if wandb.run is not None:
+            wandb.finish()
+        raise
+
+
+def _train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wandb: bool = True) -> dict[str, Any]:
     """Validate, build data/model/trainer from ``cfg``, fit, save, and return a summary dict.
 
     ``callbacks`` are added to the trainer's (the sweep driver passes its pruning and budget
@@ -440,6 +482,7 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
                               thresholds=tuple(ev.collision.thresholds),
                               quality={k: float(v) for k, v in ev.quality.items()})
             callbacks.append(quick)
+    callbacks += make_callbacks(cfg)  # the callbacks group's (configs/callbacks/), after the built-in ones
     trainer = make_trainer(cfg, run_dir, loggers, callbacks, fast)
     if ckpt is not None:
         check_resume(cfg, module, str(ckpt))
@@ -462,11 +505,9 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
                 import wandb
 
                 wandb_run = lg.experiment
-                if finish_wandb or sys.exc_info()[0] is not None:
+                if sys.exc_info()[0] is not None:  # else it stays open for the run's artifacts (below)
                     wandb.finish()
                     wandb_run = None
-    if wandb_run is not None:
-        result["wandb_run"] = wandb_run
     result["metrics"] = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.is_tensor(v) and v.numel() == 1}
     if quick is not None:
         result["val_history"] = quick.history
@@ -480,7 +521,25 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
     if not fast:
         (run_dir / "result.json").write_text(
             json.dumps({k: v for k, v in result.items() if k != "wandb_run"}, indent=1, default=str))
+    if wandb_run is not None:
+        _finish_wandb(wandb_run, run_dir, result, finish_wandb)
     return result
+
+
+def _finish_wandb(run, run_dir: Path, result: dict[str, Any], finish: bool) -> None:
+    """The run's outputs as wandb artifacts (sgm.training.wandb_run); then finish the run, or hand
+    it to the caller as ``result["wandb_run"]`` (``finish_wandb=False``)."""
+    import wandb
+
+    from sgm.training.wandb_run import log_training_outputs
+
+    try:
+        log_training_outputs(run, run_dir, result)
+    finally:
+        if finish:
+            wandb.finish()
+        else:
+            result["wandb_run"] = run
 
 
 @torch.no_grad()
