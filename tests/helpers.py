@@ -3,6 +3,7 @@
 import os
 import sys
 
+import lightning as L
 import numpy as np
 import torch
 import yaml
@@ -108,3 +109,19 @@ def _sweep_cmd(path, *extra):
 
 def _env():
     return dict(os.environ, OMP_NUM_THREADS="1", WANDB_MODE="offline", WANDB_SILENT="true")
+
+
+
+class CountBatches(L.Callback):
+    """A tiny Lightning callback for the callbacks-from-config test (``_target_: helpers.CountBatches``):
+    writes how many training batches ended (and its ``tag``) to ``path`` when training ends."""
+
+    def __init__(self, path, tag="x"):
+        self.path, self.tag, self.n = str(path), str(tag), 0
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        self.n += 1
+
+    def on_train_end(self, trainer, pl_module):
+        with open(self.path, "w") as f:
+            f.write(f"{self.n} {self.tag}")

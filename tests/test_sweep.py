@@ -1,6 +1,7 @@
 """sgm-sweep: sweep files, trials through train(cfg) + evaluate(cfg), failures, resume, two workers,
 reports, and the offline wandb runs read back."""
 
+import json
 import re
 import subprocess
 import sys
@@ -72,9 +73,15 @@ def test_cli_errors_are_one_line(tmp_path, tiny_synth, tiny_erd):
 
 # ---- trials --------------------------------------------------------------------------------------
 
-def test_grid_sweep_runs_reports_and_logs_to_wandb(tmp_path, tiny_synth, tiny_erd):
-    sweep = load_sweep(write_sweep(tmp_path, tiny_synth, tiny_erd))
-    study = run_sweep(sweep)
+@pytest.fixture(scope="module")
+def grid_sweep(tmp_path_factory, tiny_synth, tiny_erd):
+    """The tiny grid sweep (m and mdpc, one seed), run once: (sweep, study)."""
+    sweep = load_sweep(write_sweep(tmp_path_factory.mktemp("grid"), tiny_synth, tiny_erd))
+    return sweep, run_sweep(sweep)
+
+
+def test_grid_sweep_runs_reports_and_logs_to_wandb(tmp_path, grid_sweep):
+    sweep, study = grid_sweep
     assert states(study) == [TS.COMPLETE, TS.COMPLETE]
     trials = study.get_trials()
     assert sorted(t.params["ablation"] for t in trials) == ["m", "mdpc"]
@@ -113,13 +120,77 @@ def test_grid_sweep_runs_reports_and_logs_to_wandb(tmp_path, tiny_synth, tiny_er
         assert {"train/gen/total", "train/critic/traj/gp", "train/critic/pose/wdist", "val/stat_gap",
                 "eval/test/fid_ave", "eval/test/nc_ave"} <= keys
         assert r.media() == {"val/samples": "images/separated", "val/samples_gif": "video-file",
-                             "eval/results": "table-file", "eval/plots": "image-file"}
+                             "eval/results": "table-file", "eval/quality": "table-file", "eval/plots": "image-file"}
+        assert r.job_type == "sweep-trial" and {a["type"] for a in r.artifacts} >= {"model", "evaluation"}
         assert r.config["ablation"]["name"] in ("m", "mdpc") and r.config["group"] == "tiny"
         fid = [v for _, v in r.series("eval/test/fid_ave")]
         trial = next(t for t in trials if t.user_attrs["run_dir"] in str(r.path))
         assert fid == [pytest.approx(trial.value)]
     mdpc = next(r for r in runs if r.config["ablation"]["name"] == "mdpc")
     assert "train/critic/context/wdist" in mdpc.keys and "train/gen/berhu" in mdpc.keys
+
+
+def test_optuna_dashboard_shows_the_sweep_study(grid_sweep, tmp_path):
+    """``optuna-dashboard sqlite:///<dir>/study.db`` (the dashboard extra) serves the sweep's study;
+    headless Chromium shows its trials, their objective values and the best trial."""
+    import os
+    import socket
+    import urllib.request
+
+    from browser import chrome, console_errors
+
+    if __import__("importlib").util.find_spec("optuna_dashboard") is None:
+        msg = "the dashboard test needs optuna-dashboard (pip install -e '.[dashboard]'; the dev extra has it)"
+        if os.environ.get("CI"):
+            pytest.fail(msg)
+        pytest.skip(msg)
+    sweep, study = grid_sweep
+    trials = sorted(study.get_trials(states=(TS.COMPLETE,)), key=lambda t: t.number)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    exe = Path(sys.executable).parent / "optuna-dashboard"
+    log = open(tmp_path / "dashboard.log", "w")
+    server = subprocess.Popen([str(exe), sweep.storage, "--host", "127.0.0.1", "--port", str(port)], stdout=log,
+                              stderr=subprocess.STDOUT)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        for _ in range(100):
+            try:
+                studies = json.loads(urllib.request.urlopen(f"{base}/api/studies", timeout=2).read())
+                break
+            except OSError:
+                assert server.poll() is None, (tmp_path / "dashboard.log").read_text()
+                time.sleep(0.2)
+        (summary,) = studies["study_summaries"]
+        assert summary["study_name"] == sweep.name and summary["directions"] == ["minimize"]
+        sid = summary["study_id"]
+        with chrome() as driver:
+            def wait_for(needle):
+                for _ in range(120):
+                    text = driver.find_element("tag name", "body").text
+                    if needle in text:
+                        return text
+                    time.sleep(0.25)
+                raise AssertionError(f"{needle!r} not on {driver.current_url}: {text[:2000]}")
+
+            driver.get(f"{base}/dashboard/")  # one page load; then the dashboard's own links
+            assert f"1. {sweep.name}" in wait_for(sweep.name)
+            driver.find_element("css selector", f'a[href$="/dashboard/studies/{sid}"]').click()
+            best = min(trials, key=lambda t: t.value)
+            text = wait_for("Best Trial")
+            assert f"Best Trial (number={best.number})" in text and f"ablation: {best.params['ablation']}" in text
+            driver.find_element("css selector", f'a[href$="/dashboard/studies/{sid}/trials"]').click()
+            text = wait_for(f"{len(trials)} Trials")
+            for t in trials:  # one row per trial, and the first trial's details: objective, parameter
+                assert f"Trial {t.number}" in text
+            assert text.count("Complete") >= len(trials) and repr(trials[0].value) in text, text[:2000]
+            assert f"ablation {trials[0].params['ablation']}" in text
+            assert console_errors(driver) == []
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+        log.close()
 
 
 def test_failed_trials_are_recorded_and_the_sweep_goes_on(tmp_path, tiny_synth, tiny_erd):
@@ -266,3 +337,25 @@ def test_ctrl_c_leaves_the_study_consistent_and_rerun_resumes(tmp_path, tiny_syn
     assert p.returncode == 0, p.stderr[-2000:]
     study = optuna.load_study(study_name="interrupt", storage=f"sqlite:///{db}")
     assert states(study) == [TS.FAIL, TS.COMPLETE]
+
+
+def test_a_flag_toggled_by_a_base_override_names_the_trial_and_the_report_row():
+    """A grid over ``ablation: [md]`` with ``ablation.context=true`` in the base trains M+D+C: the
+    trial is labelled by the row it trained (its ``ablation.name``) and reported as M+D+C."""
+    from optuna.distributions import CategoricalDistribution
+
+    from sgm.sweep.driver import trial_label
+    from sgm.sweep.report import collect, group_rows, markdown
+
+    assert trial_label(3, {"ablation": "md", "seed": 1}, row="mdc") == "t003-mdc-seed1"
+    assert trial_label(3, {"seed": 1}, row="mdc") == "t003-seed1"  # no ablation swept: nothing to rename
+    study = optuna.create_study()
+    for seed in (0, 1):
+        study.add_trial(optuna.trial.create_trial(
+            params={"ablation": "md", "seed": seed}, value=1.0 + seed,
+            distributions={"ablation": CategoricalDistribution(["md"]), "seed": CategoricalDistribution([0, 1])},
+            user_attrs={"ablation": "mdc", "metrics": {"test/fid_ave": 1.0 + seed, "test/nc_ave": 0.9}}))
+    records = collect(study)
+    assert {r["params"]["ablation"] for r in records} == {"mdc"}
+    md = markdown(group_rows(records, ["ablation"], "test"))
+    assert "| M+D+C | x | x |  | x |" in md and "| M+D |" not in md

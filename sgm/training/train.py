@@ -79,10 +79,10 @@ MANUAL_OPTIMISATION_REFUSES = {"gradient_clip_val": lambda v: v is not None and 
 
 def check_trainer_keys(cfg: DictConfig) -> None:
     """``trainer.*`` keys are Lightning Trainer arguments (``+trainer.detect_anomaly=true`` is a
-    legitimate addition); a key that is not one, one that
-    train() sets itself (``trainer.callbacks``) or one that Lightning refuses under manual
-    optimisation (``trainer.gradient_clip_val``) fails here, in one line, rather than inside the
-    Trainer."""
+    legitimate addition); a key that is not one, one that train() sets itself
+    (``trainer.callbacks``: use the callbacks group) or one that Lightning refuses under manual
+    optimisation (``+trainer.gradient_clip_val=1``: every row optimises by hand) fails here, in one
+    line, rather than inside the Trainer."""
     import inspect
 
     known = set(inspect.signature(L.Trainer.__init__).parameters) - {"self"}
