@@ -43,6 +43,8 @@ def log_training_outputs(run, run_dir: Path, result: dict[str, Any]) -> None:
     an image, into the open wandb ``run``."""
     import wandb
 
+    if type(run).__name__ == "DummyExperiment":  # a DDP rank other than 0 logs nothing
+        return
     final = Path(result.get("checkpoint") or "")
     if final.is_file():
         meta = {k: result[k] for k in ("ablation", "batches_seen", "fit_seconds", "run_dir") if k in result}
