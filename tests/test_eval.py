@@ -34,7 +34,7 @@ def test_evaluate_writes_the_table(trained, tiny_synth, tmp_path):
     r = res["splits"]["test"]
     assert r["windows"] == 12
     # the names a sweep's objective is checked against before any trial: every produced one is known
-    known = metric_names(ecfg.splits, ecfg.collision.radii_mm, ecfg.references.rows)
+    known = metric_names(ecfg.splits, ecfg.collision.radii_mm, ecfg.references.rows, ecfg.controls.rows)
     assert set(flat_metrics(res)) <= known, set(flat_metrics(res)) - known
     gen, gt = r["generated"], r["gt"]
     for row in (gen, gt):
@@ -69,7 +69,7 @@ def test_evaluate_writes_the_table(trained, tiny_synth, tmp_path):
     mm = gt["diversity"]["multimodal"]
     assert mm["windows"] == 12 and 0 <= mm["windows_used"] <= 12
     refs = r["references"]
-    assert list(refs) == ["straight_walk", "random_yaw", "standing_still"]
+    assert list(refs) == ["straight_walk", "random_yaw", "standing_still", "frozen_limbs"]
     for row in refs.values():
         assert row["motion_fid"]["n_fake"] == gt["motion_fid"]["n_fake"] and row["non_collision"]["num_motions"] == 12
     still = refs["standing_still"]["quality"]
@@ -88,13 +88,30 @@ def test_evaluate_writes_the_table(trained, tiny_synth, tmp_path):
         assert f"test/{k}" in fm, k
     assert fm["test/gt_exact_collision"] == 0.0 and fm["test/still_skating"] == 0.0
     assert r["seconds"]["exact_collision"] < 5 and r["seconds"]["quality"] < 5
+    # frozen limbs: the real path with a rigid body (no jitter of the limbs, the real floor contact lost)
+    frozen = refs["frozen_limbs"]["quality"]
+    assert frozen["bone_len_std"] < 1e-9 and frozen["jitter"] < 1e-9
+    # the lowest sole of real walking stays near the floor; every row reports it
+    assert 0.0 <= gt["quality"]["foot_height"] < 0.05 and "test/gen_foot_height" not in fm
+    assert {"test/foot_height", "test/gt_foot_height", "test/frozen_foot_height"} <= set(fm)
+    # the controls: the model's own samples turned, and drawn from another view's image
+    ctl = r["controls"]
+    assert list(ctl) == ["turned", "other_view"]
+    for row in ctl.values():
+        assert row["non_collision"]["num_motions"] == 36 and row["scene_collision"]["num_motions"] == 36
+    # a turn about the vertical keeps what does not depend on the scene
+    assert ctl["turned"]["quality"]["jitter"] == pytest.approx(gen["quality"]["jitter"], rel=1e-4)
+    assert ctl["turned"]["quality"]["foot_height"] == pytest.approx(gen["quality"]["foot_height"], abs=1e-5)
+    assert {"test/turned_exact_collision", "test/other_view_box_collision", "test/turned_nc_ave"} <= set(fm)
+    assert "| model turned by a random yaw (control) |" in md and "another view's image (control)" in md
 
 
 def test_quality_table_layout():
     r = {"generated": {"name": "m", "motion_fid": {"ave": 12.34}, "motion_fid_k1": {"ave": 15.0},
                        "non_collision": {"mean": 0.9}, "diversity": {"apd": 2.5},
-                       "quality": {"skating": 0.1, "below_floor": 0.2, "bone_len_std": 0.0123, "jitter": 3.456},
-                       "scene_collision": {"rate": 0.25}},
+                       "quality": {"skating": 0.1, "below_floor": 0.2, "bone_len_std": 0.0123, "jitter": 3.456,
+                                   "foot_height": 0.0314},
+                       "scene_collision": {"rate": 0.25, "box_rate": 0.125}},
          "gt": {"name": "GT", "motion_fid": {"ave": 1.0}, "non_collision": {"mean": 1.0},
                 "diversity": {"multimodal": {"apd": 1.5, "windows_used": 7}},
                 "quality": {"skating": None, "below_floor": None, "bone_len_std": 0.0, "jitter": 1.0},
@@ -102,9 +119,9 @@ def test_quality_table_layout():
          "references": {"standing_still": {"name": "standing still", "motion_fid": None, "non_collision": None,
                                            "quality": {}, "scene_collision": None}}}
     md = quality_table(r).splitlines()
-    assert md[2] == "| m | 12.3 | 15.0 | 0.900 | 0.250 | 0.200 | 0.100 | 12.3 | 3.46 | 2.500 |"
-    assert md[3] == "| GT | - | 1.0 | 1.000 | - | - | - | 0.0 | 1.00 | 1.500 (multimodal GT, 7 windows) |"
-    assert md[4] == "| standing still | - | - | - | - | - | - | - | - | - |"
+    assert md[2] == "| m | 12.3 | 15.0 | 0.900 | 0.250 | 0.125 | 0.200 | 0.031 | 0.100 | 12.3 | 3.46 | 2.500 |"
+    assert md[3] == "| GT | - | 1.0 | 1.000 | - | - | - | - | - | 0.0 | 1.00 | 1.500 (multimodal GT, 7 windows) |"
+    assert md[4] == "| standing still | - | - | - | - | - | - | - | - | - | - | - |"
 
 
 def test_select_motions_equals_direct_features(tiny_erd):
@@ -263,8 +280,13 @@ def test_each_evaluation_batch_draws_its_own_latents(trained, tiny_synth, tmp_pa
     ckpt, bundle, _ = trained
     evaluate(eval_cfg(f"ckpt={ckpt}", f"data.root={tiny_synth}", f"erd.path={bundle}", f"out={tmp_path}/e",
                       "splits=[test]", "num_samples=2", "max_windows=6", "batch_size=2", "reference_windows=30",
-                      "progress=false", "collision.stride=4", "multimodal.enabled=false", "references.rows=[]"))
-    assert len(calls) == 3 and all(calls)
+                      "progress=false", "collision.stride=4", "multimodal.enabled=false", "references.rows=[]",
+                      "controls.rows=[other_view]"))
+    # per batch: the model's samples, then the other-view control with the very same latents
+    assert len(calls) == 6 and all(calls)
+    for own, other in zip(calls[0::2], calls[1::2]):
+        assert all(torch.equal(a, b) for a, b in zip(own, other))
+    calls = calls[0::2]
     first = [c[0] for c in calls]
     assert len({tuple(z.shape) for z in first}) == 1
     for i in range(3):

@@ -19,9 +19,11 @@ progress: true
 threads: 1               # torch threads of the main thread (sampling, counts); null: leave as set
 feature_thread: true     # ERD features in a second thread, beside sampling (one thread each)
 cache_reference: true    # keep the reference's feature sums beside the ERD bundle (keyed by data, bundle, settings)
-bootstrap:               # confidence intervals over test windows (sgm/metrics/bootstrap.py)
+controls:                # does the model use the scene? its own samples as rows (sgm/metrics/controls.py)
+  rows: [turned, other_view]  # turned by a random yaw about the start; same latents, another view's image. []: off
+bootstrap:               # confidence intervals over test sequences (sgm/metrics/bootstrap.py)
   replicates: 0          # 0: off; sweeps use 200
-  folds: 20              # windows are dealt into this many folds; a replicate draws folds with replacement
+  folds: 20              # whole sequences are dealt into this many folds (fewer when fewer sequences); a replicate draws folds with replacement
   level: 0.95
 html: false              # also write <out>/html/index.html: a static page with the tables, plots and samples
 html_samples: 4          # conditions animated on that page (the model and GT side by side)
@@ -44,7 +46,7 @@ multimodal:              # GT APD of the real futures of similar starts (sgm/met
   same_view: false         # also require the same camera
   max_futures: 64          # larger sets are subsampled (seeded)
 references:              # scene-agnostic rows from the real test motions (sgm/metrics/reference_rows.py)
-  rows: [straight_walk, random_yaw, standing_still]
+  rows: [straight_walk, random_yaw, standing_still, frozen_limbs]
   fid: true
   non_collision: true
 erd:

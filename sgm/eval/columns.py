@@ -22,9 +22,12 @@ BASELINE_ROWS: dict[str, tuple[str, str]] = {
     "straight_walk": ("walk_", "straight walk (scene-agnostic)"),
     "random_yaw": ("yaw_", "random yaw (scene-agnostic)"),
     "standing_still": ("still_", "standing still (scene-agnostic)"),
+    "frozen_limbs": ("frozen_", "frozen limbs (real path, rigid pose)"),
 }
 #: flat_metrics prefixes of the reference rows
 REFERENCE_PREFIX = {k: p for k, (p, _) in BASELINE_ROWS.items() if k != "gt"}
+#: The model's own control rows (``sgm.metrics.controls``): flat-metric prefix, short label.
+CONTROL_ROWS: dict[str, tuple[str, str]] = {"turned": ("turned_", "turned"), "other_view": ("other_view_", "other view")}
 
 Getter = Callable[[dict[str, Any]], "float | None"]
 
@@ -79,6 +82,7 @@ def _traj_std_last(row: dict[str, Any]) -> float | None:
 
 
 GEN, GT, ALL = frozenset({"gen"}), frozenset({"gt"}), frozenset({"gen", "gt", "ref"})
+EVERY = ALL | {"ctl"}  # the model's control rows carry the scene and floor columns
 
 COLUMNS: dict[str, Column] = {c.key: c for c in [
     Column("fid_short", "FID short", 1, "lower", _path("motion_fid", "short", nan=True), name="FID short"),
@@ -87,14 +91,18 @@ COLUMNS: dict[str, Column] = {c.key: c for c in [
     Column("fid_ave", "FID ave", 1, "lower", _path("motion_fid", "ave", nan=True), ALL, arrow=True,
            name="Motion FID ave"),
     Column("fid_k1_ave", "FID ave (N)", 1, "lower", _path("motion_fid_k1", "ave", nan=True)),
-    Column("nc_ave", "NC ave", 3, "higher", _path("non_collision", "mean"), ALL, arrow=True,
+    Column("nc_ave", "NC ave", 3, "higher", _path("non_collision", "mean"), EVERY, arrow=True,
            name="non-collision ave"),
-    Column("exact_collision", "exact collision", 3, "lower", _path("scene_collision", "rate"), ALL, arrow=True,
+    Column("exact_collision", "exact collision", 3, "lower", _path("scene_collision", "rate"), EVERY, arrow=True,
            name="exact collision"),
-    Column("below_floor", "below floor", 3, "lower", _path("quality", "below_floor"), ALL, arrow=True),
-    Column("skating", "skating", 3, "lower", _path("quality", "skating"), ALL, arrow=True),
-    Column("jitter", "jitter (m/s²)", 2, None, _path("quality", "jitter"), ALL),
-    Column("bone_spread", "bone spread (mm)", 1, "lower", _path("quality", "bone_len_std"), ALL, scale=1000.0),
+    Column("box_collision", "box collision", 3, "lower", _path("scene_collision", "box_rate"), EVERY,
+           name="box collision"),
+    Column("walls_collision", "wall collision", 3, "lower", _path("scene_collision", "walls_rate"), EVERY),
+    Column("below_floor", "below floor", 3, "lower", _path("quality", "below_floor"), EVERY, arrow=True),
+    Column("foot_height", "lowest sole (m)", 3, None, _path("quality", "foot_height"), EVERY),
+    Column("skating", "skating", 3, "lower", _path("quality", "skating"), EVERY, arrow=True),
+    Column("jitter", "jitter (m/s²)", 2, None, _path("quality", "jitter"), EVERY),
+    Column("bone_spread", "bone spread (mm)", 1, "lower", _path("quality", "bone_len_std"), EVERY, scale=1000.0),
     Column("traj_std_last", "traj std last (m)", 2, "higher", _traj_std_last),
     Column("apd", "APD (m)", 3, None, _path("diversity", "apd")),
     Column("traj_std", "traj std (m)", 3, None, _path("diversity", "traj_std_mean_m")),
@@ -133,16 +141,29 @@ def paper_columns(radii: Iterable[float | str]) -> list[Column]:
     return [c["fid_short"], c["fid_mid"], c["fid_long"], c["fid_ave"], *nc_columns(radii), c["nc_ave"]]
 
 
-#: What a viewer of the motions notices (sweep report), beside the paper's columns.
-QUALITY = ("exact_collision", "below_floor", "skating", "jitter", "bone_spread", "traj_std_last")
-#: The quality columns every row of an evaluation carries (model, GT, references).
-ROW_QUALITY = ("skating", "below_floor", "bone_spread", "jitter", "exact_collision")
-#: Metrics with window-bootstrap replicates (intervals and claims).
-INTERVALS = ("fid_short", "fid_mid", "fid_long", "fid_ave", "nc_ave", "exact_collision")
+#: What a viewer of the motions notices (sweep report), beside the paper's columns; the control
+#: columns say whether the row's collisions depend on the scene it was given.
+QUALITY = ("exact_collision", "turned_box_collision", "other_view_box_collision", "box_collision", "below_floor",
+           "foot_height", "skating", "jitter", "bone_spread", "traj_std_last")
+#: Metrics with sequence-bootstrap replicates (intervals and claims).
+INTERVALS = ("fid_short", "fid_mid", "fid_long", "fid_ave", "nc_ave", "exact_collision", "box_collision")
+
+
+def column(key: str) -> Column:
+    """The column of a flat key: a registry entry, or a control row's (``turned_box_collision``:
+    the box collision of the model's turned samples; no getter, it is read from flat metrics)."""
+    if key in COLUMNS:
+        return COLUMNS[key]
+    for prefix, short in CONTROL_ROWS.values():
+        base = COLUMNS.get(key[len(prefix):]) if key.startswith(prefix) else None
+        if base is not None and "ctl" in base.rows:
+            return Column(key, f"{base.label}, {short}", base.digits, base.better, lambda row: None, frozenset(),
+                          base.scale, base.arrow, f"{base.name or base.label} ({short})")
+    raise KeyError(f"no column {key!r}")
 
 
 def columns(keys: Sequence[str]) -> list[Column]:
-    return [COLUMNS[k] for k in keys]
+    return [column(k) for k in keys]
 
 
 def _row_columns(kind: str, radii: Iterable[float | str]) -> list[Column]:
@@ -161,6 +182,7 @@ def flat_metrics(results: dict[str, Any]) -> dict[str, float]:
         radii = list(r["generated"]["non_collision"]["per_radius"])
         rows = [("", "gen", r["generated"]), ("gt_", "gt", r["gt"])]
         rows += [(REFERENCE_PREFIX.get(n, n + "_"), "ref", row) for n, row in r.get("references", {}).items()]
+        rows += [(CONTROL_ROWS[n][0], "ctl", row) for n, row in r.get("controls", {}).items()]
         for prefix, kind, row in rows:
             for c in _row_columns(kind, radii):
                 v = c.get(row)
@@ -169,7 +191,8 @@ def flat_metrics(results: dict[str, Any]) -> dict[str, float]:
     return out
 
 
-def metric_names(splits: Iterable[str], radii: Iterable[float | str], reference_rows: Iterable[str]) -> set[str]:
+def metric_names(splits: Iterable[str], radii: Iterable[float | str], reference_rows: Iterable[str],
+                 control_rows: Iterable[str] = ()) -> set[str]:
     """Every name :func:`flat_metrics` can produce for an evaluation of ``splits`` with these
     collision radii and reference rows (known before any trial runs). Names that need a floor or
     stored scene geometry are included; a dataset without them leaves them out."""
@@ -178,6 +201,8 @@ def metric_names(splits: Iterable[str], radii: Iterable[float | str], reference_
     names |= {f"gt_{c.key}" for c in _row_columns("gt", radii)}
     for r in reference_rows:
         names |= {f"{REFERENCE_PREFIX.get(r, r + '_')}{c.key}" for c in _row_columns("ref", radii)}
+    for r in control_rows:
+        names |= {f"{CONTROL_ROWS[r][0]}{c.key}" for c in _row_columns("ctl", radii)}
     return {f"{split}/{m}" for split in splits for m in names}
 
 
@@ -198,21 +223,29 @@ def markdown_table(rows: list[dict[str, Any]], radii: Iterable[float | str] | No
 #: the GT and reference rows).
 _EVAL_QUALITY: list[tuple[str, str | None, str | None]] = [
     ("FID ave (N·K)", "fid_ave", None), ("FID ave (N)", "fid_k1_ave", "fid_ave"), ("NC ave", "nc_ave", "nc_ave"),
-    ("exact collision", "exact_collision", "exact_collision"), ("below floor", "below_floor", "below_floor"),
+    ("exact collision", "exact_collision", "exact_collision"), ("box collision", "box_collision", "box_collision"),
+    ("below floor", "below_floor", "below_floor"), ("lowest sole (m)", "foot_height", "foot_height"),
     ("skating", "skating", "skating"), ("bone spread (mm)", "bone_spread", "bone_spread"),
     ("jitter (m/s²)", "jitter", "jitter"), ("APD (m)", "apd", None),
 ]
+
+
+def result_rows(split_result: dict[str, Any]) -> list[tuple[dict[str, Any], str]]:
+    """A split's rows in table order with their kind: the model, its controls, GT, references."""
+    return ([(split_result["generated"], "gen")] + [(r, "ctl") for r in split_result.get("controls", {}).values()]
+            + [(split_result["gt"], "gt")] + [(r, "ref") for r in split_result.get("references", {}).values()])
 
 
 def quality_table(split_result: dict[str, Any]) -> str:
     """One split's model, GT and reference rows as results.md's table of what users see ("-" =
     no value; the GT's APD is that of the real futures of similar starts)."""
     lines = ["| run | " + " | ".join(h for h, _, _ in _EVAL_QUALITY) + " |", "|---" * (len(_EVAL_QUALITY) + 1) + "|"]
-    g, gt = split_result["generated"], split_result["gt"]
-    for row, kind in [(g, "gen"), (gt, "gt")] + [(r, "ref") for r in split_result.get("references", {}).values()]:
+    for row, kind in result_rows(split_result):
         cells = [row["name"]]
         for header, gen_key, other_key in _EVAL_QUALITY:
             key = gen_key if kind == "gen" else other_key
+            if kind == "ctl" and key == "fid_ave":  # the controls' Motion FID is not computed
+                key = None
             if kind == "gt" and header == "APD (m)":
                 apd, n = COLUMNS["apd_multimodal"].get(row), COLUMNS["apd_multimodal_windows"].get(row)
                 cells.append(COLUMNS["apd"].cell(apd) + (f" (multimodal GT, {int(n)} windows)"

@@ -43,7 +43,8 @@ from sgm.eval import load_model
 from sgm.eval.families import (CollisionFamily, DiversityFamily, FidFamily, QualityFamily, Timer, bootstrap, plain_fid,
                                plain_nc, reference_bootstrap)
 from sgm.eval.report import plot_results, results_markdown
-from sgm.metrics.bootstrap import fold_assignment
+from sgm.metrics.bootstrap import group_fold_assignment
+from sgm.metrics.controls import CONTROL_LABELS, CONTROLS, other_view_partners, turned
 from sgm.metrics.erd import default_bundle_path, load_erd_bundle, train_erd_bundle
 from sgm.metrics.motion_fid import MotionFID, reference_fid
 from sgm.metrics.multimodal import multimodal_gt_apd
@@ -123,12 +124,16 @@ def _settings(cfg: DictConfig) -> dict[str, Any]:
     unknown = [r for r in rf["rows"] if r not in REFERENCE_ROWS]
     if unknown:
         raise ValueError(f"references.rows: unknown rows {unknown}; known: {', '.join(REFERENCE_ROWS)}")
+    ctl = {"rows": list(cfg.controls.rows)}
+    unknown = [r for r in ctl["rows"] if r not in CONTROLS]
+    if unknown:
+        raise ValueError(f"controls.rows: unknown rows {unknown}; known: {', '.join(CONTROLS)}")
     bs = dict(cfg.bootstrap)
     if int(bs["replicates"]) < 0 or int(bs["folds"]) < 2 or not 0 < float(bs["level"]) < 1:
         raise ValueError(f"bootstrap: replicates must be >= 0, folds >= 2 and 0 < level < 1, got {bs}")
     if int(bs["replicates"]) and int(bs["folds"]) > int(cfg.max_windows):
         raise ValueError(f"bootstrap.folds={bs['folds']} exceeds max_windows={cfg.max_windows}")
-    return {"quality": q, "multimodal": mm, "references": rf, "bootstrap": bs}
+    return {"quality": q, "multimodal": mm, "references": rf, "controls": ctl, "bootstrap": bs}
 
 
 #: eval.yaml's value for "the checkpoint's training setting"
@@ -222,6 +227,7 @@ def _evaluate(cfg: DictConfig) -> dict[str, Any]:
             ds = WindowDataset(root, split, spec)
             idx = pick_windows(len(ds), int(cfg.max_windows), gen)
             results["splits"][split] = _evaluate_split(cfg, model, ds, idx, fid_base, n_ref, dims, st, name, pool)
+            results["warnings"] += results["splits"][split]["warnings"]
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
@@ -256,15 +262,25 @@ def _evaluate_split(cfg: DictConfig, model: SGMModule, ds: WindowDataset, idx: l
     K, seed, n = int(cfg.num_samples), int(cfg.seed), len(idx)
     js, fps = model.js.name, float(model.fps)
     ref_cfg, bs_cfg = st["references"], st["bootstrap"]
-    ref_rows = list(ref_cfg["rows"])
+    ref_rows, ctl_rows = list(ref_cfg["rows"]), list(st["controls"]["rows"])
     t = Timer()
     geom = WindowGeometry.from_dataset(ds, idx)
-    F = int(bs_cfg["folds"]) if int(bs_cfg["replicates"]) > 0 else None
-    folds = fold_assignment(n, F, seed) if F else None
+    sequences = [ds.sequence_name(i) for i in idx]
+    folds, F, warnings = None, None, []
+    if int(bs_cfg["replicates"]) > 0:
+        if len(set(sequences)) >= 2:
+            folds, F = group_fold_assignment(sequences, int(bs_cfg["folds"]), seed)
+            if F < int(bs_cfg["folds"]):
+                warnings.append(f"{ds.split}: bootstrap.folds={bs_cfg['folds']} > the {F} sequences of the "
+                                f"evaluated windows: {F} folds of one or more whole sequences")
+        else:
+            warnings.append(f"{ds.split}: no bootstrap: the evaluated windows come from one sequence")
+    partners = (other_view_partners([ds.scene_name(i) for i in idx], sequences, range(n), seed)
+                if "other_view" in ctl_rows else None)
     with t("fid"):
         fid = FidFamily(fid_base, K, ref_rows if ref_cfg["fid"] else [], F)
     nc = CollisionFamily(tuple(cfg.collision.radii_mm), tuple(cfg.collision.thresholds), js,
-                         ref_rows if ref_cfg["non_collision"] else [], F or 1)
+                         ref_rows if ref_cfg["non_collision"] else [], F or 1, ctl_rows)
     quality = QualityFamily(js, fps, st["quality"], t)
     diversity = DiversityFamily(K, model.js.root, fps)
     pending = []
@@ -295,6 +311,11 @@ def _evaluate_split(cfg: DictConfig, model: SGMModule, ds: WindowDataset, idx: l
             nc.update_model(fake_flat, real, clouds, K, mf)
         quality.update("gen", fake_flat, g.repeat_interleave(K))
         quality.update("gt", real, g)
+        for r, m in _controls(ctl_rows, model, batch, fake_flat, K, js, idx[s:s + B], seed, sample_seed(seed, s), g,
+                              ds, [idx[p] for p in partners[s:s + B]] if partners else None, t).items():
+            with t("non_collision_controls"):
+                nc.update_control(r, m, clouds, K, mf)
+            quality.update(r, m, g.repeat_interleave(K))
         for r, m in refs.items():  # float64: a rigid reference keeps exactly 0 jitter / bone spread
             with t("non_collision_references"):
                 nc.update_reference(r, m, clouds, wf)
@@ -320,9 +341,10 @@ def _evaluate_split(cfg: DictConfig, model: SGMModule, ds: WindowDataset, idx: l
     boot = None
     if folds is not None:
         with t("bootstrap"):
-            boot = bootstrap(fid, fid_res, nc, quality, folds, K, bs_cfg, seed)
+            boot = bootstrap(fid, fid_res, nc, quality, folds, F, K, bs_cfg, seed)
             if ref_rows:  # the same draws: differences to a reference row are paired
-                boot["references"] = reference_bootstrap(ref_rows, nc, quality, folds, bs_cfg, seed)
+                boot["references"] = reference_bootstrap(ref_rows, nc, quality, folds, F, bs_cfg, seed)
+            boot["sequences"] = len(set(sequences))
     references = {r: {"name": REFERENCE_LABELS[r], "motion_fid": plain_fid(fid_res[r]) if r in fid.refs else None,
                       "non_collision": plain_nc(nc.merged(r).compute()) if r in nc.refs else None,
                       **quality.summary(r)} for r in ref_rows}
@@ -339,6 +361,29 @@ def _evaluate_split(cfg: DictConfig, model: SGMModule, ds: WindowDataset, idx: l
         "gt": {"name": "GT", "motion_fid": plain_fid(fid_res["gt"]), "non_collision": plain_nc(nc.gt.compute()),
                "diversity": {"multimodal": multimodal}, **quality.summary("gt")},
         "references": references,
+        "controls": {r: {"name": CONTROL_LABELS[r], "non_collision": plain_nc(nc.merged(r).compute()),
+                         **quality.summary(r)} for r in ctl_rows},
         "bootstrap": boot,
+        "warnings": warnings,
         "seconds": t.rounded(),
     }
+
+
+def _controls(rows: list[str], model: SGMModule, batch: dict[str, torch.Tensor], fake_flat: torch.Tensor, K: int,
+              js: str, window_ids: list[int], seed: int, latent_seed: int, geom: WindowGeometry, ds: WindowDataset,
+              partner_windows: list[int] | None, t: Timer) -> dict[str, torch.Tensor]:
+    """The control rows of one batch (``sgm.metrics.controls``): the model's samples turned by a
+    random yaw about the start root, and its samples for the same latents and initial poses
+    conditioned on the partner windows' images. (B * K, T, J, 3) each, grouped per window."""
+    out: dict[str, torch.Tensor] = {}
+    if "turned" in rows:
+        with t("controls"):
+            out["turned"] = turned(fake_flat, batch["start_root"].repeat_interleave(K, 0), js, window_ids, seed,
+                                   up=geom.floor[:, :3].repeat_interleave(K, 0), per_window=K)
+    if "other_view" in rows:
+        with t("data"):
+            rgb = collate_windows([ds[i] for i in partner_windows])["rgb"]
+        with t("sample"):
+            other = model.sample(dict(batch, rgb=rgb), K, seed=latent_seed, depth=False)["motion"]
+        out["other_view"] = other.flatten(0, 1)
+    return out

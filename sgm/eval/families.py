@@ -108,13 +108,15 @@ class CollisionFamily:
     """The non-collision ratio against each window's scene point cloud: generated and reference
     rows counted per bootstrap fold (one fold without bootstrap), the real motions once."""
 
-    def __init__(self, radii: tuple, thresholds: tuple, js: str, rows: list[str], folds: int) -> None:
+    def __init__(self, radii: tuple, thresholds: tuple, js: str, rows: list[str], folds: int,
+                 controls: list[str] = ()) -> None:
         def make() -> NonCollisionRatio:
             return NonCollisionRatio(radii, thresholds, bones=js)
 
         self.gen = [make() for _ in range(folds)]
         self.gt = make()
         self.refs = {r: [make() for _ in range(folds)] for r in rows}
+        self.controls = {r: [make() for _ in range(folds)] for r in controls}
 
     @staticmethod
     def _by_fold(parts: list[NonCollisionRatio], motions: torch.Tensor, clouds: list, folds: torch.Tensor) -> None:
@@ -131,8 +133,15 @@ class CollisionFamily:
         if row in self.refs:
             self._by_fold(self.refs[row], motions, clouds, window_folds)
 
+    def update_control(self, row: str, motions: torch.Tensor, clouds: list, K: int, motion_folds: torch.Tensor) -> None:
+        """A control row: K motions per window of ``clouds``, grouped per window as the model's."""
+        self._by_fold(self.controls[row], motions, [c for c in clouds for _ in range(K)], motion_folds)
+
+    def parts(self, row: str) -> list[NonCollisionRatio]:
+        return self.gen if row == "gen" else self.controls[row] if row in self.controls else self.refs[row]
+
     def merged(self, row: str) -> NonCollisionRatio:
-        return merge_nc(self.gen if row == "gen" else self.refs[row])
+        return merge_nc(self.parts(row))
 
 
 def merge_nc(parts: list[NonCollisionRatio]) -> NonCollisionRatio:
@@ -214,37 +223,51 @@ def _nc_replicates(folds: list[NonCollisionRatio], w: torch.Tensor, level: float
 
 
 def _collision_replicates(col: dict[str, torch.Tensor], folds: torch.Tensor, F: int, w: torch.Tensor,
-                          level: float) -> dict[str, Any] | None:
+                          level: float, key: str = "any") -> dict[str, Any] | None:
+    """Replicates of the share of motions colliding (``key``: any, box or walls)."""
     if not col or not bool(torch.isfinite(col["any"]).any()):
         return None
-    num, den = fold_sums(col["any"], folds, F)
+    num, den = fold_sums(col[key], folds, F)
     return bs_summary(ratio_replicates(num, den, w), float(num.sum() / den.sum()), level)
 
 
-def bootstrap(fid: FidFamily, fid_results: dict[str, Any], nc: CollisionFamily, quality: QualityFamily,
-              folds: torch.Tensor, K: int, settings: dict[str, Any], seed: int) -> dict[str, Any]:
-    """Window-bootstrap replicates (``sgm.metrics.bootstrap``) of the generated row's Motion FID
-    (short / mid / long / ave), mean non-collision ratio and exact collision rate, and of the
-    reference rows' non-collision and exact collision under the same draws (paired differences)."""
-    R, F, level = int(settings["replicates"]), int(settings["folds"]), float(settings["level"])
-    w = bootstrap_weights(F, R, seed)
-    reps = fid_replicates(fid.base, fid.folded, w)
-    out: dict[str, Any] = {"replicates": R, "folds": F, "seed": seed, "level": level,
-                           "method": "fold bootstrap over test windows (reference side fixed)"}
-    for g in ("short", "mid", "long", "ave"):
-        point = fid_results["gen"][g]
-        out[f"fid_{g}"] = bs_summary(reps[g], float("nan") if point is None else float(point), level)
-    out["nc_ave"] = _nc_replicates(nc.gen, w, level)
-    col = _collision_replicates(quality.collisions("gen"), folds.repeat_interleave(K), F, w, level)
-    if col is not None:
-        out["exact_collision"] = col
+def _model_rows_replicates(row: str, nc: CollisionFamily, quality: QualityFamily, folds: torch.Tensor, K: int,
+                           F: int, w: torch.Tensor, level: float) -> dict[str, Any]:
+    """Non-collision, exact and box collision replicates of a row of K model motions per window."""
+    out: dict[str, Any] = {"nc_ave": _nc_replicates(nc.parts(row), w, level)}
+    col = quality.collisions(row)
+    for name, key in (("exact_collision", "any"), ("box_collision", "box")):
+        rep = _collision_replicates(col, folds.repeat_interleave(K), F, w, level, key)
+        if rep is not None:
+            out[name] = rep
     return out
 
 
-def reference_bootstrap(rows: list[str], nc: CollisionFamily, quality: QualityFamily, folds: torch.Tensor,
+def bootstrap(fid: FidFamily, fid_results: dict[str, Any], nc: CollisionFamily, quality: QualityFamily,
+              folds: torch.Tensor, F: int, K: int, settings: dict[str, Any], seed: int) -> dict[str, Any]:
+    """Sequence-bootstrap replicates (``sgm.metrics.bootstrap``: ``F`` folds of whole test
+    sequences) of the generated row's Motion FID (short / mid / long / ave), mean non-collision
+    ratio, exact and box collision rates, and of the control rows' under the same draws (paired
+    differences)."""
+    R, level = int(settings["replicates"]), float(settings["level"])
+    w = bootstrap_weights(F, R, seed)
+    reps = fid_replicates(fid.base, fid.folded, w)
+    out: dict[str, Any] = {"replicates": R, "folds": F, "seed": seed, "level": level, "unit": "sequence",
+                           "method": "fold bootstrap over test sequences (every window of a sequence in one fold; "
+                                     "reference side fixed)"}
+    for g in ("short", "mid", "long", "ave"):
+        point = fid_results["gen"][g]
+        out[f"fid_{g}"] = bs_summary(reps[g], float("nan") if point is None else float(point), level)
+    out.update(_model_rows_replicates("gen", nc, quality, folds, K, F, w, level))
+    if nc.controls:
+        out["controls"] = {r: _model_rows_replicates(r, nc, quality, folds, K, F, w, level) for r in nc.controls}
+    return out
+
+
+def reference_bootstrap(rows: list[str], nc: CollisionFamily, quality: QualityFamily, folds: torch.Tensor, F: int,
                         settings: dict[str, Any], seed: int) -> dict[str, Any]:
     """The reference rows' replicates under the generated row's draws (``bootstrap``)."""
-    F, level = int(settings["folds"]), float(settings["level"])
+    level = float(settings["level"])
     w = bootstrap_weights(F, int(settings["replicates"]), seed)
     out: dict[str, Any] = {}
     for r in rows:

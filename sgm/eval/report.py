@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from sgm.eval.columns import markdown_table, quality_table
+from sgm.eval.columns import markdown_table, quality_table, result_rows
 
 
 def results_markdown(results: dict[str, Any]) -> str:
@@ -18,10 +18,9 @@ def results_markdown(results: dict[str, Any]) -> str:
     q = results["settings"]["quality"]  # eval.yaml's thresholds, as the evaluation used them
     md = []
     for split, r in results["splits"].items():
-        refs = list(r.get("references", {}).values())
         md.append(f"### {split} ({r['windows']} windows, K = {K} samples each; Motion FID reference: "
                   f"{results['reference_windows']} training windows)\n")
-        md.append(markdown_table([r["generated"], r["gt"], *refs]))
+        md.append(markdown_table([row for row, _ in result_rows(r)]))
         md.append(quality_table(r))
         c = r.get("counts")
         if c:
@@ -45,6 +44,15 @@ def results_markdown(results: dict[str, Any]) -> str:
                          f"{100 * q['ankle_offset_m']:.0f} cm) and moves horizontally faster than "
                          f"{q['skating_speed_m_s']:g} m/s. Bone spread: std over time of each bone's length, "
                          f"mean over bones.")
+            if r.get("controls"):
+                notes.append("Controls (the model's own samples): turned by a random yaw about the start root, and "
+                             "sampled with the same latents and initial poses from another view's image. A model that "
+                             "uses the scene collides more on both than on its own rows.")
+            bs = r.get("bootstrap")
+            if bs:
+                notes.append(f"Intervals: {bs['replicates']} bootstrap replicates over {bs['folds']} folds of whole "
+                             f"test sequences ({bs.get('sequences', '?')} sequences): windows of one sequence overlap, "
+                             f"so they are resampled together.")
             mm = r["gt"].get("diversity", {}).get("multimodal")
             if mm is not None:
                 ms = mm["settings"]

@@ -31,7 +31,7 @@ from sgm.metrics.frechet import _psd_sqrt, _sym, gaussian_from_sums
 from sgm.metrics.motion_fid import GROUPS, MotionFID
 
 __all__ = ["fold_assignment", "bootstrap_weights", "FoldedFeatureSums", "fid_replicates", "ratio_replicates",
-           "percentile_interval", "centred", "fold_sums", "summary"]
+           "percentile_interval", "centred", "fold_sums", "summary", "group_fold_assignment"]
 
 
 def fold_assignment(n: int, folds: int, seed: int) -> torch.Tensor:
@@ -42,6 +42,19 @@ def fold_assignment(n: int, folds: int, seed: int) -> torch.Tensor:
         raise ValueError(f"bootstrap.folds={folds} exceeds the {n} evaluated windows")
     g = torch.Generator().manual_seed(int(seed) + 104_729)
     return torch.randperm(n, generator=g) % int(folds)
+
+
+def group_fold_assignment(groups: Sequence[str], folds: int, seed: int) -> tuple[torch.Tensor, int]:
+    """(n,) fold of each of n windows with whole groups (the windows' sequences) dealt at random
+    into ``min(folds, number of groups)`` folds, and that number. Windows of one sequence overlap
+    (60 of 65 frames at step 5): resampling them one by one would make intervals too narrow."""
+    names = sorted(set(groups))
+    F = min(int(folds), len(names))
+    if F < 2:
+        raise ValueError(f"a sequence-level bootstrap needs >= 2 sequences, the windows come from {len(names)}")
+    g = torch.Generator().manual_seed(int(seed) + 104_729)
+    code = dict(zip(names, (torch.randperm(len(names), generator=g) % F).tolist()))
+    return torch.tensor([code[x] for x in groups], dtype=torch.long), F
 
 
 def bootstrap_weights(folds: int, replicates: int, seed: int) -> torch.Tensor:

@@ -49,7 +49,7 @@ from sgm.skeleton import get_joint_set
 
 __all__ = [
     "ANKLE_OFFSET_M", "CONTACT_HEIGHT_M", "SKATING_SPEED_M_S", "SUPPORT_TIE_M", "BELOW_FLOOR_TOL_M", "FOOT_JOINTS",
-    "foot_joints", "foot_skating", "below_floor", "motion_quality", "summarise", "quality_metrics", "thresholds",
+    "foot_joints", "foot_skating", "below_floor", "foot_height", "motion_quality", "summarise", "quality_metrics", "thresholds",
 ]
 
 #: Height of the ankle joint above the sole (m): subtracted from ankle heights.
@@ -122,24 +122,35 @@ def below_floor(motions, floor, tol_m: float = BELOW_FLOOR_TOL_M) -> Tensor:
     return torch.where(torch.isfinite(f).all(dim=1), out, torch.full_like(out, float("nan")))
 
 
+def foot_height(motions, joint_set: str, floor, ankle_offset_m: float = ANKLE_OFFSET_M) -> Tensor:
+    """(N,) mean over frames of the lower sole's height above the floor (m): the lower ankle's
+    height minus ``ankle_offset_m``. A walking body keeps it near 0 (one foot down); a floating
+    motion lifts it; NaN where the floor is unknown. Compare with the data's, not with 0."""
+    m, f = _check(motions, floor)
+    h = heights_above_floor(m[:, :, foot_joints(joint_set)], f) - ankle_offset_m  # (N, T, 2)
+    out = h.amin(dim=2).mean(dim=1)
+    return torch.where(torch.isfinite(f).all(dim=1), out, torch.full_like(out, float("nan")))
+
+
 def motion_quality(motions, joint_set: str, fps: float, floor=None, *, contact_height_m: float = CONTACT_HEIGHT_M,
                    ankle_offset_m: float = ANKLE_OFFSET_M, speed_threshold_m_s: float = SKATING_SPEED_M_S,
                    support_tie_m: float = SUPPORT_TIE_M, below_floor_tol_m: float = BELOW_FLOOR_TOL_M
                    ) -> dict[str, Tensor]:
     """Per-motion (N,) float64: ``skating`` (supporting foot), ``skating_any`` (any foot in
-    contact), ``below_floor`` — NaN without a floor (``floor=None`` or NaN rows) — and
+    contact), ``below_floor``, ``foot_height`` — NaN without a floor (``floor=None`` or NaN rows) — and
     ``bone_len_std`` (m), ``jitter`` (m/s^2) from ``motion_statistics``."""
     m, f = _check(motions, floor)
     st = motion_statistics(m, joint_set, fps)
     kw = dict(contact_height_m=contact_height_m, ankle_offset_m=ankle_offset_m, speed_threshold_m_s=speed_threshold_m_s)
     if f is None:
         nan = torch.full((m.shape[0],), float("nan"), dtype=torch.float64)
-        sk, ska, bf = nan, nan.clone(), nan.clone()
+        sk, ska, bf, fh = nan, nan.clone(), nan.clone(), nan.clone()
     else:
         sk = foot_skating(m, joint_set, fps, f, support_only=True, support_tie_m=support_tie_m, **kw)
         ska = foot_skating(m, joint_set, fps, f, support_only=False, **kw)
         bf = below_floor(m, f, below_floor_tol_m)
-    return {"skating": sk, "skating_any": ska, "below_floor": bf, "bone_len_std": st["bone_len_std"],
+        fh = foot_height(m, joint_set, f, ankle_offset_m)
+    return {"skating": sk, "skating_any": ska, "below_floor": bf, "foot_height": fh, "bone_len_std": st["bone_len_std"],
             "jitter": st["jitter"]}
 
 

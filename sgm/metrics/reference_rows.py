@@ -7,7 +7,9 @@ Each row answers "how good is a model that ignores the scene image?" on the same
   L-1 steps, times fps / (L-1)), in a random horizontal direction;
 * ``random_yaw``: the real motion turned by a random yaw (uniform in [-pi, pi)) about the
   vertical axis through the start root (the real path, pointed elsewhere);
-* ``standing_still``: the condition pose held for every frame.
+* ``standing_still``: the condition pose held for every frame;
+* ``frozen_limbs``: the real path with the condition pose carried along rigidly (the root moves
+  as in the data, the limbs never do): what a model that learnt paths but not poses would draw.
 
 "Horizontal" and "vertical" are with respect to the window's floor plane (camera-frame up
 vector ``n`` of ``sgm.metrics.scene_geometry``); where no floor is known (real datasets) the up
@@ -26,10 +28,11 @@ from torch import Tensor
 
 from sgm.skeleton import get_joint_set
 
-__all__ = ["REFERENCE_ROWS", "REFERENCE_LABELS", "estimate_up", "reference_motions"]
+__all__ = ["REFERENCE_ROWS", "REFERENCE_LABELS", "estimate_up", "reference_motions", "rotate"]
 
-REFERENCE_ROWS = ("straight_walk", "random_yaw", "standing_still")
-REFERENCE_LABELS = {"straight_walk": "straight walk", "random_yaw": "random yaw", "standing_still": "standing still"}
+REFERENCE_ROWS = ("straight_walk", "random_yaw", "standing_still", "frozen_limbs")
+REFERENCE_LABELS = {"straight_walk": "straight walk", "random_yaw": "random yaw", "standing_still": "standing still",
+                    "frozen_limbs": "frozen limbs"}
 _ROW_CODE = {k: i for i, k in enumerate(REFERENCE_ROWS)}
 
 
@@ -61,7 +64,7 @@ def _plane_basis(up: Tensor) -> tuple[Tensor, Tensor]:
     return e1, torch.linalg.cross(up, e1)
 
 
-def _rotate(v: Tensor, axis: Tensor, angle: Tensor) -> Tensor:
+def rotate(v: Tensor, axis: Tensor, angle: Tensor) -> Tensor:
     """Rodrigues: rotate v (N, ..., 3) about unit axes (N, 3) by angles (N,)."""
     shape = (v.shape[0],) + (1,) * (v.ndim - 2)
     k = axis.reshape(*shape, 3).expand_as(v)
@@ -115,9 +118,11 @@ def reference_motions(real_full, joint_set: str, fps: float, window_ids, seed: i
             out[row] = x0[:, None] + shift[:, :, None, :]
         elif row == "random_yaw":
             th = _uniform(seed, ids, row)
-            out[row] = r0[:, None, None] + _rotate(x[:, 1:] - r0[:, None, None], u, th)
+            out[row] = r0[:, None, None] + rotate(x[:, 1:] - r0[:, None, None], u, th)
         elif row == "standing_still":
             out[row] = x0[:, None].expand(N, L - 1, *x0.shape[1:]).clone()
+        elif row == "frozen_limbs":
+            out[row] = (x0 - r0[:, None])[:, None] + root[:, 1:, None]
         else:
             raise ValueError(f"unknown reference row {row!r}; known: {REFERENCE_ROWS}")
     return out

@@ -298,7 +298,7 @@ def check_compose(sweep: Sweep) -> None:
         except Exception as e:
             first = user_message(e) or first_line(e)
             raise SweepError(f"{sweep.path}: eval.{first}") from None
-        known = metric_names(ecfg.splits, ecfg.collision.radii_mm, ecfg.references.rows)
+        known = metric_names(ecfg.splits, ecfg.collision.radii_mm, ecfg.references.rows, ecfg.controls.rows)
         for where, m in [("objective.metric", sweep.metric)] + [
                 (f"objective.constraints[{i}].metric", c["metric"]) for i, c in enumerate(sweep.constraints)]:
             if m not in known:

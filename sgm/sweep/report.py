@@ -14,7 +14,7 @@ import numpy as np
 import optuna
 
 from sgm.config import compose
-from sgm.eval.columns import BASELINE_ROWS, COLUMNS, QUALITY, Column, columns, paper_columns, radii_of_metrics
+from sgm.eval.columns import BASELINE_ROWS, COLUMNS, CONTROL_ROWS, QUALITY, Column, columns, paper_columns, radii_of_metrics
 from sgm.provenance import git_revision
 from sgm.safety import defuse_links
 from sgm.sweep.spec import Sweep, SweepError, load_sweep
@@ -241,12 +241,13 @@ def interval_section(records: list[dict[str, Any]], group_by: list[str], split: 
         lines.append("")
     aware = [k for k in (sweep.report.get("scene_aware") or []) if k in units]
     if aware:
-        lines += [f"### Scene-aware? ({split}) Each row against the scene-agnostic reference rows of the same windows",
+        lines += [f"### Scene-aware? ({split}) Each row against the scene-agnostic reference rows of the same windows "
+                  "and against its own controls (its samples turned by a random yaw; drawn from another view's image)",
                   "",
                   "| row | metric | row | reference | row − reference [95% CI] | seeds | verdict |",
                   "|---|---|---|---|---|---|---|"]
         for k in aware:
-            for m in ("nc_ave", "exact_collision"):
+            for m in ("nc_ave", "exact_collision", "box_collision"):
                 for ref in SCENE_AGNOSTIC:
                     d, lo, hi, n = paired_interval(units[k], [], m, level, b_reference=ref)
                     if n == 0:
@@ -256,10 +257,16 @@ def interval_section(records: list[dict[str, Any]], group_by: list[str], split: 
                     rv = float(np.mean([u.refs[ref][m][0] for u in units[k] if m in u.refs.get(ref, {})]))
                     nd = _digits(m)
                     lines.append(f"| {ABLATION_ROWS.get(k, (k,))[0]} | {METRICS[m][0]} | "
-                                 f"{row_interval(units[k], m, level)[0]:.{nd}f} | {BASELINE_ROWS[ref][1]}: {rv:.{nd}f} | "
+                                 f"{row_interval(units[k], m, level)[0]:.{nd}f} | {_reference_label(ref)}: {rv:.{nd}f} | "
                                  f"{_ci(d, lo, hi, nd)} | {n} | {v} |")
         lines.append("")
     return lines
+
+
+def _reference_label(ref: str) -> str:
+    if ref in BASELINE_ROWS:
+        return BASELINE_ROWS[ref][1]
+    return f"its own samples, {CONTROL_ROWS[ref][1]} (control)"
 
 
 def write_csv(rows: list[dict[str, Any]], cols: list[Column], path: Path) -> None:

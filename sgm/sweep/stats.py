@@ -36,8 +36,9 @@ from sgm.metrics.bootstrap import centred
 #: (read from the column registry, ``sgm.eval.columns``).
 METRICS: dict[str, tuple[str, str]] = {k: (COLUMNS[k].name, str(COLUMNS[k].better)) for k in INTERVALS}
 #: Scene-agnostic reference rows a "scene-aware" row is set against (those that move; standing
-#: still never collides and is not a motion a critic could be said to beat).
-SCENE_AGNOSTIC = ("straight_walk", "random_yaw")
+#: still never collides and is not a motion a critic could be said to beat), and the row's own
+#: controls (its samples turned, or drawn from another view's image: ``sgm.metrics.controls``).
+SCENE_AGNOSTIC = ("straight_walk", "random_yaw", "turned", "other_view")
 DRAWS = 4000
 
 
@@ -71,6 +72,7 @@ def load_unit(run_dir: str | Path, split: str, seed: int) -> Unit | None:
                 if isinstance(v, dict) and "replicates" in v}
 
     refs = {name: pick(v) for name, v in (bs.get("references") or {}).items()}
+    refs.update({name: pick(v) for name, v in (bs.get("controls") or {}).items()})  # the model's controls
     ref_points: dict[str, dict[str, float]] = {}
     for name, row in (r.get("references") or {}).items():
         pts = {}

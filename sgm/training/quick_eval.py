@@ -25,6 +25,7 @@ import torch
 from sgm.data.datamodule import collate_windows
 from sgm.metrics.collision import NonCollisionRatio
 from sgm.metrics.diversity import apd
+from sgm.metrics.controls import other_view_partners
 from sgm.metrics.protocol import sample_seed
 
 log = logging.getLogger(__name__)
@@ -58,10 +59,15 @@ class QuickEval(L.Callback):
         n = min(self.windows, len(ds))
         idx = np.linspace(0, len(ds) - 1, n).round().astype(int).tolist()  # spread over all sequences
         self._batches = []
+        # the other-view control: each window's partner image (sgm.metrics.controls)
+        partners = other_view_partners([ds.scene_name(i) for i in idx], [ds.sequence_name(i) for i in idx], range(n),
+                                       self.seed)
         for s in range(0, n, self.batch_size):
             chunk = idx[s:s + self.batch_size]
             batch = collate_windows([ds[i] for i in chunk])
             batch["_clouds"] = [ds.scene_points(i, stride=1) for i in chunk]
+            batch["_other_rgb"] = collate_windows([ds[idx[p]] for p in partners[s:s + self.batch_size]])["rgb"]
+            batch["_ids"] = chunk
             self._batches.append(batch)
         from sgm.metrics.scene_geometry import WindowGeometry
 
@@ -80,7 +86,7 @@ class QuickEval(L.Callback):
         reals = torch.cat([self._real(pl_module, b) for b in self._batches])
         self._gt = {f"gt_{k}": v for k, v in self._scores(pl_module, reals, reals[:, None], self._clouds()).items()
                     if k in ("fid_ave", "nc_ave", "jitter", "bone_spread", "skating", "below_floor",
-                             "exact_collision")}
+                             "foot_height", "exact_collision", "box_collision")}
 
     def _clouds(self) -> list[np.ndarray]:
         return [c for b in self._batches for c in b["_clouds"]]
@@ -110,13 +116,33 @@ class QuickEval(L.Callback):
         kw = {} if self.quality is None else {**thresholds(self.quality), "radius_m": float(self.quality["bone_radius_m"])}
         q = quality_metrics(first, pl_module.js.name, pl_module.fps, self._geometry, **kw)
         out["jitter"], out["bone_spread"] = q["jitter"], q["bone_len_std"]
-        for k in ("skating", "below_floor", "exact_collision"):  # absent where the data has no floor / geometry
+        for k in ("skating", "below_floor", "foot_height", "exact_collision", "box_collision"):  # absent where the
+            # data has no floor / geometry
             if k in q:
                 out[k] = q[k]
         if samples.shape[1] > 1:
             root = samples[:, :, -1, pl_module.js.root]  # (N, K, 3) last-frame roots
             out["traj_std_last"] = float(root.std(dim=1, unbiased=False).norm(dim=-1).mean())
             out["apd"] = float(torch.stack([apd(s.flatten(1)) for s in samples]).mean())
+        return out
+
+    def _controls(self, pl_module, first: torch.Tensor, other: torch.Tensor) -> dict[str, float]:
+        """Exact and box collision of the controls (``sgm.metrics.controls``): the first sample of
+        each window turned by a random yaw about its start, and the sample drawn with the same
+        latent from another view's image. Empty without stored scene geometry."""
+        from sgm.metrics.controls import turned
+        from sgm.metrics.exact_collision import BONE_RADIUS_M, exact_collisions, summarise_collisions
+
+        starts = torch.cat([b["start_root"] for b in self._batches]).float()
+        ids = [i for b in self._batches for i in b["_ids"]]
+        radius = BONE_RADIUS_M if self.quality is None else float(self.quality["bone_radius_m"])
+        rows = {"turned": turned(first, starts, pl_module.js.name, ids, self.seed, up=self._geometry.floor[:, :3]),
+                "other_view": other}
+        out: dict[str, float] = {}
+        for name, m in rows.items():
+            c = summarise_collisions(exact_collisions(m, pl_module.js.name, self._geometry, radius))
+            if c is not None:
+                out[f"{name}_exact_collision"], out[f"{name}_box_collision"] = c["rate"], c["box_rate"]
         return out
 
     @torch.no_grad()
@@ -126,12 +152,15 @@ class QuickEval(L.Callback):
         t0 = time.perf_counter()
         if self._batches is None:
             self._prepare(trainer, pl_module)
-        samples = []
+        samples, other = [], []
         for i, b in enumerate(self._batches):
             b = {k: (v.to(pl_module.device) if torch.is_tensor(v) else v) for k, v in b.items()}
             samples.append(pl_module.sample(b, self.K, seed=sample_seed(self.seed, i))["motion"].float().cpu())
+            other.append(pl_module.sample(dict(b, rgb=b["_other_rgb"]), 1, seed=sample_seed(self.seed, i)
+                                          )["motion"][:, 0].float().cpu())
         samples = torch.cat(samples)
         scores = self._scores(pl_module, samples[:, 0], samples, self._clouds())
+        scores.update(self._controls(pl_module, samples[:, 0], torch.cat(other)))
         scores.update(self._gt)
         scores["seconds"] = time.perf_counter() - t0
         pl_module.log_dict({f"val/{k}": v for k, v in scores.items() if k != "seconds"})
