@@ -104,3 +104,36 @@ def test_sequence_folds_keep_each_sequence_whole():
     assert F2 == 2 and set(folds2.tolist()) == {0, 1}
     with pytest.raises(ValueError, match=">= 2 sequences"):
         group_fold_assignment(["s0"] * 4, 3, seed=0)
+
+
+def test_critic_check_pairs_each_real_window_with_its_turned_copy(tiny_ckpts, tiny_synth, tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = tmp_path / "check"
+    repo = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, str(repo / "benchmarks" / "critic_sees_collisions.py"), "--ckpt",
+                        tiny_ckpts["FullModelMG"], "--data-root", str(tiny_synth), "--windows", "12", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(out.with_suffix(".json").read_text())
+    assert res["windows"] == 12 and res["turned_colliding"] + res["turned_free"] == 12
+    assert set(res["critics"]) == {"traj", "pose", "proj", "context"}
+    for c in res["critics"].values():
+        assert 0.0 <= c["real_higher"] <= 1.0
+    assert "| proj |" in out.with_suffix(".md").read_text()
+
+
+def test_absolute_joints_back_to_the_generator_convention(tiny_synth):
+    from sgm.data.datamodule import WindowDataset, collate_windows
+    from sgm.eval.critic_check import motion_from_absolute
+    from sgm.training.module import absolute, real_motion
+
+    ds = WindowDataset(tiny_synth, "train")
+    batch = collate_windows([ds[i] for i in range(4)])
+    real = real_motion(batch)
+    back = motion_from_absolute(absolute(real, batch["start_root"]), batch["start_root"], GTA19.root)
+    for a, b in zip(real, back):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=0)
