@@ -240,3 +240,39 @@ def test_the_data_root_is_opened_once(tiny_synth, monkeypatch):
     assert dm.train_set is not None and dm.val_set is not None and dm.test_sets
     assert len(calls) == 1, calls
     assert {type(ds.data) for ds in (dm.train_set, dm.val_set, *dm.test_sets.values())} == {root_mod.DataRoot}
+
+
+def test_flip_adds_the_mirror_image_of_every_training_window(tiny_synth):
+    """Mirrored windows: the image flipped, x -> -x, left and right joints swapped, and the
+    projection of every joint into the flipped crop lands where the original's mirror does."""
+    from sgm.geometry import project
+    from sgm.skeleton import GTA19
+
+    plain = WindowDataset(tiny_synth, "train", WindowSpec(17, 4, None, 32))
+    ds = WindowDataset(tiny_synth, "train", WindowSpec(17, 4, None, 32), flip=True)
+    n = len(plain)
+    assert len(ds) == 2 * n and ds.window(n + 3) == ds.window(3)
+    a, b = ds[3], ds[n + 3]
+    for k in ("rgb", "poses", "traj", "start_root", "intrinsics"):
+        torch.testing.assert_close(a[k], plain[3][k])
+    torch.testing.assert_close(b["rgb"], a["rgb"].flip(-1))
+    torch.testing.assert_close(b["depth"], a["depth"].flip(-1))
+    la, ra = GTA19.index("left_ankle"), GTA19.index("right_ankle")
+    torch.testing.assert_close(b["poses"][:, la, 0], -a["poses"][:, ra, 0])
+    torch.testing.assert_close(b["poses"][:, la, 1:], a["poses"][:, ra, 1:])
+    torch.testing.assert_close(b["start_root"], a["start_root"] * torch.tensor([-1.0, 1.0, 1.0]))
+    S = a["rgb"].shape[-1]
+    ua = project(a["intrinsics"].numpy(), a["poses"][0].numpy() + a["start_root"].numpy())
+    ub = project(b["intrinsics"].numpy(), b["poses"][0].numpy() + b["start_root"].numpy())
+    sw = [GTA19.names.index(n.replace("left_", "R").replace("right_", "left_").replace("R", "right_"))
+          if n.startswith(("left_", "right_")) else i for i, n in enumerate(GTA19.names)]
+    np.testing.assert_allclose(ub[:, 0], S - ua[sw, 0], atol=1e-3)
+    np.testing.assert_allclose(ub[:, 1], ua[sw, 1], atol=1e-3)
+    # twice mirrored is the original
+    from sgm.data.datamodule import mirror_window
+
+    w = {k: v.numpy() for k, v in a.items() if k not in ("scene_id", "index")}
+    width = ds.sequences[ds.window(3)[0]].rgb.shape[2]
+    back = mirror_window(mirror_window(w, "GTA19", width), "GTA19", width)
+    for k, v in w.items():
+        np.testing.assert_allclose(back[k], v, atol=1e-6)

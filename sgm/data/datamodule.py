@@ -100,8 +100,9 @@ class WindowDataset(Dataset):
 
     def __init__(self, root: str | os.PathLike | None, split: str, spec: WindowSpec = WindowSpec(),
                  sequences: TypingSequence[Sequence] | None = None,
-                 scene_names: TypingSequence[str] | None = None):
+                 scene_names: TypingSequence[str] | None = None, flip: bool = False):
         self.root = None if root is None else Path(root)
+        self.flip = bool(flip)  # windows len..2 len-1: the mirror images of 0..len-1 (mirror_window)
         self.data: DataRoot | None = None  # the opened root (None for given sequences)
         self.split = split
         self.spec = spec
@@ -148,11 +149,11 @@ class WindowDataset(Dataset):
         return get_joint_set(self.joint_set).num_joints
 
     def __len__(self) -> int:
-        return int(len(self.index))
+        return int(len(self.index)) * (2 if self.flip else 1)
 
     def window(self, i: int) -> tuple[int, int]:
-        """(sequence index, start frame) of window ``i``."""
-        s, t = self.index[i]
+        """(sequence index, start frame) of window ``i`` (of the window it mirrors, with ``flip``)."""
+        s, t = self.index[i % len(self.index)]
         return int(s), int(t)
 
     def sequence(self, i: int) -> Sequence:
@@ -170,6 +171,9 @@ class WindowDataset(Dataset):
             i += len(self)
         s, t = self.window(i)
         w = extract_window(self.sequences[s], t, self.spec, seq_idx=s)
+        if i >= len(self.index):
+            seq = self.sequences[s]
+            w = mirror_window(w, self.joint_set, seq.rgb.shape[2])
         out = {k: torch.from_numpy(np.asarray(v)) for k, v in w.items()}
         out["scene_id"] = torch.tensor(int(self._scene_code[s]), dtype=torch.int64)
         out["index"] = torch.tensor(int(i), dtype=torch.int64)
@@ -201,6 +205,40 @@ class WindowDataset(Dataset):
         return pts
 
 
+def _other_side(name: str) -> str:
+    for a, b in (("left_", "right_"), ("right_", "left_")):
+        if name.startswith(a):
+            return b + name[len(a):]
+    return name
+
+
+def mirror_window(w: dict[str, np.ndarray], joint_set: str, image_width: int) -> dict[str, np.ndarray]:
+    """The mirror image of a window (flip augmentation): the crop and its depth flipped left to
+    right, camera-frame x -> -x for every joint, left and right joints swapped, and the principal
+    points moved so that projection still holds (u -> W - u with pixel i covering [i, i + 1))."""
+    js = get_joint_set(joint_set)
+    swap = [js.index(_other_side(n)) for n in js.names]
+    out = dict(w)
+    out["rgb"] = np.ascontiguousarray(w["rgb"][..., ::-1])
+    out["depth"] = np.ascontiguousarray(w["depth"][..., ::-1])
+    S = w["rgb"].shape[-1]
+    K = w["intrinsics"].copy()
+    K[0, 2] = S - K[0, 2]
+    out["intrinsics"] = K
+    F = w["full_intrinsics"].copy()
+    F[0, 2] = image_width - F[0, 2]
+    out["full_intrinsics"] = F
+    c = S * float(w["full_intrinsics"][0, 0]) / float(w["intrinsics"][0, 0])  # the crop's side in image pixels
+    out["crop_origin"] = np.array([int(round(image_width - w["crop_origin"][0] - c)), int(w["crop_origin"][1])],
+                                  dtype=np.int64)
+    neg = np.array([-1.0, 1.0, 1.0], dtype=np.float32)
+    out["start_root"] = w["start_root"] * neg
+    out["traj"] = w["traj"] * neg
+    out["init_pose"] = np.ascontiguousarray(w["init_pose"][swap] * neg)
+    out["poses"] = np.ascontiguousarray(w["poses"][:, swap] * neg)
+    return out
+
+
 class SceneMotionDataModule(L.LightningDataModule):
     """Train / val / test loaders of windows over one processed root.
 
@@ -214,10 +252,11 @@ class SceneMotionDataModule(L.LightningDataModule):
                  window_length: int = 65, window_step: int = 5, crop_px: int | None = None,
                  crop_size: int = 128, train_split: str = "train", val_split: str | None = "val",
                  test_splits: TypingSequence[str] = ("test", "test_view"), pin_memory: bool = False,
-                 seed: int | None = None):
+                 seed: int | None = None, flip: bool = False):
         super().__init__()
         self.save_hyperparameters()
         self.root = Path(root)
+        self.flip = bool(flip)  # the training set also holds every window's mirror image
         self.batch_size = int(batch_size)
         self.num_workers = int(num_workers)
         self.spec = WindowSpec(int(window_length), int(window_step),
@@ -274,7 +313,8 @@ class SceneMotionDataModule(L.LightningDataModule):
 
     # ---- setup -----------------------------------------------------------------------------------
     def _dataset(self, split: str) -> WindowDataset:
-        return WindowDataset(self.data, split, self.spec, scene_names=self.scene_names)
+        return WindowDataset(self.data, split, self.spec, scene_names=self.scene_names,
+                             flip=self.flip and split == self.train_split)
 
     def setup(self, stage: str | None = None) -> None:
         _ = self.data.index  # the folder checked (one line when missing) and its index read, once

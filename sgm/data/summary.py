@@ -6,6 +6,8 @@
 
 from __future__ import annotations
 
+import hashlib
+
 import json
 from collections import Counter, defaultdict
 from pathlib import Path
@@ -40,10 +42,12 @@ def summarize(root: str | Path, spec: WindowSpec = WindowSpec()) -> dict[str, An
         frames = windows = 0
         skips: Counter = Counter()
         speeds, walk_speeds, actions = [], [], Counter()
-        scenes = set()
+        scenes, images = set(), set()
         for e in entries:
             seq = load_sequence(sequence_path(root, e), images=False)
-            img = np.load(sequence_path(root, e), allow_pickle=False)["depth"].shape[1:]
+            depth = np.load(sequence_path(root, e), allow_pickle=False)["depth"]
+            img = depth.shape[1:]
+            images.update(hashlib.sha1(d.tobytes()).hexdigest() for d in depth)  # one per distinct view
             starts, sk = valid_window_starts(seq, spec, image_size=tuple(img))
             windows += len(starts)
             skips.update(sk)
@@ -59,7 +63,7 @@ def summarize(root: str | Path, spec: WindowSpec = WindowSpec()) -> dict[str, An
         ws = np.concatenate(walk_speeds) if walk_speeds else np.zeros(0)
         total_actions = sum(actions.values())
         out["splits"][split] = {
-            "sequences": len(entries), "scenes": len(scenes), "frames": frames,
+            "sequences": len(entries), "scenes": len(scenes), "condition_images": len(images), "frames": frames,
             "hours": frames / entries[0]["fps"] / 3600.0, "windows": windows,
             "skipped_windows": dict(skips),
             "root_speed_m_s": _percentiles(s), "walking_speed_m_s": _percentiles(ws),

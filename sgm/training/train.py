@@ -271,7 +271,8 @@ def make_datamodule(cfg: DictConfig) -> SceneMotionDataModule:
         root=str(d.root), batch_size=int(d.batch_size), num_workers=int(d.num_workers),
         window_length=int(d.window_length), window_step=int(d.window_step),
         crop_px=None if d.crop_px is None else int(d.crop_px), crop_size=int(d.crop_size),
-        train_split=d.train_split, val_split=d.val_split, test_splits=tuple(d.test_splits), seed=int(cfg.seed))
+        train_split=d.train_split, val_split=d.val_split, test_splits=tuple(d.test_splits), seed=int(cfg.seed),
+        flip=bool(d.flip))
 
 
 def make_module(cfg: DictConfig, dm: SceneMotionDataModule, sample_dir: Path | None) -> SGMModule:

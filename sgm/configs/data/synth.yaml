@@ -9,3 +9,4 @@ crop_size: 64        # network input side; the CPU default (paper-scale runs: 12
 train_split: train
 val_split: val
 test_splits: [test, test_view]
+flip: false         # true: the training set also holds every window mirrored (x -> -x, left <-> right)

@@ -51,6 +51,9 @@ class SynthConfig:
     depth_model: str = "exact"  # exact | kinect (sgm.data.synth.kinect)
     scene_key: int = 0  # offsets every scene's seeds: other scenes than the default preset's
     scene_prefix: str = "synth"
+    # every training, test_view and test sequence seen from a camera of its own (views is then
+    # ignored); a val sequence shares the view of the training sequence of its number
+    view_per_sequence: bool = False
 
 
 #: PROX's colour camera (calibration/Color.json, 1920x1080): fx, fy, cx, cy in OpenCV pixels.
@@ -76,6 +79,10 @@ PRESETS: dict[str, SynthConfig] = {
                              test_seqs_per_view=3, test_view_seqs=0, height=180, width=320, legs=(3, 5),
                              joint_set="PROX16", camera="kinect", depth_model="kinect", scene_key=1000,
                              scene_prefix="prox_like"),
+    # many distinct condition images (the scene-awareness issue): 14 training rooms, every
+    # sequence its own camera: 14 x 8 = 112 training images instead of the default's 14
+    "views": SynthConfig(scenes=18, train_scenes=14, train_seqs_per_view=8, val_seqs_per_view=1,
+                         test_seqs_per_view=6, test_view_seqs=2, view_per_sequence=True),
     "large": SynthConfig(scenes=40, train_scenes=30, views=4, train_seqs_per_view=16, val_seqs_per_view=2,
                          test_seqs_per_view=4, test_view_seqs=4, height=360, width=640, legs=(4, 6)),
 }
@@ -104,22 +111,42 @@ def _rng(seed: int, *key: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([seed, *key]))
 
 
-def make_scene(seed: int, i: int, cfg: SynthConfig) -> _SceneBundle:
+def views_of_scene(i: int, cfg: SynthConfig) -> int:
+    """How many camera views scene ``i`` has."""
+    if not cfg.view_per_sequence:
+        return cfg.views
+    if i >= cfg.train_scenes:
+        return cfg.test_seqs_per_view
+    return cfg.train_seqs_per_view + cfg.test_view_seqs
+
+
+def make_scene(seed: int, i: int, cfg: SynthConfig, render_images: bool = True) -> _SceneBundle:
+    """Scene ``i`` with its views; ``render_images=False`` leaves the images to ``view_image``
+    (many views: each worker renders the views of its own jobs)."""
     key = i + cfg.scene_key
     rng = _rng(seed, 0, key)
     scene = generate_scene(rng)
     K = kinect_intrinsics(cfg.height, cfg.width) if cfg.camera == "kinect" else None
-    views = generate_views(rng, scene, cfg.views, cfg.height, cfg.width, intrinsics=K)
-    images = [render(scene.geometry, v.camera, v.world2cam, v.intrinsics, cfg.height, cfg.width,
-                     _rng(seed, 2, key, k)) for k, v in enumerate(views)]
-    if cfg.depth_model == "kinect":
-        from sgm.data.synth.kinect import kinect_depth
-
-        images = [(rgb, kinect_depth(depth, _rng(seed, 3, key, k))) for k, (rgb, depth) in enumerate(images)]
+    n = views_of_scene(i, cfg)
+    views = generate_views(rng, scene, n, cfg.height, cfg.width, intrinsics=K, max_tries=max(200, 50 * n))
+    images = [view_image(seed, key, k, scene, v, cfg) for k, v in enumerate(views)] if render_images else []
     return _SceneBundle(scene, views, images)
 
 
+def view_image(seed: int, key: int, k: int, scene: Scene, v: View, cfg: SynthConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The RGB and depth of view ``k`` of the scene keyed ``key`` (seeded by them only)."""
+    rgb, depth = render(scene.geometry, v.camera, v.world2cam, v.intrinsics, cfg.height, cfg.width,
+                        _rng(seed, 2, key, k))
+    if cfg.depth_model == "kinect":
+        from sgm.data.synth.kinect import kinect_depth
+
+        depth = kinect_depth(depth, _rng(seed, 3, key, k))
+    return rgb, depth
+
+
 def plan_jobs(cfg: SynthConfig) -> list[_Job]:
+    if cfg.view_per_sequence:
+        return _plan_view_per_sequence(cfg)
     jobs = []
     for s in range(cfg.scenes):
         for v in range(cfg.views):
@@ -130,6 +157,20 @@ def plan_jobs(cfg: SynthConfig) -> list[_Job]:
             else:
                 jobs += [_Job(s, v, q, "train") for q in range(cfg.train_seqs_per_view)]
                 jobs += [_Job(s, v, q, "val") for q in range(cfg.val_seqs_per_view)]
+    return jobs
+
+
+def _plan_view_per_sequence(cfg: SynthConfig) -> list[_Job]:
+    """Training sequence q of a training scene on view q, its val sequence q on the same view,
+    test_view sequence q on view train_seqs + q; test sequence q of a test scene on view q."""
+    jobs = []
+    for s in range(cfg.scenes):
+        if s >= cfg.train_scenes:
+            jobs += [_Job(s, q, q, "test") for q in range(cfg.test_seqs_per_view)]
+            continue
+        jobs += [_Job(s, q, q, "train") for q in range(cfg.train_seqs_per_view)]
+        jobs += [_Job(s, q, q, "val") for q in range(min(cfg.val_seqs_per_view, cfg.train_seqs_per_view))]
+        jobs += [_Job(s, cfg.train_seqs_per_view + q, q, "test_view") for q in range(cfg.test_view_seqs)]
     return jobs
 
 
@@ -152,7 +193,10 @@ def _run_job(job: _Job) -> dict[str, Any]:
     if cfg.joint_set != "GTA19":  # the motion is made on GTA19; keep the joints both share
         src, dst = get_joint_set("GTA19"), get_joint_set(cfg.joint_set)
         joints = np.ascontiguousarray(joints[:, [src.index(n) for n in dst.names]])
-    rgb, depth = bundle.images[job.view]
+    if bundle.images:
+        rgb, depth = bundle.images[job.view]
+    else:
+        rgb, depth = view_image(w["seed"], job.scene + cfg.scene_key, job.view, bundle.scene, view, cfg)
     seq = Sequence(
         name=job.name, joints_world=joints, joint_set=cfg.joint_set, fps=cfg.fps,
         world2cam=view.world2cam.astype(np.float64), intrinsics=view.intrinsics.astype(np.float64),
@@ -181,7 +225,7 @@ def build_synth(out: str | os.PathLike, preset: str = "default", seed: int = 0, 
     workers = workers or min(os.cpu_count() or 1, 8)
     jobs = plan_jobs(cfg)
     with atomic_output_dir(out, overwrite) as tmp:
-        bundles = [make_scene(seed, i, cfg)
+        bundles = [make_scene(seed, i, cfg, render_images=not cfg.view_per_sequence)
                    for i in tqdm(range(cfg.scenes), desc="scenes", disable=not progress, leave=False)]
         entries: list[dict[str, Any]] = []
         bar = tqdm(total=len(jobs), desc="sequences", disable=not progress)
