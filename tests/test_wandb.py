@@ -176,7 +176,10 @@ def test_sgm_eval_logs_its_run_in_the_training_run_group(evaluated_run):
     assert t["columns"][:3] == ["split", "row", "fid_short"] and [r[1] for r in t["data"]] == ["mdc", "GT"]
     (quality,) = (run_dir / "eval" / "wandb").glob("offline-run-*/files/media/table/eval/quality_*.table.json")
     q = json.loads(quality.read_text())
-    assert [r[1] for r in q["data"]][:2] == ["mdc", "GT"] and len(q["data"]) == 5  # + three reference rows
+    split = results["splits"]["test"]
+    names = [split["generated"]["name"], *(c["name"] for c in split.get("controls", {}).values()), "GT",
+             *(x["name"] for x in split["references"].values())]
+    assert [r[1] for r in q["data"]] == names and len(names) >= 5  # model, controls, GT, scene-agnostic rows
 
 
 def test_sgm_eval_wandb_can_be_turned_off(tmp_path):
@@ -211,7 +214,9 @@ def test_wandb_leet_shows_the_run_in_a_terminal(evaluated_run, tmp_path):
                 return text
             time.sleep(0.5)
 
-    env = f"WANDB_MODE=offline TERM=xterm-256color {WANDB} leet {run_dir / 'wandb'}"
+    # leet keeps its pane layout in $WANDB_CONFIG_DIR/wandb-leet.json: a fresh one, not the user's
+    env = (f"WANDB_MODE=offline WANDB_CONFIG_DIR={tmp_path / 'leet-config'} TERM=xterm-256color "
+           f"{WANDB} leet {run_dir / 'wandb'}")
     subprocess.run([*t, "new-session", "-d", "-s", session, "-x", "200", "-y", "50", env], check=True)
     try:
         numeric = sorted(k for k in tr.keys if not k.startswith("_") and "." not in k

@@ -275,16 +275,17 @@ def wandb_rows(results: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
 
 
 def wandb_quality_rows(results: dict[str, Any]) -> tuple[list[str], list[list[Any]]]:
-    """results.md's second table, what users see, for a ``wandb.Table``: every split's model, GT
-    and reference rows (None where a row has no value)."""
+    """results.md's second table, what users see, for a ``wandb.Table``: every split's rows in
+    ``quality_table``'s order (model, controls, GT, references; None where a row has no value)."""
     cols = ["split", "row", *(gen for _, gen, _ in _EVAL_QUALITY)]
     data = []
     for split, r in results["splits"].items():
-        rows = [(r["generated"], "gen"), (r["gt"], "gt")] + [(x, "ref") for x in r.get("references", {}).values()]
-        for row, kind in rows:
+        for row, kind in result_rows(r):
             cells: list[Any] = [split, row["name"]]
             for _, gen_key, other_key in _EVAL_QUALITY:
                 key = gen_key if kind == "gen" else other_key
+                if kind == "ctl" and key == "fid_ave":  # the controls' Motion FID is not computed
+                    key = None
                 if kind == "gt" and gen_key == "apd":
                     key = "apd_multimodal"
                 cells.append(None if key is None else COLUMNS[key].get(row))
