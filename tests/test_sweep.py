@@ -266,3 +266,31 @@ def test_ctrl_c_leaves_the_study_consistent_and_rerun_resumes(tmp_path, tiny_syn
     assert p.returncode == 0, p.stderr[-2000:]
     study = optuna.load_study(study_name="interrupt", storage=f"sqlite:///{db}")
     assert states(study) == [TS.FAIL, TS.COMPLETE]
+
+
+def test_a_finished_grid_grows_by_new_seeds_only(tmp_path, tiny_synth, tiny_erd):
+    """Adding a seed to a finished grid queues only the new points; the finished trials stay;
+    dropping a point, or changing a list-of-choices key, is refused in one line."""
+    path = write_sweep(tmp_path, tiny_synth, tiny_erd, name="grow", grid={"ablation": ["m"], "seed": [0]},
+                       eval={"splits": ["test"], "max_windows": 4, "num_samples": 2, "reference_windows": 48,
+                             "erd.path": str(tiny_erd), "erd.lengths": [16, 32], "controls.rows": []})
+    study = run_sweep(load_sweep(path))
+    assert states(study) == [TS.COMPLETE]
+    first = study.get_trials()[0]
+    # the sweep file is edited, as a user would
+    spec = yaml.safe_load(path.read_text())
+    spec["grid"]["seed"] = [0, 1]
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    study = run_sweep(load_sweep(path))
+    done = study.get_trials()
+    assert [t.state for t in done] == [TS.COMPLETE, TS.COMPLETE]
+    assert done[0].number == first.number and done[0].datetime_complete == first.datetime_complete
+    assert sorted(t.params["seed"] for t in done) == [0, 1]
+    spec["grid"]["seed"] = [1]
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    with pytest.raises(SweepError, match=r"grid.seed dropped \['0'\]"):
+        run_sweep(load_sweep(path))
+    spec["grid"] = {"ablation": ["m", "mdpc"], "seed": [0, 1]}
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    with pytest.raises(SweepError, match="grid.ablation changed.*only integer keys"):
+        run_sweep(load_sweep(path))

@@ -40,6 +40,13 @@ from sgm.training.checks import compose_checked
 log = logging.getLogger("sgm.sweep")
 
 GRID_READY = "sgm_grid_size"
+#: study user attribute: how each grid key is recorded ("int": a growing integer range, "choice")
+GRID_KINDS = "sgm_grid_kinds"
+
+
+def grid_kind(values: list[Any]) -> str:
+    """"int" for a grid key of integers (seeds: the grid may grow), else "choice"."""
+    return "int" if values and all(isinstance(v, int) and not isinstance(v, bool) for v in values) else "choice"
 
 
 class TrialBudgetExceeded(RuntimeError):
@@ -194,6 +201,7 @@ def open_study(sweep: Sweep) -> optuna.Study:
         created = False
     if sweep.is_grid:
         if created:
+            study.set_user_attr(GRID_KINDS, {k: grid_kind(v) for k, v in sweep.grid.items()})
             for p in sweep.grid_points():
                 study.enqueue_trial(p, user_attrs={"grid_point": True})
             study.set_user_attr(GRID_READY, len(sweep.grid_points()))
@@ -206,10 +214,36 @@ def open_study(sweep: Sweep) -> optuna.Study:
                 raise SweepError(f"study {sweep.name!r} in {sweep.storage} has no grid queue (was it created "
                                  f"by another sweep file?)")
             if study.user_attrs[GRID_READY] != len(sweep.grid_points()):
-                raise SweepError(f"study {sweep.name!r} was created with {study.user_attrs[GRID_READY]} grid "
-                                 f"points, this sweep file has {len(sweep.grid_points())}: use another name or dir")
+                grow_grid(study, sweep)
     study.set_user_attr("sweep", json.loads(json.dumps(sweep.raw, default=str)))
     return study
+
+
+def grow_grid(study: optuna.Study, sweep: Sweep) -> int:
+    """The sweep file's grid has points the study lacks: queue only those (finished trials are
+    kept). Refused in one line when a point of the study is no longer in the file, or when a key
+    whose values changed is a list of choices in this study (only integer keys such as seeds can
+    grow). Grow from one worker, then start the others. Returns the number of points queued."""
+    kinds = study.user_attrs.get(GRID_KINDS, {})
+    have = [t.params or t.system_attrs.get("fixed_params", {}) for t in study.get_trials(deepcopy=False)
+            if t.user_attrs.get("grid_point")]
+    keys = list(sweep.grid)
+    for k in keys:
+        old = sorted({str(p.get(k)) for p in have})
+        new = sorted(str(v) for v in sweep.grid[k])
+        if set(old) - set(new):
+            raise SweepError(f"{sweep.path}: grid.{k} dropped {sorted(set(old) - set(new))}, which study "
+                             f"{sweep.name!r} has run or queued: a grid may only grow (use another name or dir)")
+        if set(new) != set(old) and kinds.get(k) != "int":
+            raise SweepError(f"{sweep.path}: grid.{k} changed, but study {sweep.name!r} records it as a list of "
+                             f"choices, which cannot grow (only integer keys such as seeds can): use another name or dir")
+    seen = {tuple(str(p.get(k)) for k in keys) for p in have}
+    new_points = [p for p in sweep.grid_points() if tuple(str(p[k]) for k in keys) not in seen]
+    for p in new_points:
+        study.enqueue_trial(p, user_attrs={"grid_point": True})
+    study.set_user_attr(GRID_READY, len(sweep.grid_points()))
+    log.info("grid of study %r grown by %d points (finished trials kept)", sweep.name, len(new_points))
+    return len(new_points)
 
 
 def _same_point(a: dict, b: dict) -> bool:
@@ -233,8 +267,14 @@ def suggest(trial: optuna.Trial, sweep: Sweep) -> dict[str, Any]:
     """The trial's values for every swept key (grid points come fixed from the queue)."""
     params: dict[str, Any] = {}
     if sweep.is_grid:
+        kinds = trial.study.user_attrs.get(GRID_KINDS) or {}  # a study from before: every key a choice
         for k, values in sweep.grid.items():
-            params[k] = trial.suggest_categorical(k, values)
+            if kinds.get(k) == "int":
+                # an integer range, not a list of choices: Optuna refuses a categorical whose choices
+                # change within a study, so a grid of seeds could not grow
+                params[k] = trial.suggest_int(k, min(values), max(values))
+            else:
+                params[k] = trial.suggest_categorical(k, values)
         return params
     for k, d in sweep.space.items():
         if d["type"] == "float":
