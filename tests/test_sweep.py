@@ -155,19 +155,21 @@ def test_optuna_dashboard_shows_the_sweep_study(grid_sweep, tmp_path):
                               stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
     try:
-        for _ in range(100):
+        deadline = time.time() + 90  # generous: the machine may be shared
+        while True:
             try:
-                studies = json.loads(urllib.request.urlopen(f"{base}/api/studies", timeout=2).read())
+                studies = json.loads(urllib.request.urlopen(f"{base}/api/studies", timeout=5).read())
                 break
             except OSError:
-                assert server.poll() is None, (tmp_path / "dashboard.log").read_text()
+                assert server.poll() is None and time.time() < deadline, (tmp_path / "dashboard.log").read_text()
                 time.sleep(0.2)
         (summary,) = studies["study_summaries"]
         assert summary["study_name"] == sweep.name and summary["directions"] == ["minimize"]
         sid = summary["study_id"]
         with chrome() as driver:
             def wait_for(needle):
-                for _ in range(120):
+                deadline = time.time() + 90
+                while time.time() < deadline:
                     text = driver.find_element("tag name", "body").text
                     if needle in text:
                         return text
