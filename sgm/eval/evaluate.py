@@ -25,7 +25,6 @@ above) and plots into ``out``.
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -42,7 +41,7 @@ from sgm.data.windows import WindowSpec, check_root
 from sgm.eval import load_model
 from sgm.eval.families import (CollisionFamily, DiversityFamily, FidFamily, QualityFamily, Timer, bootstrap, plain_fid,
                                plain_nc, reference_bootstrap)
-from sgm.eval.report import plot_results, results_markdown
+from sgm.eval.report import results_markdown, write_results  # noqa: F401 (results_markdown: sgm.eval.html reads it here)
 from sgm.metrics.bootstrap import group_fold_assignment
 from sgm.metrics.controls import CONTROL_LABELS, CONTROLS, other_view_partners, turned
 from sgm.metrics.erd import default_bundle_path, load_erd_bundle, train_erd_bundle
@@ -51,7 +50,6 @@ from sgm.metrics.multimodal import multimodal_gt_apd
 from sgm.metrics.protocol import pick_windows, sample_seed
 from sgm.metrics.reference_rows import REFERENCE_LABELS, REFERENCE_ROWS, reference_motions
 from sgm.metrics.scene_geometry import WindowGeometry
-from sgm.safety import defuse_links
 from sgm.training.module import SGMModule, absolute, real_motion
 
 log = logging.getLogger("sgm.eval")
@@ -70,9 +68,11 @@ def train_erd(cfg: DictConfig) -> dict[str, Any]:
 def validate_eval_config(cfg: DictConfig, files: bool = True) -> None:
     """Check eval.yaml's values before any work (one line naming the key); with ``files`` also that
     ``ckpt`` (task=eval) and ``data.root`` exist. The sweep driver runs it before any trial."""
-    from sgm.training.checks import check_creatable, get_checked
+    from sgm.training.checks import check_creatable, check_finite, get_checked
     from sgm.data.format import SPLITS
     from sgm.errors import ConfigError
+
+    check_finite(OmegaConf.to_container(cfg, resolve=False))  # NaN / inf in any key
 
     for key in ("data.window_step", "data.crop_px"):  # "ckpt" (the training value), or a number
         if OmegaConf.select(cfg, key) != FROM_CKPT:
@@ -100,6 +100,11 @@ def validate_eval_config(cfg: DictConfig, files: bool = True) -> None:
         vals = list(OmegaConf.select(cfg, key) or [])
         if not vals or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in vals):
             raise ConfigError(f"{key} must be a non-empty list of positive numbers, got {vals}")
+    longest = WindowSpec().length - 1  # the generated frames of a window: the longest ERD clip
+    for i, v in enumerate(OmegaConf.select(cfg, "erd.lengths") or []):
+        if not (isinstance(v, int) and 2 <= v <= longest):
+            raise ConfigError(f"erd.lengths[{i}]={v}: an ERD is trained on clips of 2 to {longest} frames (the "
+                              "generated frames of a window)")
     try:
         _settings(cfg)
     except ValueError as e:
@@ -232,9 +237,7 @@ def _evaluate(cfg: DictConfig) -> dict[str, Any]:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
     results["seconds"] = t_all.rounded()
-    (out_dir / "results.json").write_text(json.dumps(results, indent=1))
-    (out_dir / "results.md").write_text(defuse_links(results_markdown(results)))  # names: no script links
-    plot_results(results, out_dir)
+    write_results(results, out_dir)
     results["out"] = str(out_dir)
     return results
 
