@@ -40,6 +40,13 @@ from sgm.training.checks import compose_checked
 log = logging.getLogger("sgm.sweep")
 
 GRID_READY = "sgm_grid_size"
+#: study user attribute: how each grid key is recorded ("int": a growing integer range, "choice")
+GRID_KINDS = "sgm_grid_kinds"
+
+
+def grid_kind(values: list[Any]) -> str:
+    """"int" for a grid key of integers (seeds: the grid may grow), else "choice"."""
+    return "int" if values and all(isinstance(v, int) and not isinstance(v, bool) for v in values) else "choice"
 
 
 class TrialBudgetExceeded(RuntimeError):
@@ -194,6 +201,7 @@ def open_study(sweep: Sweep) -> optuna.Study:
         created = False
     if sweep.is_grid:
         if created:
+            study.set_user_attr(GRID_KINDS, {k: grid_kind(v) for k, v in sweep.grid.items()})
             for p in sweep.grid_points():
                 study.enqueue_trial(p, user_attrs={"grid_point": True})
             study.set_user_attr(GRID_READY, len(sweep.grid_points()))
@@ -206,10 +214,36 @@ def open_study(sweep: Sweep) -> optuna.Study:
                 raise SweepError(f"study {sweep.name!r} in {sweep.storage} has no grid queue (was it created "
                                  f"by another sweep file?)")
             if study.user_attrs[GRID_READY] != len(sweep.grid_points()):
-                raise SweepError(f"study {sweep.name!r} was created with {study.user_attrs[GRID_READY]} grid "
-                                 f"points, this sweep file has {len(sweep.grid_points())}: use another name or dir")
+                grow_grid(study, sweep)
     study.set_user_attr("sweep", json.loads(json.dumps(sweep.raw, default=str)))
     return study
+
+
+def grow_grid(study: optuna.Study, sweep: Sweep) -> int:
+    """The sweep file's grid has points the study lacks: queue only those (finished trials are
+    kept). Refused in one line when a point of the study is no longer in the file, or when a key
+    whose values changed is a list of choices in this study (only integer keys such as seeds can
+    grow). Grow from one worker, then start the others. Returns the number of points queued."""
+    kinds = study.user_attrs.get(GRID_KINDS, {})
+    have = [t.params or t.system_attrs.get("fixed_params", {}) for t in study.get_trials(deepcopy=False)
+            if t.user_attrs.get("grid_point")]
+    keys = list(sweep.grid)
+    for k in keys:
+        old = sorted({str(p.get(k)) for p in have})
+        new = sorted(str(v) for v in sweep.grid[k])
+        if set(old) - set(new):
+            raise SweepError(f"{sweep.path}: grid.{k} dropped {sorted(set(old) - set(new))}, which study "
+                             f"{sweep.name!r} has run or queued: a grid may only grow (use another name or dir)")
+        if set(new) != set(old) and kinds.get(k) != "int":
+            raise SweepError(f"{sweep.path}: grid.{k} changed, but study {sweep.name!r} records it as a list of "
+                             f"choices, which cannot grow (only integer keys such as seeds can): use another name or dir")
+    seen = {tuple(str(p.get(k)) for k in keys) for p in have}
+    new_points = [p for p in sweep.grid_points() if tuple(str(p[k]) for k in keys) not in seen]
+    for p in new_points:
+        study.enqueue_trial(p, user_attrs={"grid_point": True})
+    study.set_user_attr(GRID_READY, len(sweep.grid_points()))
+    log.info("grid of study %r grown by %d points (finished trials kept)", sweep.name, len(new_points))
+    return len(new_points)
 
 
 def _same_point(a: dict, b: dict) -> bool:
@@ -233,8 +267,14 @@ def suggest(trial: optuna.Trial, sweep: Sweep) -> dict[str, Any]:
     """The trial's values for every swept key (grid points come fixed from the queue)."""
     params: dict[str, Any] = {}
     if sweep.is_grid:
+        kinds = trial.study.user_attrs.get(GRID_KINDS) or {}  # a study from before: every key a choice
         for k, values in sweep.grid.items():
-            params[k] = trial.suggest_categorical(k, values)
+            if kinds.get(k) == "int":
+                # an integer range, not a list of choices: Optuna refuses a categorical whose choices
+                # change within a study, so a grid of seeds could not grow
+                params[k] = trial.suggest_int(k, min(values), max(values))
+            else:
+                params[k] = trial.suggest_categorical(k, values)
         return params
     for k, d in sweep.space.items():
         if d["type"] == "float":
@@ -248,8 +288,12 @@ def suggest(trial: optuna.Trial, sweep: Sweep) -> dict[str, Any]:
     return params
 
 
-def trial_label(number: int, params: dict[str, Any]) -> str:
-    """A folder and wandb run name: ``t003-mdpc-seed1`` (no characters Hydra would parse)."""
+def trial_label(number: int, params: dict[str, Any], row: str | None = None) -> str:
+    """A folder and wandb run name: ``t003-mdpc-seed1`` (no characters Hydra would parse). ``row``:
+    the composed ``ablation.name`` (the flags' row), which names the run when it differs from the
+    swept ``ablation`` option (a base override toggled a flag)."""
+    if row is not None and "ablation" in params:
+        params = {**params, "ablation": row}
     parts = []
     for k, v in params.items():
         v = f"{v:.4g}" if isinstance(v, float) else str(v)
@@ -298,7 +342,7 @@ def check_compose(sweep: Sweep) -> None:
         except Exception as e:
             first = user_message(e) or first_line(e)
             raise SweepError(f"{sweep.path}: eval.{first}") from None
-        known = metric_names(ecfg.splits, ecfg.collision.radii_mm, ecfg.references.rows)
+        known = metric_names(ecfg.splits, ecfg.collision.radii_mm, ecfg.references.rows, ecfg.controls.rows)
         for where, m in [("objective.metric", sweep.metric)] + [
                 (f"objective.constraints[{i}].metric", c["metric"]) for i, c in enumerate(sweep.constraints)]:
             if m not in known:
@@ -336,18 +380,11 @@ class TrialCallback(L.Callback):
 
 
 def log_to_wandb(run, metrics: dict[str, float], results: dict[str, Any], eval_dir: Path) -> None:
-    """Evaluation into the trial's wandb run: summary metrics, the results table, the plots."""
-    import wandb
+    """Evaluation into the trial's wandb run: summary metrics, the tables, the plots and the
+    results.json artifact (``sgm.eval.wandb_log``, as ``sgm-eval`` logs its own run)."""
+    from sgm.eval.wandb_log import log_evaluation
 
-    run.log({f"eval/{k}": v for k, v in metrics.items() if math.isfinite(v)})
-    for k, v in metrics.items():
-        run.summary[f"eval/{k}"] = v
-    from sgm.eval.columns import wandb_rows
-
-    cols, data = wandb_rows(results)
-    run.log({"eval/results": wandb.Table(columns=cols, data=data)})
-    if (eval_dir / "plots.png").is_file():
-        run.log({"eval/plots": wandb.Image(str(eval_dir / "plots.png"))})
+    log_evaluation(run, results, eval_dir, metrics)
 
 
 def run_trial(trial: optuna.Trial, sweep: Sweep, on_params: Callable[[dict], None] | None = None,
@@ -361,7 +398,8 @@ def run_trial(trial: optuna.Trial, sweep: Sweep, on_params: Callable[[dict], Non
     params = suggest(trial, sweep)
     if on_params is not None:
         on_params(params)
-    label = trial_label(trial.number, params)
+    row = str(train_config(sweep, params, sweep.dir / "trials" / "probe", "probe").ablation.name)
+    label = trial_label(trial.number, params, row)
     run_dir = sweep.dir / "trials" / label
     trial.set_user_attr("run_dir", str(run_dir))
     trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")

@@ -1,8 +1,8 @@
 # Table 1 row: M=true (separate trajectory/pose generators), D=true (depth supervision),
-# P=true (projection critic), C=true (context critic)
-name: mdpc
+# P=false (projection critic), C=true (context critic)
+name: ${ablation_name:}   # the row name follows the flags (sgm/ablation.py)
 separate: true
 depth: true
-projection: true
+projection: false
 context: true
 motion_critic: false
