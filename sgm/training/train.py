@@ -431,7 +431,7 @@ def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wan
 
 
 def _train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wandb: bool = True) -> dict[str, Any]:
-    """Validate, build data/model/trainer from ``cfg``, fit, save, and return a summary dict.
+    """Validate, build data/model/trainer from ``cfg``, fit, save, and return a summary dict (``_run``).
 
     ``callbacks`` are added to the trainer's (the sweep driver passes its pruning and budget
     callbacks). With ``finish_wandb=False`` the wandb run stays open (``result["wandb_run"]``)
@@ -444,10 +444,10 @@ def _train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wa
 
     validate_config(cfg)
     with StopSignals() as signals, session(check_run_dir(cfg)):
-        return _train(cfg, callbacks, finish_wandb, signals)
+        return _run(cfg, callbacks, finish_wandb, signals)
 
 
-def _train(cfg: DictConfig, callbacks: list[L.Callback] | None, finish_wandb: bool, signals: StopSignals) -> dict[str, Any]:
+def _run(cfg: DictConfig, callbacks: list[L.Callback] | None, finish_wandb: bool, signals: StopSignals) -> dict[str, Any]:
     L.seed_everything(int(cfg.seed), workers=True)
     run_dir = _prepare_run_dir(cfg)
     dm = make_datamodule(cfg)
