@@ -307,16 +307,17 @@ def record_written(path: str | os.PathLike, *, folder: bool = False) -> None:
         os.fsync(f.fileno())
 
 
-_ENTRIES: dict[str, tuple[int, set[str]]] = {}
+_ENTRIES: dict[str, tuple[tuple[int, int], set[str]]] = {}
 
 
 def manifest_entries(folder: str | os.PathLike) -> set[str]:
     """The relative paths ``<folder>/.sgm-manifest`` lists (empty when there is none)."""
     m = Path(folder) / MANIFEST
     try:
-        size = m.stat().st_size
+        st = m.stat()
     except OSError:
         return set()
+    size = (st.st_size, st.st_mtime_ns)
     key = str(m.absolute())
     cached = _ENTRIES.get(key)
     if cached is not None and cached[0] == size:

@@ -43,7 +43,7 @@ QUICK = ("max_batches=1", "trainer.limit_val_batches=0", "sample_sheet=false", "
 #: batches, so every stop is mid-epoch.
 RESUME = ("ablation=m", "trainer.limit_val_batches=0", "sample_sheet=false", "quick_eval.windows=0",
           "checkpoint_every=null", "model.optim.n_critic=1")
-MAX = 7
+MAX = 8
 
 
 @dataclass
@@ -206,7 +206,7 @@ def test_a_stop_signal_waits_for_the_end_of_the_batch_and_exits_128_plus_it():
     assert {sig: signal.getsignal(sig) for sig in before} == before
 
 
-def test_kill_loop_ends_resumable_with_the_uninterrupted_weights(tiny_synth, tmp_path, uninterrupted):
+def test_kill_loop_ends_resumable_with_the_uninterrupted_weights(tiny_synth, tmp_path, uninterrupted, monkeypatch):
     """``sgm-train`` in a child process, ``last.ckpt`` after every batch (``last_checkpoint_minutes=0``),
     stopped three times: SIGTERM at a random point (exit 143 and the resume command it prints; a
     second sgm-train on the run_dir meanwhile is refused naming the child's pid), SIGKILL while a
@@ -239,10 +239,19 @@ def test_kill_loop_ends_resumable_with_the_uninterrupted_weights(tiny_synth, tmp
 
                 wait_for(lambda: last.exists() and last.stat().st_mtime_ns != before)  # a save by this process
                 if sig == signal.SIGTERM:
+                    import sgm.training.train as t
+
                     hydra_cfg = (run / ".hydra" / "config.yaml").stat().st_mtime_ns
-                    code, err = _cli_in_process(train_main, args, tmp_path)
-                    assert code == 2 and f"is in use by another sgm-train (pid {p.pid}" in _one_line(err), err
-                    assert (run / ".hydra" / "config.yaml").stat().st_mtime_ns == hydra_cfg, "the refused run wrote"
+                    files = _files(run)
+                    for probe in (True, False):  # refused by the busy probe, and (a race past it) by the lock
+                        with monkeypatch.context() as m:
+                            if not probe:  # a resume of the running run: past every other check, to the lock
+                                m.setattr(t, "check_not_busy", lambda run_dir: None)
+                            code, err = _cli_in_process(train_main, args + ([] if probe else ["ckpt_path=last"]),
+                                                        tmp_path)
+                        assert code == 2 and f"is in use by another sgm-train (pid {p.pid}" in _one_line(err), err
+                        assert (run / ".hydra" / "config.yaml").stat().st_mtime_ns == hydra_cfg, "the refused run wrote"
+                        assert set(files) <= set(_files(run)), "the refused run removed the running one's files"
                 t0 = time.monotonic()
                 if when == "writing":
                     wait_for(lambda: any(last.parent.glob(f".last.ckpt{TMP_MARK}*")))
@@ -382,11 +391,17 @@ def test_corrupted_caches_are_rebuilt(tiny_synth, tiny_erd, tmp_path, caplog):
 
 
 # ---- overwrite ----------------------------------------------------------------------------------------------
-def test_run_dir_of_another_run_is_refused_and_overwrite_replaces_only_its_files(tiny_synth, tmp_path, caplog):
-    first = train(compose_cfg(tiny_synth, tmp_path, "ablation=m", *QUICK))
-    run = Path(first["run_dir"])
+def test_run_dir_of_another_run_is_refused_and_overwrite_replaces_only_its_files(tiny_synth, tmp_path):
+    """Both runs through sgm-train (Hydra's .hydra/ and train.log are the runs' files too)."""
+    from sgm.cli.train import main as train_main
+
+    run = tmp_path / "run"
+    argv = [f"data.root={tiny_synth}", f"run_dir={run}", *SMALL, *QUICK]
+    code, err = _cli_in_process(train_main, [*argv, "ablation=m"], tmp_path)
+    assert code == 0, err[-3000:]
     before = _files(run)
-    assert {"checkpoints/last.ckpt", "checkpoints/final.ckpt", "result.json", MANIFEST} <= set(before)
+    assert {"checkpoints/last.ckpt", "checkpoints/final.ckpt", "result.json", MANIFEST, ".hydra/config.yaml",
+            "train.log"} <= set(before)
     with pytest.raises(ConfigError, match="holds another run .*resume it with ckpt_path=last"):
         train(compose_cfg(tiny_synth, tmp_path, "ablation=md", *QUICK))
     assert _files(run) == before, "a refused run changes nothing"
@@ -400,11 +415,12 @@ def test_run_dir_of_another_run_is_refused_and_overwrite_replaces_only_its_files
         train(compose_cfg(tiny_synth, tmp_path, "ablation=m", *QUICK, "overwrite=true",
                           f"init_from={run}/checkpoints/final.ckpt"))
     assert _snapshot(run) == snap, "refused before anything was deleted"
-    with caplog.at_level(logging.WARNING):
-        train(compose_cfg(tiny_synth, tmp_path, "ablation=md", *QUICK, "overwrite=true"))
+    code, err = _cli_in_process(train_main, [*argv, "ablation=md", "overwrite=true"], tmp_path)
+    assert code == 0, err[-3000:]
     assert {rel: (run / rel).read_bytes() for rel in mine} == mine, "the user's files are all kept"
-    line = next(r.getMessage() for r in caplog.records if "overwrite=true: deleted" in r.getMessage())
+    line = next(ln for ln in (run / "train.log").read_text().splitlines() if "overwrite=true: deleted" in ln)
     assert "kept 5 files it did not write" in line and all(rel in line for rel in mine), line
+    assert "overwrite=true" in (run / ".hydra" / "overrides.yaml").read_text(), "the new run's Hydra files stay"
     assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["final.ckpt", "last.ckpt", "my.ckpt"], \
         "no last-v1.ckpt beside the old run's last.ckpt"
     for name in ("last.ckpt", "final.ckpt"):

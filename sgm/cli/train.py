@@ -68,8 +68,8 @@ def _hold_run_dir(cfg: DictConfig) -> None:
     (one writer per run_dir: a second sgm-train fails here, in one line naming the holder)."""
     from sgm.training.run_dir import acquire, note_before
 
+    acquire(cfg.run_dir)  # first: a command refused here never cleans up after another's run
     note_before(cfg.run_dir)
-    acquire(cfg.run_dir)
 
 
 def _interrupted(e: KeyboardInterrupt, cfg: DictConfig) -> None:

@@ -143,6 +143,8 @@ class LastCheckpoint(L.Callback):
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         stop = self._stop_requested(trainer)
         due = self.minutes is not None and time.monotonic() - self._t >= 60.0 * self.minutes
+        if trainer.world_size > 1:  # rank 0's clock decides: every rank saves (a collective) at the same batch
+            due = bool(trainer.strategy.broadcast(due, src=0))
         if stop or due:
             self.save(trainer)
         if stop:

@@ -233,10 +233,14 @@ def replace_previous_run(run_dir: str | os.PathLike, reads: dict[str, str | os.P
     check_replaceable_run(run_dir, reads)
     protected = {k: Path(os.path.realpath(Path(str(v)).expanduser())) for k, v in reads.items() if v}
     root = Path(os.path.realpath(run_dir))
+    mine_now = set(_hydra_files(run_dir))  # this command's own .hydra/ and train.log: written for the new run
     deleted, kept_read, remaining = [], [], []
     for e in sorted(manifest_entries(run_dir)):
         p = run_dir / e.rstrip("/")
         if not (p.exists() or p.is_symlink()):
+            continue
+        if e in mine_now:
+            remaining.append(e)
             continue
         rp = Path(os.path.realpath(p)) if not p.is_symlink() else root / e.rstrip("/")
         guard = [k for k, q in protected.items() if _inside(q, rp) or _inside(rp, q)]
@@ -329,12 +333,13 @@ def finish_command(success: bool) -> None:
     locks are given back; a run_dir this command created and left empty is removed."""
     states = dict(_BEFORE)
     _BEFORE.clear()
+    for key, before in states.items():  # while still holding the lock: nobody else writes there
+        if not success and holds_lock(key):
+            remove_failed_start(key, before)
     for key in list(_LOCKS):
         while key in _LOCKS:
             release(key)
     for key, before in states.items():
-        if not success:
-            remove_failed_start(key, before)
         if before == "missing":
             with contextlib.suppress(OSError):
                 Path(key).rmdir()  # only when empty
@@ -360,8 +365,11 @@ def session(run_dir: str | os.PathLike) -> Iterator[Path]:
             log.info("removed %d temporary files of an interrupted write in %s", len(stale), run_dir)
         yield run_dir
     except BaseException:
+        remove_failed_start(run_dir, before)  # before the lock is given back
         release(run_dir)
-        remove_failed_start(run_dir, before)
+        if before == "missing" and not holds_lock(run_dir):
+            with contextlib.suppress(OSError):
+                run_dir.rmdir()  # only when empty
         raise
     else:
         release(run_dir)
