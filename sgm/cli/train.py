@@ -66,10 +66,11 @@ def _multirun_job_dir(cfg: DictConfig) -> None:
 def _hold_run_dir(cfg: DictConfig) -> None:
     """Before Hydra writes its files into run_dir: remember what the folder held, and take its lock
     (one writer per run_dir: a second sgm-train fails here, in one line naming the holder)."""
-    from sgm.training.run_dir import acquire, note_before
+    from sgm.training.run_dir import acquire, note_before, state_of
 
+    before = state_of(cfg.run_dir)
     acquire(cfg.run_dir)  # first: a command refused here never cleans up after another's run
-    note_before(cfg.run_dir)
+    note_before(cfg.run_dir, before)
 
 
 def _interrupted(e: KeyboardInterrupt, cfg: DictConfig) -> None:

@@ -282,12 +282,17 @@ def _state(p: Path) -> str:
     return "empty" if p.is_dir() and not any(q for q in p.iterdir() if q.name != LOCK_NAME) else "files"
 
 
-def note_before(run_dir: str | os.PathLike) -> None:
-    """Remember what ``run_dir`` was before this command wrote anything there (``sgm-train`` calls
-    it before Hydra creates its files)."""
+def state_of(run_dir: str | os.PathLike) -> str:
+    """What ``run_dir`` holds now: "missing", "empty" (a lock file at most) or "files"."""
+    return _state(Path(run_dir))
+
+
+def note_before(run_dir: str | os.PathLike, state: str | None = None) -> None:
+    """Remember what ``run_dir`` was (``state``, default: what it is now) before this command wrote
+    anything there: ``sgm-train`` calls it once it holds the lock, before Hydra creates its files."""
     if secondary_rank():
         return
-    _BEFORE.setdefault(_key(run_dir), _state(Path(run_dir)))
+    _BEFORE.setdefault(_key(run_dir), state or _state(Path(run_dir)))
 
 
 def _hydra_files(run_dir: Path) -> list[str]:
