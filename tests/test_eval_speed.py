@@ -139,7 +139,8 @@ def test_evaluate_fast_paths_agree_and_the_interval_holds_the_point(trained, tin
                                                                          rel=1e-6)
     assert a["bootstrap"] is None
     bs = b["bootstrap"]
-    assert bs["replicates"] == 40 and bs["folds"] == 4
+    # whole test sequences in the folds: as many folds as asked for, or the number of sequences when fewer
+    assert bs["replicates"] == 40 and bs["unit"] == "sequence" and bs["folds"] == min(4, bs["sequences"]) >= 2
     for key, point in (("fid_ave", a["generated"]["motion_fid"]["ave"]),
                        ("nc_ave", a["generated"]["non_collision"]["mean"]),
                        ("exact_collision", a["generated"]["scene_collision"]["rate"])):
