@@ -89,7 +89,7 @@ def write_sweep(tmp_path, tiny_synth, tiny_erd, name="tiny", base_extra=(), **ex
                  *base_extra],
         "grid": {"ablation": ["m", "mdpc"], "seed": [0]},
         "objective": {"metric": "test/fid_ave", "direction": "minimize"},
-        "eval": {"splits": ["test"], "max_windows": 6, "num_samples": 2, "reference_windows": 48,
+        "eval": {"splits": ["test"], "max_windows": 6, "num_samples": 2, "reference_windows": 48, "controls.rows": [],
                  "erd.path": str(tiny_erd), "erd.lengths": [16, 32]},
         "dir": str(tmp_path / "sweep"),
     }
