@@ -602,6 +602,13 @@ def test_a_write_failure_during_a_checkpoint_save_keeps_the_previous_one(tmp_pat
 
 
 def test_a_read_only_data_root_trains_with_its_caches_elsewhere(tiny_synth, tiny_erd, tmp_path, monkeypatch, caplog):
+    import logging
+
+    # a Hydra app run in-process by an earlier test may have disabled the existing loggers
+    for name, lg in logging.root.manager.loggerDict.items():
+        if name.startswith("sgm") and isinstance(lg, logging.Logger):
+            lg.disabled = False
+    caplog.set_level(logging.INFO)
     import sgm.atomic
 
     root = tmp_path / "shared" / "tiny"
