@@ -14,6 +14,8 @@ from typing import Any
 
 import torch
 
+from sgm.safe_load import load as safe_load
+
 #: Markdown lines that differ between two runs of the same code (the sweep report's provenance)
 VOLATILE = ("- command:", "- revision of the trials", "- report written", "- wall time", "Optuna plots:")
 #: keys whose values differ between two runs of the same code (wall times, paths, revisions)
@@ -62,8 +64,8 @@ def compare(A: Path, B: Path) -> list[str]:
             if not same:
                 diffs.append(f"losses differ: {rel}")
         elif f.suffix == ".ckpt":
-            sa = torch.load(f, map_location="cpu", weights_only=False)["state_dict"]
-            sb = torch.load(g, map_location="cpu", weights_only=False)["state_dict"]
+            sa = safe_load(f)["state_dict"]  # weights only: a checkpoint runs no code when read
+            sb = safe_load(g)["state_dict"]
             bad = [k for k in sa if k not in sb or not torch.equal(sa[k], sb[k])]
             if list(sa) != list(sb) or bad:
                 diffs.append(f"state_dict differs: {rel}: {sorted(set(sa) ^ set(sb))[:5] + bad[:5]}")
