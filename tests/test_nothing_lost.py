@@ -31,6 +31,7 @@ import torch
 
 from sgm.atomic import MANIFEST, TMP_MARK, save_torch, verify_torch_file
 from sgm.errors import ConfigError
+from sgm.metrics.erd import torch_threads
 from sgm.safe_load import load as safe_load
 from sgm.training.interrupt import TrainingInterrupted
 from sgm.training.train import train
@@ -176,7 +177,8 @@ def _flip(path: Path, at: float = 0.5, n: int = 65536) -> None:
 def uninterrupted(tiny_synth, tmp_path_factory):
     """MAX batches in one go: the weights every interrupted run must end with."""
     tmp = tmp_path_factory.mktemp("uninterrupted")
-    res = train(compose_cfg(tiny_synth, tmp, *RESUME, f"max_batches={MAX}"))
+    with torch_threads(1):  # the killed runs are children with OMP_NUM_THREADS=1 (_env): same arithmetic
+        res = train(compose_cfg(tiny_synth, tmp, *RESUME, f"max_batches={MAX}"))
     assert res["batches_seen"] == MAX
     return {"run": Path(res["run_dir"]), "ckpt": Path(res["checkpoint"]),
             "weights": safe_load(res["checkpoint"])["state_dict"], "write_seconds": res["checkpoint_write_seconds"]}
@@ -284,7 +286,8 @@ def test_kill_loop_ends_resumable_with_the_uninterrupted_weights(tiny_synth, tmp
         else:
             assert p.returncode == -signal.SIGKILL
             assert temps or when == "random", "killed while writing: its temporary file is left beside last.ckpt"
-    code, err = _cli_in_process(train_main, args, tmp_path)  # the last resume, to the end
+    with torch_threads(1):  # as the children and the uninterrupted run: two threads sum in another order
+        code, err = _cli_in_process(train_main, args, tmp_path)  # the last resume, to the end
     assert code == 0, err[-3000:]
     assert json.loads((run / "result.json").read_text())["batches_seen"] == MAX
     assert _weights_equal(uninterrupted["weights"], safe_load(run / "checkpoints" / "final.ckpt")["state_dict"]) == []
@@ -368,7 +371,8 @@ def test_corrupted_caches_are_rebuilt(tiny_synth, tiny_erd, tmp_path, caplog):
     from sgm.metrics.motion_fid import reference_fid
 
     root = tmp_path / "tiny"
-    shutil.copytree(tiny_synth, root)
+    # without the ERD bundle another test file may have trained into the session's tiny benchmark
+    shutil.copytree(tiny_synth, root, ignore=shutil.ignore_patterns("erd"))
     text = (root / "stats.json").read_text()
     edited = json.loads(text)
     edited["num_windows"] += 1  # an edit that leaves valid JSON: only the SHA-256 inside tells
@@ -612,7 +616,8 @@ def test_a_read_only_data_root_trains_with_its_caches_elsewhere(tiny_synth, tiny
     import sgm.atomic
 
     root = tmp_path / "shared" / "tiny"
-    shutil.copytree(tiny_synth, root)
+    # without the ERD bundle another test file may have trained into the session's tiny benchmark
+    shutil.copytree(tiny_synth, root, ignore=shutil.ignore_patterns("erd"))
     (root / "stats.json").unlink()  # computed at the first run: it must go to the cache folder
     (root / "erd").mkdir()
     shutil.copy(tiny_erd, root / "erd" / "erd_bundle.pt")
