@@ -49,6 +49,16 @@ loss:
   context_frames: 16       # the context critic reads this many evenly spaced frames (random phase); null = all
   diversity_weight: 1.0    # > 0: mode-seeking term, two samples for half the conditions (module.diversity_loss)
   diversity_tau: 0.5       # its clip (metres of mean joint distance between the two samples)
+scene_terms:               # beyond the paper (issue 20, sgm.training.scene_terms): all off in the paper's rows
+  clearance_weight: 0.0    # > 0: hinge on joints closer than `margin` to an obstacle of the condition depth map
+  margin: 0.1              # metres
+  radius: 0.05             # a joint at height h reads the obstacles that reach h - radius (the bone radius)
+  floor_weight: 0.0        # > 0: the lowest joint of each frame between floor_low and floor_high above the floor
+  floor_low: 0.06          # metres (the data's lowest joints: 0.073-0.088 m in 98 % of the synthetic frames)
+  floor_high: 0.10
+  ground_frame: false      # true: trajectory velocities along the floor's axes, the vertical one x vertical_scale
+  vertical_scale: 0.1
+  bev: {cell: 0.1, size: 96, dz: 0.05, levels: 37, floor_tol: 0.05, ceiling: 1.9, thickness: 0.4}  # sgm.data.ground
 optim:
   lr: 2.0e-4               # generators + encoder
   lr_critic: null          # critics (null: lr)

@@ -29,7 +29,9 @@ from sgm.data.windows import (
     format_skips,
     split_entries,
 )
+from sgm.data.ground import BevSpec, ground_basis, mirror_floor, obstacle_field
 from sgm.geometry import depth_to_points
+from sgm.metrics.scene_geometry import floor_plane_from_world2cam
 from sgm.skeleton import get_joint_set
 
 log = logging.getLogger(__name__)
@@ -138,9 +140,11 @@ class WindowDataset(Dataset):
 
     def __init__(self, root: str | os.PathLike | None, split: str, spec: WindowSpec = WindowSpec(),
                  sequences: TypingSequence[Sequence] | None = None,
-                 scene_names: TypingSequence[str] | None = None, flip: bool = False):
+                 scene_names: TypingSequence[str] | None = None, flip: bool = False,
+                 bev: BevSpec | None = None):
         self.root = None if root is None else Path(root)
         self.flip = bool(flip)  # windows len..2 len-1: the mirror images of 0..len-1 (mirror_window)
+        self.bev = bev  # also give each window its bird's-eye obstacle field (sgm.data.ground)
         self.data: DataRoot | None = None  # the opened root (None for given sequences)
         self.split = split
         self.spec = spec
@@ -173,6 +177,7 @@ class WindowDataset(Dataset):
                 f"{self._where()}: split {split!r} has no valid windows of {spec.length} frames "
                 f"(step {spec.step}) in {len(sequences)} sequences; skipped: {format_skips(self.skipped)}")
         self._points_cache: OrderedDict[tuple[int, int, int], np.ndarray] = OrderedDict()
+        self._field_cache: dict[tuple[int, int, bool], tuple[np.ndarray, np.ndarray]] = {}
 
     def _where(self) -> str:
         return str(self.root) if self.root is not None else "<given sequences>"
@@ -213,8 +218,33 @@ class WindowDataset(Dataset):
             seq = self.sequences[s]
             w = mirror_window(w, self.joint_set, seq.rgb.shape[2])
         out = {k: torch.from_numpy(np.asarray(v)) for k, v in w.items()}
+        out.update({k: torch.from_numpy(v) for k, v in self.ground(i).items()})
         out["scene_id"] = torch.tensor(int(self._scene_code[s]), dtype=torch.int64)
         out["index"] = torch.tensor(int(i), dtype=torch.int64)
+        return out
+
+    def ground(self, i: int) -> dict[str, np.ndarray]:
+        """Window ``i``'s ``floor`` plane (4,) and gravity-aligned ``ground`` basis (3, 3) in its
+        camera frame (NaN without scene geometry), and with ``bev`` its obstacle field ``bev``
+        (size, size) and the field's ``bev_origin`` (2,) (``sgm.data.ground``)."""
+        s, t = self.window(i)
+        seq, mirrored = self.sequences[s], i >= len(self.index)
+        if seq.geometry is None:
+            floor = np.full(4, np.nan, dtype=np.float32)
+        else:
+            floor = floor_plane_from_world2cam(seq.world2cam_at(t)).numpy().astype(np.float32)
+        if mirrored:
+            floor = mirror_floor(floor)
+        basis = ground_basis(floor)
+        out = {"floor": floor, "ground": basis}
+        if self.bev is not None:
+            key = (s, seq.image_index(t), mirrored)
+            if key not in self._field_cache:  # one per condition image (and its mirror image)
+                pts = self.scene_points(i, stride=2)
+                if mirrored:
+                    pts = pts * np.array([-1.0, 1.0, 1.0], dtype=np.float32)
+                self._field_cache[key] = obstacle_field(pts, floor, basis, self.bev)
+            out["bev"], out["bev_origin"] = self._field_cache[key]
         return out
 
     def scene_points(self, i: int, stride: int = 1) -> np.ndarray:
@@ -290,9 +320,10 @@ class SceneMotionDataModule(L.LightningDataModule):
                  window_length: int = 65, window_step: int = 5, crop_px: int | None = None,
                  crop_size: int = 128, train_split: str = "train", val_split: str | None = "val",
                  test_splits: TypingSequence[str] = ("test", "test_view"), pin_memory: bool = False,
-                 seed: int | None = None, flip: bool = False):
+                 seed: int | None = None, flip: bool = False, bev: dict[str, Any] | None = None):
         super().__init__()
-        self.save_hyperparameters()
+        self.save_hyperparameters()  # plain values only: checkpoints are read weights-only
+        self.bev = None if bev is None else BevSpec.from_config(bev)  # the windows' obstacle fields
         self.root = Path(root)
         self.flip = bool(flip)  # the training set also holds every window's mirror image
         self.batch_size = int(batch_size)
@@ -352,7 +383,7 @@ class SceneMotionDataModule(L.LightningDataModule):
     # ---- setup -----------------------------------------------------------------------------------
     def _dataset(self, split: str) -> WindowDataset:
         return WindowDataset(self.data, split, self.spec, scene_names=self.scene_names,
-                             flip=self.flip and split == self.train_split)
+                             flip=self.flip and split == self.train_split, bev=self.bev)
 
     def setup(self, stage: str | None = None) -> None:
         _ = self.data.index  # the folder checked (one line when missing) and its index read, once

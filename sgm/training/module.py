@@ -51,12 +51,14 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from sgm.data.ground import BevSpec
 from sgm.training.losses import berhu_loss, critic_loss, generator_loss, gradient_penalty
+from sgm.training.scene_terms import clearance, floor_contact, ground_velocities
 from sgm.metrics.diversity import apd
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
 from sgm.models.build import ARCH_GENERATOR, build_critics, build_encoder, build_generators, check_arch
 from sgm.models.critics import Condition, Motion
-from sgm.models.generators import make_condition
+from sgm.models.generators import make_condition, velocities_to_traj
 from sgm.skeleton import get_joint_set
 
 log = logging.getLogger(__name__)
@@ -106,6 +108,16 @@ def absolute(motion: Motion, start_root: Tensor) -> Tensor:
     return motion.poses + (start_root[:, None, :] + motion.traj)[:, :, None, :]
 
 
+#: ``model.scene_terms`` of a model that uses none of them (checkpoints from before they existed)
+SCENE_TERMS_OFF = {"clearance_weight": 0.0, "floor_weight": 0.0, "ground_frame": False}
+
+
+def needs_bev(model_cfg) -> bool:
+    """Whether a model config's scene terms read the bird's-eye obstacle fields."""
+    st = (model_cfg or {}).get("scene_terms") or {}
+    return float(st.get("clearance_weight") or 0.0) > 0
+
+
 class SGMModule(L.LightningModule):
     """``data`` keeps the training windows' settings (``window_step``, ``crop_px``) in the
     checkpoint so that sgm-eval cuts its test windows the same way."""
@@ -130,6 +142,9 @@ class SGMModule(L.LightningModule):
         for name, gen in build_generators(m, self.arch, self.flags["separate"], self.js, self.T).items():
             setattr(self, name, gen)
         self.critics = nn.ModuleDict(build_critics(m, a, self.arch, self.js, crop_size))
+        # beyond the paper (sgm.training.scene_terms): off in checkpoints from before they existed
+        self.scene_terms = dict(SCENE_TERMS_OFF, **(m.get("scene_terms") or {}))
+        self.bev_spec = BevSpec.from_config(self.scene_terms["bev"]) if self.scene_terms.get("bev") else BevSpec()
         # EMA copy of everything that generates (Karras et al. 2018): sampled outside training
         self.ema_decay = float(m["ema"]["decay"])
         self.ema: nn.ModuleDict | None = None
@@ -205,18 +220,35 @@ class SGMModule(L.LightningModule):
                 ba.copy_(bl)
 
     def generate(self, feature: Tensor, init_pose: Tensor, num_samples: int = 1,
-                 generator: torch.Generator | None = None, use_ema: bool = False) -> Motion:
+                 generator: torch.Generator | None = None, use_ema: bool = False,
+                 ground: Tensor | None = None) -> Motion:
         """Sample motions for each condition; rows are grouped per condition (repeat_interleave).
-        ``use_ema`` samples the EMA generators (when the model keeps them)."""
+        ``use_ema`` samples the EMA generators (when the model keeps them). ``ground`` (B, 3, 3):
+        the windows' gravity-aligned frames (``batch["ground"]``), read with
+        ``scene_terms.ground_frame``."""
         generator = self.noise if generator is None else generator
         cond = make_condition(feature, init_pose)
+        st = self.scene_terms
+        frame = None
+        if st["ground_frame"]:
+            if ground is None:
+                raise ValueError("model.scene_terms.ground_frame=true needs the windows' ground frames "
+                                 "(batch['ground'], given by sgm.data.datamodule.WindowDataset)")
+            frame = ground.to(feature.dtype).repeat_interleave(num_samples, 0)
+
+        def level(v: Tensor) -> tuple[Tensor, Tensor]:
+            v = ground_velocities(v, frame, float(st["vertical_scale"]))
+            return v, velocities_to_traj(v)
+
         if self.arch == "sgm" and self.flags["separate"]:
             t = self._part("traj_gen", use_ema)(cond, num_samples=num_samples, generator=generator)
-            p = self._part("pose_gen", use_ema)(cond, t.traj, init_pose, num_samples=num_samples, generator=generator,
-                                                velocities=t.velocities)
-            return Motion(t.velocities, t.traj, p.poses)
+            v, traj = (t.velocities, t.traj) if frame is None else level(t.velocities)
+            p = self._part("pose_gen", use_ema)(cond, traj, init_pose, num_samples=num_samples, generator=generator,
+                                                velocities=v)
+            return Motion(v, traj, p.poses)
         s = self._part(self.generator_names[1], use_ema)(cond, init_pose, num_samples=num_samples, generator=generator)
-        return Motion(s.velocities, s.traj, s.poses)
+        v, traj = (s.velocities, s.traj) if frame is None else level(s.velocities)
+        return Motion(v, traj, s.poses)
 
     @torch.no_grad()
     def sample(self, batch: dict[str, Tensor], num_samples: int = 1, seed: int | None = None,
@@ -235,7 +267,8 @@ class SGMModule(L.LightningModule):
         encoder.eval()  # batch-norm running statistics, whatever mode the live model is in
         enc = encoder(batch["rgb"], depth=depth)
         encoder.train(was)
-        m = self.generate(enc.feature, batch["init_pose"], num_samples, generator=gen or self.noise, use_ema=use_ema)
+        m = self.generate(enc.feature, batch["init_pose"], num_samples, generator=gen or self.noise, use_ema=use_ema,
+                          ground=batch.get("ground"))
         B = batch["rgb"].shape[0]
         start = batch["start_root"].repeat_interleave(num_samples, 0)
         X = absolute(m, start)
@@ -295,7 +328,7 @@ class SGMModule(L.LightningModule):
         """Sum over enabled critics of E[D(fake)] - E[D(real)] + GP (+ drift), fresh fakes."""
         lcfg = self.hparams.loss
         with torch.no_grad():
-            fake = self.generate(cond.feature, batch["init_pose"])
+            fake = self.generate(cond.feature, batch["init_pose"], ground=batch.get("ground"))
         cond = cond._replace(frames=self._context_frames())
         # lazy regularisation (StyleGAN2): the penalty every k-th critic step, weighted by k
         every = max(1, int(lcfg["gp_every"]))
@@ -329,9 +362,12 @@ class SGMModule(L.LightningModule):
             # time) as one sample per condition, and the pairs the mode-seeking term needs
             h = max(1, enc.feature.shape[0] // 2)
             gcond = gcond.pairs(h)
-            fake = self.generate(enc.feature[:h], batch["init_pose"][:h], num_samples=2)
+            rows, k = h, 2
         else:
-            fake = self.generate(enc.feature, batch["init_pose"])
+            rows, k = enc.feature.shape[0], 1
+        ground = batch.get("ground")
+        fake = self.generate(enc.feature[:rows], batch["init_pose"][:rows], num_samples=k,
+                             ground=None if ground is None else ground[:rows])
         scores = self.critic_scores(fake, gcond)
         total = torch.zeros((), device=self.device)
         for name, s in scores.items():
@@ -346,6 +382,31 @@ class SGMModule(L.LightningModule):
             ld = berhu_loss(enc.depth.float(), batch["depth"], mask=batch["depth"] > 0)
             total = total + float(lcfg["berhu_weight"]) * ld
             logs["gen/berhu"] = ld.detach()
+        return total + self.scene_objective(fake, batch, rows, k, logs)
+
+    def scene_objective(self, fake: Motion, batch: dict[str, Tensor], rows: int, k: int,
+                        logs: dict[str, Tensor]) -> Tensor:
+        """The weighted scene terms (sgm.training.scene_terms) of ``fake``: k samples for each of
+        the first ``rows`` windows of ``batch``."""
+        st = self.scene_terms
+        cw, fw = float(st["clearance_weight"]), float(st["floor_weight"])
+        total = torch.zeros((), device=self.device)
+        if cw <= 0 and fw <= 0:
+            return total
+        if cw > 0 and "bev" not in batch:
+            raise ValueError("model.scene_terms.clearance_weight > 0 needs the windows' obstacle fields "
+                             "(batch['bev']: WindowDataset(bev=...), which sgm-train sets up for it)")
+        keys = ("start_root", "floor", "ground", "bev", "bev_origin")
+        sub = {n: batch[n][:rows].repeat_interleave(k, 0) for n in keys if n in batch}
+        X = absolute(fake, sub["start_root"]).float()
+        if cw > 0:
+            lc = clearance(X, sub, self.bev_spec, float(st["margin"]), float(st["radius"]))
+            total = total + cw * lc
+            logs["gen/clearance"] = lc.detach()
+        if fw > 0:
+            lf = floor_contact(X, sub["floor"], float(st["floor_low"]), float(st["floor_high"]))
+            total = total + fw * lf
+            logs["gen/floor"] = lf.detach()
         return total
 
     def regression_step(self, batch: dict[str, Tensor]) -> None:
@@ -354,7 +415,7 @@ class SGMModule(L.LightningModule):
         opt_g = self.optimizers()
         r = (self.hparams.loss or {}).get("regression") or {}
         enc = self.encoder(batch["rgb"])
-        fake = self.generate(enc.feature, batch["init_pose"])
+        fake = self.generate(enc.feature, batch["init_pose"], ground=batch.get("ground"))
         lt, lp = regression_loss(fake, real_motion(batch), str(r.get("kind", "l1")), float(r.get("traj_weight", 1.0)),
                                  float(r.get("pose_weight", 1.0)))
         total = lt + lp

@@ -19,6 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from sgm.ablation import check_name as check_ablation_name
 from sgm.data.datamodule import SceneMotionDataModule
+from sgm.data.ground import BevSpec
 from sgm.data.io import read_index
 from sgm.data.windows import check_root, sequence_path
 from sgm.training.callbacks import make_callbacks
@@ -31,7 +32,7 @@ from sgm.safe_load import load as safe_load
 from sgm.safe_load import safe_globals
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
 from sgm.models.build import check_arch
-from sgm.training.module import SGMModule, absolute, describe, real_motion
+from sgm.training.module import SGMModule, absolute, describe, needs_bev, real_motion
 from sgm.training.run_dir import (check_not_busy, check_replaceable_run, previous_run, replace_previous_run,
                                    resume_hint)
 
@@ -217,6 +218,7 @@ def validate_config(cfg: DictConfig) -> None:
     get_checked(cfg, "data.num_workers", int, 0)
     get_checked(cfg, "data.window_step", int, 1)
     get_checked(cfg, "data.crop_px", int, 1, nullable=True)
+    check_scene_terms(cfg)
     check_accelerator(cfg)
     check_trainer_keys(cfg)
     make_callbacks(cfg)  # every callbacks.* entry builds (one line naming a bad _target_)
@@ -294,14 +296,35 @@ def _load_resume(p: Path) -> dict:
     return state
 
 
+def check_scene_terms(cfg: DictConfig) -> None:
+    """model.scene_terms (beyond the paper; absent from the baselines' model configs)."""
+    if OmegaConf.select(cfg, "model.scene_terms") is None:
+        return
+    for key in ("clearance_weight", "floor_weight", "radius"):
+        get_checked(cfg, f"model.scene_terms.{key}", float, 0)
+    get_checked(cfg, "model.scene_terms.margin", float, 0, above=True)
+    get_checked(cfg, "model.scene_terms.vertical_scale", float, 0)
+    st = cfg.model.scene_terms
+    low, high = get_checked(cfg, "model.scene_terms.floor_low", float), get_checked(cfg, "model.scene_terms.floor_high", float)
+    if not low < high:
+        raise ConfigError(f"model.scene_terms.floor_low={low} must be below floor_high={high}")
+    if not isinstance(st.ground_frame, bool):
+        raise ConfigError(f"model.scene_terms.ground_frame: expected true or false, got {st.ground_frame!r}")
+    try:
+        BevSpec.from_config(st.bev)
+    except (KeyError, TypeError, ValueError) as e:
+        raise ConfigError(f"model.scene_terms.bev: {first_line(e)}") from None
+
+
 def make_datamodule(cfg: DictConfig) -> SceneMotionDataModule:
     d = cfg.data
+    st = OmegaConf.select(cfg, "model.scene_terms")
     return SceneMotionDataModule(
         root=str(d.root), batch_size=int(d.batch_size), num_workers=int(d.num_workers),
         window_length=int(d.window_length), window_step=int(d.window_step),
         crop_px=None if d.crop_px is None else int(d.crop_px), crop_size=int(d.crop_size),
         train_split=d.train_split, val_split=d.val_split, test_splits=tuple(d.test_splits), seed=int(cfg.seed),
-        flip=bool(d.flip))
+        flip=bool(d.flip), bev=OmegaConf.to_container(st.bev) if needs_bev(cfg.model) else None)
 
 
 def make_module(cfg: DictConfig, dm: SceneMotionDataModule, sample_dir: Path | None) -> SGMModule:

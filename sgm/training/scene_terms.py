@@ -1,0 +1,85 @@
+"""Scene terms beyond the paper (issue 20; ``model.scene_terms`` in configs/model/sgm.yaml):
+losses on the generated motion that read the floor and the obstacles of the window's own
+condition depth map (``sgm.data.ground``), and the gravity-aligned trajectory frame.
+
+* **clearance**: each joint reads the bird's-eye distance field of its height (trilinear, so
+  the term is differentiable in the joint's position); ``relu(margin - d)`` averaged over
+  joints and frames. Zero for a motion that keeps ``margin`` metres from every obstacle the
+  depth map shows; its gradient points away from the nearest one.
+* **floor**: the lowest joint of each frame should sit ``[low, high]`` metres above the floor
+  (the data's ankles: 0.073-0.088 m for 98 % of the synthetic benchmark's frames);
+  ``relu(low - h_min) + relu(h_min - high)`` averaged over frames: below the floor and floating
+  both cost.
+* **ground frame** (``ground_velocities``): the trajectory generator's three outputs become the
+  velocity along the floor's two horizontal axes and, scaled by ``vertical_scale``, along its
+  normal, so that a path stays level unless it climbs on purpose.
+
+Windows whose floor is unknown (NaN: no scene geometry) are left out of the terms (and keep
+the camera-frame velocities).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from sgm.data.ground import BevSpec
+
+__all__ = ["clearance", "floor_contact", "ground_velocities", "heights"]
+
+
+def heights(X: Tensor, floor: Tensor) -> Tensor:
+    """Heights (m) above the floor of camera-frame joints X (N, T, J, 3), floors (N, 4)."""
+    return (X * floor[:, None, None, :3]).sum(-1) + floor[:, None, None, 3]
+
+
+def _known(floor: Tensor) -> Tensor:
+    return torch.isfinite(floor).all(-1)
+
+
+def field_distance(X: Tensor, floor: Tensor, basis: Tensor, field: Tensor, origin: Tensor, spec: BevSpec,
+                   radius: float) -> Tensor:
+    """(N, T, J) distance (m) of each joint to the nearest obstacle at its height minus
+    ``radius`` (trilinear in the (levels, size, size) field of its window)."""
+    N, T, J, _ = X.shape
+    G, c, K = spec.size, spec.cell, spec.levels
+    ab = torch.einsum("ntjc,nkc->ntjk", X, basis[:, :2]) - origin[:, None, None, :]
+    z = heights(X, floor) - radius
+    # align_corners=True: -1 and 1 are the centres of the first and last cells / levels
+    gx = (ab[..., 0] - c / 2) / (c * (G - 1)) * 2 - 1
+    gy = (ab[..., 1] - c / 2) / (c * (G - 1)) * 2 - 1
+    gz = z / (spec.dz * (K - 1)) * 2 - 1
+    grid = torch.stack([gx, gy, gz], -1).view(N, 1, T, J, 3)
+    d = F.grid_sample(field[:, None].to(X.dtype), grid, mode="bilinear", padding_mode="border", align_corners=True)
+    return d.view(N, T, J)
+
+
+def clearance(X: Tensor, batch: dict[str, Tensor], spec: BevSpec, margin: float, radius: float) -> Tensor:
+    """Mean over joints and frames of ``relu(margin - d)`` (0 without a known floor)."""
+    ok = _known(batch["floor"])
+    if not ok.any():
+        return X.sum() * 0.0
+    d = field_distance(X[ok], batch["floor"][ok], batch["ground"][ok], batch["bev"][ok], batch["bev_origin"][ok],
+                       spec, radius)
+    return F.relu(float(margin) - d).mean()
+
+
+def floor_contact(X: Tensor, floor: Tensor, low: float, high: float) -> Tensor:
+    """Mean over frames of ``relu(low - h_min) + relu(h_min - high)``, h_min the lowest joint's
+    height (0 without a known floor)."""
+    ok = _known(floor)
+    if not ok.any():
+        return X.sum() * 0.0
+    h = heights(X[ok], floor[ok]).min(-1).values
+    return (F.relu(float(low) - h) + F.relu(h - float(high))).mean()
+
+
+def ground_velocities(v: Tensor, basis: Tensor, vertical_scale: float) -> Tensor:
+    """Generator outputs (N, T, 3) read in the gravity-aligned frame (rows e1, e2, n of
+    ``basis`` (N, 3, 3)) -> camera-frame velocities; windows with an unknown floor (NaN basis)
+    keep their camera-frame outputs."""
+    scale = v.new_tensor([1.0, 1.0, float(vertical_scale)])
+    ok = torch.isfinite(basis).all(-1).all(-1)
+    rotated = torch.einsum("ntk,nkc->ntc", v * scale, torch.nan_to_num(basis))
+    return torch.where(ok[:, None, None], rotated, v)

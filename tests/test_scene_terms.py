@@ -1,0 +1,181 @@
+"""The scene terms beyond the paper (sgm.data.ground, sgm.training.scene_terms): hand-made rooms
+seen by a level camera 1.5 m above the floor (OpenCV: y down, so height = 1.5 - y)."""
+
+import numpy as np
+import pytest
+import torch
+
+from sgm.data.ground import BevSpec, ground_basis, mirror_floor, obstacle_field
+from sgm.training.scene_terms import clearance, field_distance, floor_contact, ground_velocities, heights
+
+FLOOR = np.array([0.0, -1.0, 0.0, 1.5], dtype=np.float32)
+SPEC = BevSpec()
+
+
+def _grid(a, b, n=40):
+    u, v = np.meshgrid(np.linspace(*a, n), np.linspace(*b, n))
+    return u.ravel(), v.ravel()
+
+
+def _room(box_top: float = 0.8) -> np.ndarray:
+    """What the camera sees: the floor, a box x in [-0.5, 0.5], z in [3, 4] (its front face and
+    top) and a back wall at z = 7."""
+    x, z = _grid((-3, 3), (0.5, 7))
+    floor = np.stack([x, np.full_like(x, 1.5), z], 1)
+    x, h = _grid((-0.5, 0.5), (0, box_top))
+    front = np.stack([x, 1.5 - h, np.full_like(x, 3.0)], 1)
+    x, z = _grid((-0.5, 0.5), (3, 4))
+    top = np.stack([x, np.full_like(x, 1.5 - box_top), z], 1)
+    x, h = _grid((-3, 3), (0, 2.5))
+    wall = np.stack([x, 1.5 - h, np.full_like(x, 7.0)], 1)
+    return np.concatenate([floor, front, top, wall]).astype(np.float32)
+
+
+def _batch(X: torch.Tensor, points=None, floor=FLOOR) -> dict[str, torch.Tensor]:
+    basis = ground_basis(floor)
+    field, origin = obstacle_field(_room() if points is None else points, floor, basis, SPEC)
+    N = X.shape[0]
+    return {"floor": torch.tensor(floor).expand(N, 4), "ground": torch.tensor(basis).expand(N, 3, 3),
+            "bev": torch.tensor(field).expand(N, *field.shape), "bev_origin": torch.tensor(origin).expand(N, 2)}
+
+
+def _walker(x: float, z0: float = 1.0, z1: float = 6.0, T: int = 32, pelvis: float = 0.9) -> torch.Tensor:
+    """(1, T, 3, 3) a stick body (ankle 8 cm, pelvis, head 1.7 m) walking along z at sideways x."""
+    z = torch.linspace(z0, z1, T)
+    hs = torch.tensor([0.08, pelvis, 1.7])
+    X = torch.stack([torch.full((T, 3), x), (1.5 - hs).expand(T, 3), z[:, None].expand(T, 3)], -1)
+    return X[None]
+
+
+def test_the_ground_frame_of_a_level_camera_is_x_forward_up():
+    B = ground_basis(FLOOR)
+    assert np.allclose(B, [[1, 0, 0], [0, 0, 1], [0, -1, 0]], atol=1e-6)
+    tilted = np.array([0.0, -np.cos(0.4), np.sin(0.4), 1.5], dtype=np.float32)  # a camera pitched down
+    B = ground_basis(tilted)
+    assert np.allclose(B @ B.T, np.eye(3), atol=1e-6) and np.allclose(B[2], tilted[:3], atol=1e-6)
+    assert np.isnan(ground_basis(np.full(4, np.nan))).all()
+
+
+def test_the_field_is_zero_on_the_box_and_grows_away_from_it_up_to_its_top():
+    basis = ground_basis(FLOOR)
+    field, origin = obstacle_field(_room(), FLOOR, basis, SPEC)
+    assert field.shape == (SPEC.levels, SPEC.size, SPEC.size)
+
+    def at(x, z, h):
+        i, j = int((x - origin[0]) // SPEC.cell), int((z - origin[1]) // SPEC.cell)
+        return float(field[int(round(h / SPEC.dz)), j, i])
+
+    assert at(0.0, 3.05, 0.3) == 0 and at(0.0, 3.5, 0.3) == 0, "the box front and (extruded) inside"
+    assert at(0.0, 3.5, 1.2) > 1.0, "above the box top only the wall is near"
+    assert abs(at(1.5, 3.5, 0.3) - 1.0) < 0.15, "1 m beside the box"
+    assert at(0.0, 7.05, 1.2) == 0, "the wall (and what is behind it) stands to its top"
+    assert at(0.0, 1.0, 0.3) > 1.9, "the open floor in front of the box"
+    assert np.isnan(obstacle_field(_room(), np.full(4, np.nan, dtype=np.float32), ground_basis(np.full(4, np.nan)),
+                                   SPEC)[0]).all()
+
+
+def test_a_path_through_the_box_costs_clearance_and_its_mirror_beside_it_does_not():
+    spec, margin = SPEC, 0.1
+    through, beside = _walker(0.0), _walker(1.2)
+    lt = clearance(through, _batch(through), spec, margin, 0.05)
+    lb = clearance(beside, _batch(beside), spec, margin, 0.05)
+    assert lt > 0.005 and float(lb) == 0.0
+    # the gradient moves the path out of the box: a small step along -grad lowers the term
+    X = _walker(0.62).requires_grad_(True)  # grazing the box's side
+    loss = clearance(X, _batch(X), spec, 0.3, 0.05)
+    loss.backward()
+    assert loss > 0 and X.grad[..., 0].sum() < 0, "pushed towards +x, away from the box edge at x = 0.5"
+    with torch.no_grad():
+        assert clearance(X - 0.05 * X.grad / X.grad.abs().max(), _batch(X), spec, 0.3, 0.05) < loss
+
+
+def test_sitting_on_the_seat_is_clear_and_standing_in_it_is_not():
+    """A pelvis 0.55 m high over a 0.45 m seat top (the bone radius above it) is clear; at 0.3 m,
+    inside the seat, it is not."""
+    points = _room(box_top=0.45)
+    seat = _walker(0.0, 3.4, 3.6, T=4, pelvis=0.55)[:, :, 1:2]  # the pelvis only
+    inside = _walker(0.0, 3.4, 3.6, T=4, pelvis=0.3)[:, :, 1:2]
+    d_seat = field_distance(seat, *_args(seat, points), SPEC, 0.05)
+    d_in = field_distance(inside, *_args(inside, points), SPEC, 0.05)
+    assert float(d_seat.min()) > 0.1 and float(d_in.max()) < 0.05
+
+
+def _args(X, points):
+    b = _batch(X, points)
+    return b["floor"], b["ground"], b["bev"], b["bev_origin"]
+
+
+def test_floor_contact_costs_sinking_and_floating_and_nothing_at_ankle_height():
+    X = _walker(1.2)
+    floor = torch.tensor(FLOOR).expand(1, 4)
+    assert torch.allclose(heights(X, floor)[0, :, 0], torch.tensor(0.08))
+    assert float(floor_contact(X, floor, 0.06, 0.10)) == 0.0
+    down, up = X + torch.tensor([0.0, 0.2, 0.0]), X - torch.tensor([0.0, 0.3, 0.0])  # y down: +y sinks
+    assert abs(float(floor_contact(down, floor, 0.06, 0.10)) - 0.18) < 1e-5
+    assert abs(float(floor_contact(up, floor, 0.06, 0.10)) - 0.28) < 1e-5
+    assert float(floor_contact(X, torch.full((1, 4), float("nan")), 0.06, 0.10)) == 0.0, "unknown floor: skipped"
+
+
+def test_ground_velocities_are_level_up_to_the_vertical_scale():
+    B = torch.tensor(ground_basis(FLOOR))[None]
+    v = torch.tensor([[[0.05, 0.04, 0.06]]])
+    out = ground_velocities(v, B, 0.1)
+    assert torch.allclose(out, torch.tensor([[[0.05, -0.006, 0.04]]]), atol=1e-7)  # x, up (-y) x 0.1, forward z
+    nan = torch.full((1, 3, 3), float("nan"))
+    assert torch.equal(ground_velocities(v, nan, 0.1), v), "unknown floor: the camera-frame outputs"
+
+
+def test_a_mirrored_window_has_the_mirrored_field():
+    """Flip augmentation: x -> -x of the scene points and the floor gives the field that the
+    mirrored path reads as the original path reads the original."""
+    pts = _room()
+    pts[:, 0] += 0.3  # the box off-centre, so that the mirror is another room
+    X = _walker(-0.7)
+    Xm = X * torch.tensor([-1.0, 1.0, 1.0])
+    pm = pts * np.array([-1.0, 1.0, 1.0], dtype=np.float32)
+    d = field_distance(X, *_args(X, pts), SPEC, 0.05)
+    dm = field_distance(Xm, *_args(Xm, pm), SPEC, 0.05)
+    assert np.allclose(mirror_floor(FLOOR), FLOOR)  # a level camera's floor has no x part
+    assert float((d - dm).abs().max()) < SPEC.cell
+
+
+@pytest.mark.parametrize("override, message", [
+    ("model.scene_terms.floor_low=0.2", "model.scene_terms.floor_low=0.2 must be below floor_high=0.1"),
+    ("model.scene_terms.margin=0", "model.scene_terms.margin"),
+    ("model.scene_terms.bev.levels=1", "model.scene_terms.bev: need"),
+    ("model.scene_terms.ground_frame=3", "model.scene_terms.ground_frame: expected true or false, got 3"),
+])
+def test_bad_scene_terms_are_one_line(tiny_synth, tmp_path, override, message):
+    from helpers import compose_cfg
+
+    from sgm.errors import ConfigError
+    from sgm.training.train import validate_config
+
+    with pytest.raises(ConfigError, match=message.replace("[", r"\[")) as info:
+        validate_config(compose_cfg(tiny_synth, tmp_path, override))
+    assert "\n" not in str(info.value)
+
+
+def test_training_with_the_scene_terms_logs_them_and_keeps_paths_level(tiny_synth, tmp_path):
+    """Two batches with every scene term on: the batch carries the fields, the terms are logged,
+    and with the ground frame the generated paths climb at most alpha x vertical_scale per frame."""
+    from helpers import compose_cfg
+
+    from sgm.data.datamodule import WindowDataset
+    from sgm.data.windows import WindowSpec
+    from sgm.eval import load_model
+    from sgm.training.train import train
+
+    res = train(compose_cfg(tiny_synth, tmp_path, "ablation=m", "max_batches=2", "trainer.limit_val_batches=0",
+                            "sample_sheet=false", "quick_eval.windows=0", "logger=csv",
+                            "model.scene_terms.clearance_weight=1", "model.scene_terms.floor_weight=1",
+                            "model.scene_terms.ground_frame=true"))
+    csv = next((tmp_path / "run").rglob("metrics.csv")).read_text().splitlines()
+    assert "train/gen/clearance" in csv[0] and "train/gen/floor" in csv[0]
+    model = load_model(res["checkpoint"])
+    ds = WindowDataset(tiny_synth, "val", WindowSpec(65, 5, None, 32))
+    batch = {k: v[None] for k, v in ds[0].items()}
+    out = model.sample(batch, 4, seed=0)
+    climb = (torch.diff(out["traj"], dim=2, prepend=torch.zeros_like(out["traj"][:, :, :1])) * batch["floor"][:, None, None, :3]).sum(-1)
+    alpha, scale = float(model.hparams.model["alpha"]), float(model.scene_terms["vertical_scale"])
+    assert float(climb.abs().max()) <= alpha * scale + 1e-6
