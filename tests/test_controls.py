@@ -83,14 +83,14 @@ def test_shuffled_conditioning_reuses_the_latents(tiny_ckpts, tiny_synth):
     states = []
     real_generate = model.generate
 
-    def spy(feature, init_pose, num_samples=1, generator=None, use_ema=False):
-        states.append((generator.get_state().clone(), init_pose.clone()))
-        return real_generate(feature, init_pose, num_samples, generator=generator, use_ema=use_ema)
+    def spy(feature, init_pose, num_samples=1, generator=None, use_ema=False, ground=None):
+        states.append((generator.get_state().clone(), init_pose.clone(), ground.clone()))
+        return real_generate(feature, init_pose, num_samples, generator=generator, use_ema=use_ema, ground=ground)
 
     model.generate = spy
     a = model.sample(batch, 2, seed=11, depth=False)
     b = model.sample(dict(batch, rgb=other), 2, seed=11, depth=False)
-    assert torch.equal(states[0][0], states[1][0]) and torch.equal(states[0][1], states[1][1])
+    assert all(torch.equal(x, y) for x, y in zip(states[0], states[1]))  # latents, poses, ground frames
     assert not torch.allclose(a["motion"], b["motion"])  # the image changed the samples, nothing else did
 
 

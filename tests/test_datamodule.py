@@ -145,7 +145,8 @@ def test_datamodule_batches(tmp_path, caplog):
     b = batches[0]
     shapes = {"rgb": (4, 3, 32, 32), "depth": (4, 1, 32, 32), "intrinsics": (4, 3, 3), "start_root": (4, 3),
               "init_pose": (4, 19, 3), "traj": (4, 17, 3), "poses": (4, 17, 19, 3), "seq_idx": (4,),
-              "start": (4,), "scene_id": (4,), "index": (4,), "crop_origin": (4, 2), "full_intrinsics": (4, 3, 3)}
+              "start": (4,), "scene_id": (4,), "index": (4,), "crop_origin": (4, 2), "full_intrinsics": (4, 3, 3),
+              "floor": (4, 4), "ground": (4, 3, 3)}
     assert set(b) == set(shapes)
     for k, shape in shapes.items():
         assert tuple(b[k].shape) == shape, k
