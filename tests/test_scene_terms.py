@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from sgm.data.ground import BevSpec, ground_basis, mirror_floor, obstacle_field
-from sgm.training.scene_terms import clearance, field_distance, floor_contact, ground_velocities, heights
+from sgm.metrics.controls import with_scene_of
+from sgm.training.scene_terms import BevInput, bev_patch, clearance, field_distance, floor_contact, ground_velocities, heights
 
 FLOOR = np.array([0.0, -1.0, 0.0, 1.5], dtype=np.float32)
 SPEC = BevSpec()
@@ -139,6 +140,30 @@ def test_a_mirrored_window_has_the_mirrored_field():
     assert float((d - dm).abs().max()) < SPEC.cell
 
 
+def test_the_bev_patch_shows_the_box_ahead_of_the_start_root():
+    """A start root 1.5 m in front of the box: the patch's rows ahead (e2 > 0) hold the box's
+    front 1.5 m away, its rows behind are free; the input network starts at zero."""
+    root = torch.tensor([[0.0, 0.6, 1.5]])
+    b = dict(_batch(root[:, None, None]), start_root=root)
+    p = bev_patch(b, SPEC, 32, 2.4, 0.3)[0, 0]  # rows along e2 (forward), columns along e1
+    r = torch.linspace(-2.4, 2.4, 32)
+    ahead = p[(r > 1.6) & (r < 2.3)][:, r.abs() < 0.4]
+    assert float(ahead.max()) == 0.0, "the box"
+    assert float(p[r < -0.5].min()) == 1.0, "nothing behind the start (clipped at 1 m)"
+    assert float(p[(r > 0.6) & (r < 1.2)][:, r.abs() < 0.3].max()) < 1.0  # within a metre of the box front
+    assert torch.equal(BevInput(8, 32)(p[None, None]), torch.zeros(1, 8))
+    unknown = dict(b, floor=torch.full((1, 4), float("nan")))
+    assert torch.equal(bev_patch(unknown, SPEC, 32, 2.4, 0.3), torch.ones(1, 1, 32, 32))
+
+
+def test_the_other_view_control_swaps_the_image_and_the_obstacle_field_only():
+    a = {"rgb": torch.zeros(2, 3), "bev": torch.zeros(2, 4), "bev_origin": torch.zeros(2, 2), "init_pose": torch.zeros(2, 5)}
+    p = {k: torch.ones_like(v) for k, v in a.items()}
+    out = with_scene_of(a, p)
+    assert all(torch.equal(out[k], p[k]) for k in ("rgb", "bev", "bev_origin")) and torch.equal(out["init_pose"], a["init_pose"])
+    assert set(with_scene_of({"rgb": a["rgb"]}, p)) == {"rgb"}, "a model without the bird's-eye input: the image only"
+
+
 @pytest.mark.parametrize("override, message", [
     ("model.scene_terms.floor_low=0.2", "model.scene_terms.floor_low=0.2 must be below floor_high=0.1"),
     ("model.scene_terms.margin=0", "model.scene_terms.margin"),
@@ -158,7 +183,8 @@ def test_bad_scene_terms_are_one_line(tiny_synth, tmp_path, override, message):
 
 def test_training_with_the_scene_terms_logs_them_and_keeps_paths_level(tiny_synth, tmp_path):
     """Two batches with every scene term on: the batch carries the fields, the terms are logged,
-    and with the ground frame the generated paths climb at most alpha x vertical_scale per frame."""
+    the bird's-eye input network is EMA-averaged with the generators, and with the ground frame
+    the generated paths climb at most alpha x vertical_scale per frame."""
     from helpers import compose_cfg
 
     from sgm.data.datamodule import WindowDataset
@@ -169,11 +195,12 @@ def test_training_with_the_scene_terms_logs_them_and_keeps_paths_level(tiny_synt
     res = train(compose_cfg(tiny_synth, tmp_path, "ablation=m", "max_batches=2", "trainer.limit_val_batches=0",
                             "sample_sheet=false", "quick_eval.windows=0", "logger=csv",
                             "model.scene_terms.clearance_weight=1", "model.scene_terms.floor_weight=1",
-                            "model.scene_terms.ground_frame=true"))
+                            "model.scene_terms.ground_frame=true", "model.scene_terms.bev_input=true"))
     csv = next((tmp_path / "run").rglob("metrics.csv")).read_text().splitlines()
     assert "train/gen/clearance" in csv[0] and "train/gen/floor" in csv[0]
     model = load_model(res["checkpoint"])
-    ds = WindowDataset(tiny_synth, "val", WindowSpec(65, 5, None, 32))
+    assert "bev_net" in model.generator_names and "bev_net" in model.ema
+    ds = WindowDataset(tiny_synth, "val", WindowSpec(65, 5, None, 32), bev=model.bev_spec)
     batch = {k: v[None] for k, v in ds[0].items()}
     out = model.sample(batch, 4, seed=0)
     climb = (torch.diff(out["traj"], dim=2, prepend=torch.zeros_like(out["traj"][:, :, :1])) * batch["floor"][:, None, None, :3]).sum(-1)

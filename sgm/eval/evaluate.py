@@ -43,14 +43,14 @@ from sgm.eval.families import (CollisionFamily, DiversityFamily, FidFamily, Qual
                                plain_nc, reference_bootstrap)
 from sgm.eval.report import results_markdown, write_results  # noqa: F401 (results_markdown: sgm.eval.html reads it here)
 from sgm.metrics.bootstrap import group_fold_assignment
-from sgm.metrics.controls import CONTROL_LABELS, CONTROLS, other_view_partners, turned
+from sgm.metrics.controls import CONTROL_LABELS, CONTROLS, other_view_partners, turned, with_scene_of
 from sgm.metrics.erd import default_bundle_path, load_erd_bundle, train_erd_bundle
 from sgm.metrics.motion_fid import MotionFID, reference_fid
 from sgm.metrics.multimodal import multimodal_gt_apd
 from sgm.metrics.protocol import pick_windows, sample_seed
 from sgm.metrics.reference_rows import REFERENCE_LABELS, REFERENCE_ROWS, reference_motions
 from sgm.metrics.scene_geometry import WindowGeometry
-from sgm.training.module import SGMModule, absolute, real_motion
+from sgm.training.module import SGMModule, absolute, needs_bev, real_motion
 
 log = logging.getLogger("sgm.eval")
 
@@ -229,7 +229,7 @@ def _evaluate(cfg: DictConfig) -> dict[str, Any]:
     pool = ThreadPoolExecutor(max_workers=1) if cfg.feature_thread else None
     try:
         for split in cfg.splits:  # the windows of every split are drawn in turn from one generator
-            ds = WindowDataset(root, split, spec)
+            ds = WindowDataset(root, split, spec, bev=model.bev_spec if needs_bev(hp.model) else None)
             idx = pick_windows(len(ds), int(cfg.max_windows), gen)
             results["splits"][split] = _evaluate_split(cfg, model, ds, idx, fid_base, n_ref, dims, st, name, pool)
             results["warnings"] += results["splits"][split]["warnings"]
@@ -385,8 +385,8 @@ def _controls(rows: list[str], model: SGMModule, batch: dict[str, torch.Tensor],
                                    up=geom.floor[:, :3].repeat_interleave(K, 0), per_window=K)
     if "other_view" in rows:
         with t("data"):
-            rgb = collate_windows([ds[i] for i in partner_windows])["rgb"]
+            partner = collate_windows([ds[i] for i in partner_windows])
         with t("sample"):
-            other = model.sample(dict(batch, rgb=rgb), K, seed=latent_seed, depth=False)["motion"]
+            other = model.sample(with_scene_of(batch, partner), K, seed=latent_seed, depth=False)["motion"]
         out["other_view"] = other.flatten(0, 1)
     return out

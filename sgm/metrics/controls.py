@@ -23,7 +23,17 @@ from torch import Tensor
 
 from sgm.metrics.reference_rows import estimate_up, rotate
 
-__all__ = ["CONTROLS", "CONTROL_LABELS", "turned", "other_view_partners"]
+__all__ = ["CONTROLS", "CONTROL_LABELS", "SCENE_INPUTS", "turned", "other_view_partners", "with_scene_of"]
+
+#: What a window's scene is to a model: the condition crop and, for a model with the bird's-eye
+#: input (model.scene_terms.bev_input), the obstacle field. The other-view control swaps these
+#: and keeps everything else (initial pose, start root, floor, latents).
+SCENE_INPUTS = ("rgb", "bev", "bev_origin")
+
+
+def with_scene_of(batch: dict, partner: dict) -> dict:
+    """``batch`` with the scene inputs (SCENE_INPUTS) of ``partner``, a batch of as many windows."""
+    return dict(batch, **{k: partner[k] for k in SCENE_INPUTS if k in batch and k in partner})
 
 CONTROLS = ("turned", "other_view")
 CONTROL_LABELS = {"turned": "model turned by a random yaw (control)",

@@ -53,7 +53,7 @@ from torch import Tensor, nn
 
 from sgm.data.ground import BevSpec
 from sgm.training.losses import berhu_loss, critic_loss, generator_loss, gradient_penalty
-from sgm.training.scene_terms import clearance, floor_contact, ground_velocities
+from sgm.training.scene_terms import BevInput, bev_patch, clearance, floor_contact, ground_velocities
 from sgm.metrics.diversity import apd
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
 from sgm.models.build import ARCH_GENERATOR, build_critics, build_encoder, build_generators, check_arch
@@ -109,13 +109,13 @@ def absolute(motion: Motion, start_root: Tensor) -> Tensor:
 
 
 #: ``model.scene_terms`` of a model that uses none of them (checkpoints from before they existed)
-SCENE_TERMS_OFF = {"clearance_weight": 0.0, "floor_weight": 0.0, "ground_frame": False}
+SCENE_TERMS_OFF = {"clearance_weight": 0.0, "floor_weight": 0.0, "ground_frame": False, "bev_input": False}
 
 
 def needs_bev(model_cfg) -> bool:
     """Whether a model config's scene terms read the bird's-eye obstacle fields."""
     st = (model_cfg or {}).get("scene_terms") or {}
-    return float(st.get("clearance_weight") or 0.0) > 0
+    return float(st.get("clearance_weight") or 0.0) > 0 or bool(st.get("bev_input"))
 
 
 class SGMModule(L.LightningModule):
@@ -145,7 +145,10 @@ class SGMModule(L.LightningModule):
         # beyond the paper (sgm.training.scene_terms): off in checkpoints from before they existed
         self.scene_terms = dict(SCENE_TERMS_OFF, **(m.get("scene_terms") or {}))
         self.bev_spec = BevSpec.from_config(self.scene_terms["bev"]) if self.scene_terms.get("bev") else BevSpec()
+        if self.scene_terms.get("bev_input"):
+            self.bev_net = BevInput(int(m["feat_dim"]), int(self.scene_terms["bev_patch"]["size"]))
         # EMA copy of everything that generates (Karras et al. 2018): sampled outside training
+        # (generator_names, which reads bev_net: built above)
         self.ema_decay = float(m["ema"]["decay"])
         self.ema: nn.ModuleDict | None = None
         if self.ema_decay > 0:
@@ -197,9 +200,10 @@ class SGMModule(L.LightningModule):
     @property
     def generator_names(self) -> tuple[str, ...]:
         """The modules that make a sample (trained by the generator optimiser; EMA-averaged)."""
+        extra = ("bev_net",) if hasattr(self, "bev_net") else ()
         if self.arch == "sgm" and self.flags["separate"]:
-            return ("encoder", "traj_gen", "pose_gen")
-        return ("encoder", ARCH_GENERATOR[self.arch])
+            return ("encoder", *extra, "traj_gen", "pose_gen")
+        return ("encoder", *extra, ARCH_GENERATOR[self.arch])
 
     def _part(self, name: str, use_ema: bool) -> nn.Module:
         return self.ema[name] if use_ema and self.ema is not None else getattr(self, name)
@@ -218,6 +222,18 @@ class SGMModule(L.LightningModule):
                 pa.lerp_(pl.detach(), 1.0 - d)
             for ba, bl in zip(avg.buffers(), live.buffers()):
                 ba.copy_(bl)
+
+    def scene_feature(self, feature: Tensor, batch: dict[str, Tensor], use_ema: bool = False) -> Tensor:
+        """The encoder's scene feature, plus with ``scene_terms.bev_input`` the bird's-eye
+        obstacle patch around the start root (sgm.training.scene_terms.BevInput)."""
+        if not hasattr(self, "bev_net"):
+            return feature
+        if "bev" not in batch:
+            raise ValueError("model.scene_terms.bev_input=true needs the windows' obstacle fields (batch['bev']: "
+                             "WindowDataset(bev=...), which sgm-train and sgm-eval set up for it)")
+        p = self.scene_terms["bev_patch"]
+        patch = bev_patch(batch, self.bev_spec, int(p["size"]), float(p["span"]), float(p["height"]))
+        return feature + self._part("bev_net", use_ema)(patch.to(feature.dtype))
 
     def generate(self, feature: Tensor, init_pose: Tensor, num_samples: int = 1,
                  generator: torch.Generator | None = None, use_ema: bool = False,
@@ -267,6 +283,7 @@ class SGMModule(L.LightningModule):
         encoder.eval()  # batch-norm running statistics, whatever mode the live model is in
         enc = encoder(batch["rgb"], depth=depth)
         encoder.train(was)
+        enc = enc._replace(feature=self.scene_feature(enc.feature, batch, use_ema))
         m = self.generate(enc.feature, batch["init_pose"], num_samples, generator=gen or self.noise, use_ema=use_ema,
                           ground=batch.get("ground"))
         B = batch["rgb"].shape[0]
@@ -415,6 +432,7 @@ class SGMModule(L.LightningModule):
         opt_g = self.optimizers()
         r = (self.hparams.loss or {}).get("regression") or {}
         enc = self.encoder(batch["rgb"])
+        enc = enc._replace(feature=self.scene_feature(enc.feature, batch))
         fake = self.generate(enc.feature, batch["init_pose"], ground=batch.get("ground"))
         lt, lp = regression_loss(fake, real_motion(batch), str(r.get("kind", "l1")), float(r.get("traj_weight", 1.0)),
                                  float(r.get("pose_weight", 1.0)))
@@ -441,6 +459,7 @@ class SGMModule(L.LightningModule):
         opt_g, opt_d = self.optimizers()
         real = real_motion(batch)
         enc = self.encoder(batch["rgb"])  # once per batch; critic steps reuse it detached
+        enc = enc._replace(feature=self.scene_feature(enc.feature, batch))
         depth_det = enc.depth.detach() if enc.depth is not None else None
         cond = self._context(batch, enc.feature.detach(), depth_det)
         logs: dict[str, Tensor] = {}

@@ -25,7 +25,7 @@ import torch
 from sgm.data.datamodule import collate_windows
 from sgm.metrics.collision import NonCollisionRatio
 from sgm.metrics.diversity import apd
-from sgm.metrics.controls import other_view_partners
+from sgm.metrics.controls import other_view_partners, with_scene_of
 from sgm.metrics.protocol import sample_seed
 
 log = logging.getLogger(__name__)
@@ -66,7 +66,7 @@ class QuickEval(L.Callback):
             chunk = idx[s:s + self.batch_size]
             batch = collate_windows([ds[i] for i in chunk])
             batch["_clouds"] = [ds.scene_points(i, stride=1) for i in chunk]
-            batch["_other_rgb"] = collate_windows([ds[idx[p]] for p in partners[s:s + self.batch_size]])["rgb"]
+            batch["_other"] = collate_windows([ds[idx[p]] for p in partners[s:s + self.batch_size]])
             batch["_ids"] = chunk
             self._batches.append(batch)
         from sgm.metrics.scene_geometry import WindowGeometry
@@ -156,7 +156,8 @@ class QuickEval(L.Callback):
         for i, b in enumerate(self._batches):
             b = {k: (v.to(pl_module.device) if torch.is_tensor(v) else v) for k, v in b.items()}
             samples.append(pl_module.sample(b, self.K, seed=sample_seed(self.seed, i))["motion"].float().cpu())
-            other.append(pl_module.sample(dict(b, rgb=b["_other_rgb"]), 1, seed=sample_seed(self.seed, i)
+            partner = {k: v.to(pl_module.device) for k, v in b["_other"].items() if torch.is_tensor(v)}
+            other.append(pl_module.sample(with_scene_of(b, partner), 1, seed=sample_seed(self.seed, i)
                                           )["motion"][:, 0].float().cpu())
         samples = torch.cat(samples)
         scores = self._scores(pl_module, samples[:, 0], samples, self._clouds())

@@ -10,6 +10,10 @@ condition depth map (``sgm.data.ground``), and the gravity-aligned trajectory fr
   (the data's ankles: 0.073-0.088 m for 98 % of the synthetic benchmark's frames);
   ``relu(low - h_min) + relu(h_min - high)`` averaged over frames: below the floor and floating
   both cost.
+* **bird's-eye input** (``BevInput``, ``bev_patch``): the obstacle field at one height around
+  the start root, in the floor's axes, read by a small CNN whose output is added to the scene
+  feature (zero-initialised: the model starts as the paper's), so that the generators and the
+  critics that read the feature know where the obstacles are.
 * **ground frame** (``ground_velocities``): the trajectory generator's three outputs become the
   velocity along the floor's two horizontal axes and, scaled by ``vertical_scale``, along its
   normal, so that a path stays level unless it climbs on purpose.
@@ -22,11 +26,11 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
-from torch import Tensor
+from torch import Tensor, nn
 
 from sgm.data.ground import BevSpec
 
-__all__ = ["clearance", "floor_contact", "ground_velocities", "heights"]
+__all__ = ["BevInput", "bev_patch", "clearance", "floor_contact", "ground_velocities", "heights"]
 
 
 def heights(X: Tensor, floor: Tensor) -> Tensor:
@@ -83,3 +87,43 @@ def ground_velocities(v: Tensor, basis: Tensor, vertical_scale: float) -> Tensor
     ok = torch.isfinite(basis).all(-1).all(-1)
     rotated = torch.einsum("ntk,nkc->ntc", v * scale, torch.nan_to_num(basis))
     return torch.where(ok[:, None, None], rotated, v)
+
+
+def bev_patch(batch: dict[str, Tensor], spec: BevSpec, size: int, span: float, height: float) -> Tensor:
+    """(B, 1, size, size) the obstacle field (m, clipped at 1) at ``height`` metres, on a square
+    of side 2 ``span`` centred on the start root, rows along e2 and columns along e1; 1 (free)
+    for windows whose floor is unknown."""
+    B = batch["start_root"].shape[0]
+    ok = _known(batch["floor"])
+    out = torch.ones(B, 1, size, size, dtype=batch["start_root"].dtype, device=batch["start_root"].device)
+    if not ok.any():
+        return out
+    root, basis = batch["start_root"][ok], batch["ground"][ok]
+    ab0 = torch.einsum("nc,nkc->nk", root, basis[:, :2])  # (n, 2) the start root in the floor's axes
+    r = torch.linspace(-span, span, size, device=root.device, dtype=root.dtype)
+    ab = ab0[:, None, None, :] + torch.stack(torch.meshgrid(r, r, indexing="xy"), -1)  # (n, size, size, 2)
+    # points at the given height above the floor: X = a e1 + b e2 + (height - d) n
+    n, d = basis[:, 2], batch["floor"][ok, 3]
+    X = (ab[..., :1] * basis[:, None, None, 0] + ab[..., 1:] * basis[:, None, None, 1]
+         + (height + spec.dz / 2 - d)[:, None, None, None] * n[:, None, None, :])
+    dist = field_distance(X, batch["floor"][ok], basis, batch["bev"][ok], batch["bev_origin"][ok], spec, spec.dz / 2)
+    out[ok] = dist.clamp(max=1.0)[:, None]
+    return out
+
+
+class BevInput(nn.Module):
+    """patch (B, 1, P, P) -> (B, feat_dim): two stride-2 convolutions and a zero-initialised
+    linear layer (the scene feature is unchanged at the start of training)."""
+
+    def __init__(self, feat_dim: int, size: int = 32, width: int = 16):
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Conv2d(1, width // 2, 3, 2, 1), nn.LeakyReLU(0.2),
+            nn.Conv2d(width // 2, width, 3, 2, 1), nn.LeakyReLU(0.2), nn.Flatten())
+        n = width * ((size + 3) // 4) ** 2
+        self.out = nn.Linear(n, feat_dim)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, patch: Tensor) -> Tensor:
+        return self.out(self.net(1.0 - patch))  # 1 - d: near obstacles light up, free space is 0

@@ -308,8 +308,12 @@ def check_scene_terms(cfg: DictConfig) -> None:
     low, high = get_checked(cfg, "model.scene_terms.floor_low", float), get_checked(cfg, "model.scene_terms.floor_high", float)
     if not low < high:
         raise ConfigError(f"model.scene_terms.floor_low={low} must be below floor_high={high}")
-    if not isinstance(st.ground_frame, bool):
-        raise ConfigError(f"model.scene_terms.ground_frame: expected true or false, got {st.ground_frame!r}")
+    for key in ("ground_frame", "bev_input"):
+        if not isinstance(st[key], bool):
+            raise ConfigError(f"model.scene_terms.{key}: expected true or false, got {st[key]!r}")
+    get_checked(cfg, "model.scene_terms.bev_patch.size", int, 4)
+    get_checked(cfg, "model.scene_terms.bev_patch.span", float, 0, above=True)
+    get_checked(cfg, "model.scene_terms.bev_patch.height", float, 0)
     try:
         BevSpec.from_config(st.bev)
     except (KeyError, TypeError, ValueError) as e:
