@@ -46,7 +46,8 @@ def results_markdown(results: dict[str, Any]) -> str:
                          f"mean over bones.")
             if r.get("controls"):
                 notes.append("Controls (the model's own samples): turned by a random yaw about the start root, and "
-                             "sampled with the same latents and initial poses from another view's image. A model that "
+                             "sampled with the same latents and initial poses from another view's image (and, for a "
+                             "model with the bird's-eye input, that view's obstacle field). A model that "
                              "uses the scene collides more on both than on its own rows.")
             bs = r.get("bootstrap")
             if bs:
