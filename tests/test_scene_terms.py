@@ -1,16 +1,20 @@
 """The scene terms beyond the paper (sgm.data.ground, sgm.training.scene_terms): hand-made rooms
 seen by a level camera 1.5 m above the floor (OpenCV: y down, so height = 1.5 - y)."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from sgm.data.ground import BevSpec, ground_basis, mirror_floor, obstacle_field
 from sgm.metrics.controls import with_scene_of
 from sgm.training.scene_terms import BevInput, bev_patch, clearance, field_distance, floor_contact, ground_velocities, heights
 
 FLOOR = np.array([0.0, -1.0, 0.0, 1.5], dtype=np.float32)
-SPEC = BevSpec()
+SPEC = BevSpec.from_config(yaml.safe_load((Path(__file__).parents[1] / "configs/model/sgm.yaml").read_text())
+                           ["scene_terms"]["bev"])  # the shipped grid: cells of 10 cm, heights 5 cm apart
 
 
 def _grid(a, b, n=40):

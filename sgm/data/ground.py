@@ -38,15 +38,16 @@ __all__ = ["BevSpec", "ground_basis", "obstacle_field", "mirror_floor"]
 class BevSpec:
     """The bird's-eye grids (``model.scene_terms.bev``): ``size`` x ``size`` cells of ``cell``
     metres at ``levels`` heights ``0, dz, ...``; obstacles are scene points ``floor_tol`` to
-    ``ceiling`` metres above the floor, extruded ``thickness`` metres along their rays."""
+    ``ceiling`` metres above the floor, extruded ``thickness`` metres along their rays. The
+    values live in configs/model/sgm.yaml (``scene_terms.bev``)."""
 
-    cell: float = 0.1
-    size: int = 96
-    dz: float = 0.05
-    levels: int = 37
-    floor_tol: float = 0.05
-    ceiling: float = 1.9
-    thickness: float = 0.4
+    cell: float
+    size: int
+    dz: float
+    levels: int
+    floor_tol: float
+    ceiling: float
+    thickness: float
 
     @classmethod
     def from_config(cls, c) -> "BevSpec":
@@ -83,7 +84,7 @@ def ground_basis(floor: np.ndarray) -> np.ndarray:
 
 
 def obstacle_field(points: np.ndarray, floor: np.ndarray, basis: np.ndarray,
-                   spec: BevSpec = BevSpec()) -> tuple[np.ndarray, np.ndarray]:
+                   spec: BevSpec) -> tuple[np.ndarray, np.ndarray]:
     """(field (levels, size, size) float16 metres, origin (2,) float32): the distance fields of
     the obstacles in ``points`` (N, 3) camera-frame scene points, indexed ``field[k, j, i]`` for
     height ``k * dz`` and the floor-plane coordinates ``(X . e1, X . e2) = origin + cell * (i +

@@ -144,7 +144,7 @@ class SGMModule(L.LightningModule):
         self.critics = nn.ModuleDict(build_critics(m, a, self.arch, self.js, crop_size))
         # beyond the paper (sgm.training.scene_terms): off in checkpoints from before they existed
         self.scene_terms = dict(SCENE_TERMS_OFF, **(m.get("scene_terms") or {}))
-        self.bev_spec = BevSpec.from_config(self.scene_terms["bev"]) if self.scene_terms.get("bev") else BevSpec()
+        self.bev_spec = BevSpec.from_config(self.scene_terms["bev"]) if self.scene_terms.get("bev") else None
         if self.scene_terms.get("bev_input"):
             self.bev_net = BevInput(int(m["feat_dim"]), int(self.scene_terms["bev_patch"]["size"]))
         # EMA copy of everything that generates (Karras et al. 2018): sampled outside training
