@@ -22,6 +22,7 @@ from sgm.data.windows import WindowSpec
 from sgm.eval import load_model
 from sgm.eval.critic_check import critic_check
 from sgm.provenance import git_revision
+from sgm.training.module import needs_bev
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -38,7 +39,8 @@ def main(argv: list[str] | None = None) -> dict:
     model = load_model(a.ckpt)
     hp = model.hparams
     spec = WindowSpec(int(hp.window_length), int(hp.data["window_step"]), hp.data["crop_px"], int(hp.crop_size))
-    res = critic_check(model, WindowDataset(a.data_root, a.split, spec), a.windows, a.seed)
+    ds = WindowDataset(a.data_root, a.split, spec, bev=model.bev_spec if needs_bev(model.hparams.model) else None)
+    res = critic_check(model, ds, a.windows, a.seed)
     res.update({"command": "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])]),
                 "revision": git_revision(), "machine": f"{platform.node()} ({platform.machine()})",
                 "ckpt": a.ckpt, "split": a.split, "seconds": round(time.time() - t0, 1)})

@@ -56,7 +56,7 @@ def critic_check(model: SGMModule, ds: WindowDataset, windows: int = 256, seed: 
         collides.append(col.numpy())
         fake = motion_from_absolute(turn, batch["start_root"].float(), js.root)
         enc = model.encoder(batch["rgb"])
-        cond = model._context(batch, enc.feature, enc.depth)
+        cond = model._context(batch, model.scene_feature(enc.feature, batch), enc.depth)
         for name, D in model.critics.items():
             wins[name].append((D.score(real, cond) > D.score(fake, cond)).float().numpy())
     c = np.concatenate(collides) if collides else np.zeros(0)
