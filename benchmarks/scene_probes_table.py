@@ -9,7 +9,7 @@ with the same sequence folds and weights, so the replicates pair up), the contro
 collision as a ratio of the model's, below floor, the lowest sole's height, skating, APD, the
 trajectory spread at the last frame, Motion FID, non-collision and jitter, each beside the
 ground truth's where the issue's targets compare them. The batches trained come from the
-run's result.json beside the eval folder.
+evaluated checkpoint.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from sgm.metrics.bootstrap import centred, percentile_interval
+from sgm.safe_load import load as safe_load
 
 
 def _diff(a: dict | None, b: dict | None, level: float) -> str:
@@ -54,8 +55,9 @@ def row(name: str, path: Path, split: str) -> dict[str, str]:
     g, gt, refs, ctl = s["generated"], s["gt"], s.get("references") or {}, s.get("controls") or {}
     bs = s.get("bootstrap") or {}
     level = float(bs.get("level", 0.95))
-    run = path.parent.parent / "result.json"
-    batches = json.loads(run.read_text()).get("batches_seen") if run.is_file() else None
+    batches = None
+    if Path(r["ckpt"]).is_file():  # the checkpoint evaluated (a stopped run's last.ckpt too)
+        batches = safe_load(r["ckpt"])["sgm_state"]["batches_seen"]
     box = _get(g, "scene_collision", "box_rate")
     out = {"row": name, "batches": "-" if batches is None else str(batches),
            "exact coll. [95 %]": _ci(bs.get("exact_collision")),
