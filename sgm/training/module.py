@@ -31,7 +31,9 @@ length and trajectory inputs to D_pose), ``ema.decay`` (an EMA copy of encoder +
 for every sample drawn outside training), ``loss.diversity_weight`` / ``diversity_tau`` (a
 mode-seeking term on two samples for each of half the batch's conditions), ``loss.gp_every``
 (lazy penalty) and ``loss.context_frames`` (the context critic on a random evenly spaced subset
-of frames).
+of frames). Beyond the paper, off by default (``model.scene_terms``, sgm.training.scene_terms,
+probed in docs/results/scene_probes.md): the gravity-aligned trajectory frame, the floor and
+clearance terms and the bird's-eye obstacle input.
 
 Motion convention: T = window_length - 1 generated frames; ``traj[:, t]`` is the root of frame
 t + 1 relative to the start root (camera frame of the condition image, metres), ``velocities``
