@@ -212,8 +212,8 @@ def test_collate_matches_default(root):
     items = [ds[i] for i in range(5)]
     a, b = collate_windows(items), default_collate(items)
     assert set(a) == set(b)
-    for k in a:
-        assert a[k].dtype == b[k].dtype and torch.equal(a[k], b[k]), k
+    for k in a:  # NaN floors (a root without scene geometry) compare equal as NaN
+        assert a[k].dtype == b[k].dtype and torch.equal(a[k].nan_to_num(7.0), b[k].nan_to_num(7.0)), k
 
 
 def test_val_loader_is_one_fixed_shuffle(root):
