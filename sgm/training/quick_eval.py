@@ -25,7 +25,7 @@ import torch
 from sgm.data.datamodule import collate_windows
 from sgm.metrics.collision import NonCollisionRatio
 from sgm.metrics.diversity import apd
-from sgm.metrics.controls import other_view_partners, with_scene_of
+from sgm.metrics.controls import SCENE_INPUTS, other_view_partners, with_scene_of
 from sgm.metrics.protocol import sample_seed
 
 log = logging.getLogger(__name__)
@@ -66,7 +66,8 @@ class QuickEval(L.Callback):
             chunk = idx[s:s + self.batch_size]
             batch = collate_windows([ds[i] for i in chunk])
             batch["_clouds"] = [ds.scene_points(i, stride=1) for i in chunk]
-            batch["_other"] = collate_windows([ds[idx[p]] for p in partners[s:s + self.batch_size]])
+            other = collate_windows([ds[idx[p]] for p in partners[s:s + self.batch_size]])
+            batch["_other"] = {k: other[k] for k in SCENE_INPUTS if k in other}  # kept for the whole run: no more
             batch["_ids"] = chunk
             self._batches.append(batch)
         from sgm.metrics.scene_geometry import WindowGeometry
