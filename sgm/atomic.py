@@ -13,6 +13,11 @@ temporary file beside its target, which the next run in that folder removes
 :func:`atomic_group` writes several files (``results.json``, ``results.md``, ``plots.png``) so
 that none is replaced unless all were written.
 
+Shared copies (:func:`share_if_identical`): two artifacts with the same bytes (a run's
+``final.ckpt`` and ``last.ckpt``) become one file on disk with two names (a hard link). This is
+safe only because every write above replaces its target by a rename: a later save of either name
+gives that name a new file and leaves the other untouched.
+
 Verified reads (:func:`verify_torch_file`): every ``torch.save`` file (checkpoints, ERD bundles,
 cached statistics) is a zip archive that keeps a CRC-32 of each of its records; they are all
 checked before the file is trusted, and a mismatch is a :class:`CorruptFileError` naming the file.
@@ -28,6 +33,7 @@ Caches (:func:`writable_folder`): a cache that belongs beside a read-only datase
 from __future__ import annotations
 
 import contextlib
+import filecmp
 import hashlib
 import io
 import json
@@ -164,6 +170,27 @@ def atomic_file(path: str | os.PathLike, mode: str = "wb", *, group: AtomicGroup
             os.unlink(tmp)
         raise
     _fsync_dir(path.parent)
+
+
+def share_if_identical(keep: str | os.PathLike, other: str | os.PathLike) -> bool:
+    """Replace ``other`` by a hard link to ``keep`` when both hold the same bytes, so that the
+    pair takes the disk space of one (see the module docstring). Returns whether it did; a file
+    system without hard links, a missing file or different bytes leave both as they were."""
+    keep, other = Path(keep), Path(other)
+    tmp = temp_path(other)
+    try:
+        if os.path.samefile(keep, other):
+            return True
+        if keep.stat().st_size != other.stat().st_size or not filecmp.cmp(keep, other, shallow=False):
+            return False
+        os.link(keep, tmp)
+        os.replace(tmp, other)
+    except OSError:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        return False
+    _fsync_dir(other.parent)
+    return True
 
 
 def make_folder(path: str | os.PathLike) -> Path:

@@ -29,7 +29,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from sgm.atomic import MANIFEST, TMP_MARK, save_torch, verify_torch_file
+from sgm.atomic import MANIFEST, TMP_MARK, save_torch, share_if_identical, verify_torch_file
 from sgm.errors import ConfigError
 from sgm.metrics.erd import torch_threads
 from sgm.safe_load import load as safe_load
@@ -429,6 +429,8 @@ def test_run_dir_of_another_run_is_refused_and_overwrite_replaces_only_its_files
         "no last-v1.ckpt beside the old run's last.ckpt"
     for name in ("last.ckpt", "final.ckpt"):
         assert safe_load(run / "checkpoints" / name)["hyper_parameters"]["ablation"]["name"] == "md"
+    assert os.path.samefile(run / "checkpoints" / "last.ckpt", run / "checkpoints" / "final.ckpt"), \
+        "the last batch's last.ckpt and final.ckpt: one file on disk"
     assert json.loads((run / "result.json").read_text())["ablation"] == "md"
 
 
@@ -603,6 +605,23 @@ def test_a_write_failure_during_a_checkpoint_save_keeps_the_previous_one(tmp_pat
     assert last.read_bytes() == good and sorted(q.name for q in last.parent.iterdir()) == ["last.ckpt"]
     verify_torch_file(last)
     assert list(systmp.iterdir()) == []
+
+
+def test_identical_checkpoints_share_one_file_and_a_later_save_parts_them(tmp_path):
+    """final.ckpt and last.ckpt of a finished run take the space of one; saving either name
+    again (always by a rename) leaves the other's bytes as they were."""
+    final, last, other = (tmp_path / n for n in ("final.ckpt", "last.ckpt", "other.ckpt"))
+    for p in (final, last):
+        save_torch({"state_dict": {"w": torch.arange(1000.0)}}, p)
+    save_torch({"state_dict": {"w": torch.arange(1000.0) + 1}}, other)
+    assert not share_if_identical(final, other) and not os.path.samefile(final, other), "other bytes: kept apart"
+    assert share_if_identical(final, last) and os.path.samefile(final, last) and final.stat().st_nlink == 2
+    before = final.read_bytes()
+    save_torch({"state_dict": {"w": torch.zeros(3)}}, last)
+    assert final.read_bytes() == before and not os.path.samefile(final, last)
+    assert safe_load(last)["state_dict"]["w"].shape == (3,) and sorted(q.name for q in tmp_path.iterdir()) == \
+        ["final.ckpt", "last.ckpt", "other.ckpt"], "no temporary file left"
+    assert not share_if_identical(final, tmp_path / "missing.ckpt")
 
 
 def test_a_read_only_data_root_trains_with_its_caches_elsewhere(tiny_synth, tiny_erd, tmp_path, monkeypatch, caplog):

@@ -26,7 +26,7 @@ from sgm.training.callbacks import make_callbacks
 from sgm.training.checks import check_creatable, check_finite, get_checked
 from sgm.training.checkpoint_io import AtomicCheckpointIO
 from sgm.training.interrupt import LastCheckpoint, StopSignals, TrainingInterrupted, _Stop
-from sgm.atomic import CorruptFileError, record_written, write_json
+from sgm.atomic import CorruptFileError, record_written, share_if_identical, write_json
 from sgm.errors import ConfigError, first_line
 from sgm.safe_load import load as safe_load
 from sgm.safe_load import safe_globals
@@ -560,6 +560,8 @@ def _run(cfg: DictConfig, callbacks: list[L.Callback] | None, finish_wandb: bool
     if not fast:
         final = run_dir / "checkpoints" / "final.ckpt"
         trainer.save_checkpoint(final)
+        # last.ckpt of the last batch usually holds the same bytes: one file on disk, two names
+        share_if_identical(final, final.with_name("last.ckpt"))
         result["checkpoint"] = str(final)
         io_seconds = trainer.strategy.checkpoint_io.seconds if isinstance(trainer.strategy.checkpoint_io,
                                                                          AtomicCheckpointIO) else []
