@@ -5,7 +5,7 @@ A synthetic room (floor, ceiling, three walls, a few furniture boxes) is ray-cas
 (person-scale, 1.0-1.4 m/s, 30 fps) start at random places on the floor with random headings,
 so some walk into furniture or walls. Prints one JSON object.
 
-    python benchmarks/collision_speed.py [--motions 10000] [--frames 64] [--dense-motions 4]
+    python benchmarks/collision_speed.py [--motions 10000] [--frames 64] [--dense-motions 4] [--workers 2]
 """
 
 from __future__ import annotations
@@ -126,7 +126,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--scenes", type=int, default=0,
                     help="distinct cloud objects per batch (0 = one per motion, the worst case)")
     ap.add_argument("--dense-motions", type=int, default=4, help="subset timed with the dense reference")
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=2, help="torch threads")
+    ap.add_argument("--workers", type=int, default=2, help="NonCollisionRatio(workers=...); also timed with 1")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -136,18 +137,25 @@ def main(argv=None) -> dict:
     motions = walkers(args.motions, args.frames, seed=args.seed)
     radii = np.array([0.03, 0.045, 0.06])
 
-    metric = NonCollisionRatio()
-    t0 = time.perf_counter()
-    for lo in range(0, args.motions, args.batch):
-        mb = motions[lo:lo + args.batch]
-        if args.scenes <= 0:  # a distinct cloud object per motion: no KD-tree sharing
-            clouds = [pts[:] for _ in range(len(mb))]  # views: distinct objects, no copies
-        else:
-            shared = [pts[:] for _ in range(args.scenes)]
-            clouds = [shared[i % args.scenes] for i in range(len(mb))]
-        metric.update(torch.from_numpy(mb), clouds)
-    res = metric.compute()
-    fast_s = time.perf_counter() - t0
+    def count_all(workers: int) -> tuple[float, dict, list[np.ndarray]]:
+        metric = NonCollisionRatio(workers=workers)
+        found = []
+        t0 = time.perf_counter()
+        for lo in range(0, args.motions, args.batch):
+            mb = motions[lo:lo + args.batch]
+            if args.scenes <= 0:  # a distinct cloud object per motion: no KD-tree sharing
+                clouds = [pts[:] for _ in range(len(mb))]  # views: distinct objects, no copies
+            else:
+                shared = [pts[:] for _ in range(args.scenes)]
+                clouds = [shared[i % args.scenes] for i in range(len(mb))]
+            found.append(metric.per_frame_counts(torch.from_numpy(mb), clouds))
+            metric.update_counts(found[-1])
+        res = metric.compute()
+        return time.perf_counter() - t0, res, found
+
+    serial_s, _, serial_counts = count_all(1)
+    fast_s, res, counts = count_all(args.workers)
+    same_across_workers = all(np.array_equal(a, b) for a, b in zip(serial_counts, counts))
 
     # dense reference on a small subset, compared with the fast path on the same subset
     nd = min(args.dense_motions, args.motions)
@@ -163,7 +171,11 @@ def main(argv=None) -> dict:
         "motions": args.motions, "frames": args.frames, "joint_set": "GTA19",
         "scene_points": int(len(pts)), "depth_hw": list(depth.shape),
         "clouds_per_batch": "one per motion" if args.scenes <= 0 else args.scenes,
+        "workers": args.workers,
         "fast_total_s": round(fast_s, 2),
+        "fast_total_s_one_worker": round(serial_s, 2),
+        "speedup_of_workers": round(serial_s / fast_s, 2),
+        "counts_identical_across_workers": bool(same_across_workers),
         "fast_ms_per_motion": round(1000 * fast_s / args.motions, 3),
         "dense_subset_motions": nd, "dense_ms_per_motion": round(1000 * dense_per_motion, 1),
         "dense_extrapolated_s": round(dense_per_motion * args.motions, 1),

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -141,6 +142,18 @@ def dense_reference_counts(motions, points, bones, radius, chunk: int = 4096) ->
 
 
 # ---------------------------------------------------------------------------------- fast path
+def _bounds_in(dtype, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """float64 box bounds as values of the points' own dtype that select exactly the same points
+    (``x >= lo`` iff ``x >= lo'`` for every x of that dtype): the comparison then runs without
+    converting the cloud to float64 (about half the pruning time for float32 clouds)."""
+    if not np.issubdtype(dtype, np.floating) or np.dtype(dtype).itemsize >= 8:
+        return lo, hi
+    lo_c, hi_c = lo.astype(dtype), hi.astype(dtype)
+    lo_c = np.where(lo_c < lo, np.nextafter(lo_c, np.asarray(np.inf, dtype)), lo_c)  # rounded down: step up
+    hi_c = np.where(hi_c > hi, np.nextafter(hi_c, np.asarray(-np.inf, dtype)), hi_c)
+    return lo_c, hi_c
+
+
 def _fast_chunk(a, ab, ab2, p, radii, spacing):
     """Counts (R, M, T) for segments a, ab, ab2 (M, T, B, ...) against points p (N, 3)."""
     M, T, B = ab2.shape
@@ -166,7 +179,7 @@ def _fast_chunk(a, ab, ab2, p, radii, spacing):
 
     smin, smax = samples.min(axis=0), samples.max(axis=0)
     pad = query + 1e-6 * (1.0 + max(np.abs(smin).max(), np.abs(smax).max()))  # dtype-safe slack
-    lo, hi = smin - pad, smax + pad
+    lo, hi = _bounds_in(p.dtype, smin - pad, smax + pad)
     inbox = (p[:, 0] >= lo[0]) & (p[:, 0] <= hi[0])  # column-wise: ~10x faster than .all(1)
     for c in (1, 2):
         inbox &= (p[:, c] >= lo[c]) & (p[:, c] <= hi[c])
@@ -203,7 +216,7 @@ def _fast_chunk(a, ab, ab2, p, radii, spacing):
 
 
 def cylinder_point_counts(
-    motions, points, bones, radius, *, spacing: float = 1.5, max_samples: int = 400_000
+    motions, points, bones, radius, *, spacing: float = 1.5, max_samples: int = 400_000, workers: int = 1
 ) -> np.ndarray:
     """Per-frame number of scene points inside any bone cylinder (exact, KD-tree accelerated).
 
@@ -214,6 +227,8 @@ def cylinder_point_counts(
         radius: cylinder radius (scalar) or a 1-D sequence of R radii.
         spacing: bone sampling step as a fraction of the largest radius (speed knob only).
         max_samples: bone samples per KD-tree search (memory knob only).
+        workers: threads over the searches (speed knob only; the KD-tree searches and the large
+            array operations release the GIL).
     Returns:
         int64 counts of shape (..., T) for a scalar radius, (R, ..., T) for a sequence.
         Identical to :func:`dense_reference_counts`.
@@ -233,11 +248,22 @@ def cylinder_point_counts(
         r_max = max(float(radii.max()), 1e-12)
         per_motion = max(1.0, float((L / (spacing * r_max) + 2).sum(axis=(1, 2)).mean()))
         step = max(1, int(max_samples // per_motion))
-        for lo in range(0, m.shape[0], step):
-            sl = slice(lo, lo + step)
-            out[:, sl] = _fast_chunk(a[sl], ab[sl], ab2[sl], p, radii, spacing)
+        if workers > 1:  # at least two searches per thread
+            step = max(1, min(step, -(-m.shape[0] // (2 * workers))))
+        slices = [slice(lo, lo + step) for lo in range(0, m.shape[0], step)]
+        for sl, counts in zip(slices, _map(lambda sl: _fast_chunk(a[sl], ab[sl], ab2[sl], p, radii, spacing),
+                                           slices, workers)):
+            out[:, sl] = counts
     out = out.reshape(len(radii), *batch_shape, T)
     return out[0] if scalar else out
+
+
+def _map(fn, items: list, workers: int) -> list:
+    """``[fn(x) for x in items]``, on ``workers`` threads when there is more than one item."""
+    if workers <= 1 or len(items) <= 1:
+        return [fn(x) for x in items]
+    with ThreadPoolExecutor(min(workers, len(items))) as ex:
+        return list(ex.map(fn, items))
 
 
 # ------------------------------------------------------------------------------- scene points
@@ -272,6 +298,9 @@ class NonCollisionRatio(Metric):
     passing the same object for several samples lets them share one KD-tree), or one (N, 3)
     cloud shared by the whole batch.
 
+    ``workers``: threads that count different clouds (or chunks of motions) at once; the counts do
+    not depend on it.
+
     ``compute()`` returns a dict: ``table`` (R, Tt) float64 ratios, ``per_radius`` {radius_mm:
     mean over thresholds}, ``mean`` (the paper's "Ave": mean of ``per_radius``) and
     ``num_motions``. States are integer counts summed across processes.
@@ -286,9 +315,13 @@ class NonCollisionRatio(Metric):
         radii_mm: Sequence[float] = (30, 45, 60),
         thresholds: Sequence[int] = (40, 60, 80, 100),
         bones="GTA19",
+        workers: int = 1,
         **kwargs,
     ) -> None:
         super().__init__(**kwargs)
+        if int(workers) < 1:
+            raise ValueError(f"workers must be >= 1, got {workers!r}")
+        self.workers = int(workers)
         self.radii_mm = tuple(float(r) for r in radii_mm)
         self.thresholds = tuple(int(t) for t in thresholds)
         if not self.radii_mm or not self.thresholds:
@@ -325,12 +358,19 @@ class NonCollisionRatio(Metric):
         groups: dict[int, list[int]] = {}
         for i, pts in enumerate(scene_points):
             groups.setdefault(id(pts), []).append(i)
-        for idx in groups.values():
-            counts[:, idx] = cylinder_point_counts(m[idx], scene_points[idx[0]], self.bones, radii)
+        tasks = list(groups.values())
+        inner = self.workers if len(tasks) == 1 else 1  # threads over the clouds, else over one cloud's chunks
+        found = _map(lambda idx: cylinder_point_counts(m[idx], scene_points[idx[0]], self.bones, radii, workers=inner),
+                     tasks, self.workers)
+        for idx, c in zip(tasks, found):
+            counts[:, idx] = c
         return counts
 
     def update(self, motions, scene_points) -> None:
-        counts = self.per_frame_counts(motions, scene_points)  # (R, B, T)
+        self.update_counts(self.per_frame_counts(motions, scene_points))
+
+    def update_counts(self, counts: np.ndarray) -> None:
+        """``update`` from the (R, B, T) output of :meth:`per_frame_counts`."""
         worst = counts.max(axis=2) if counts.shape[2] else np.zeros(counts.shape[:2], np.int64)
         thr = np.asarray(self.thresholds)
         free = (worst[:, :, None] <= thr[None, None, :]).sum(axis=1)  # (R, Tt)

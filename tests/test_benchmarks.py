@@ -1,0 +1,88 @@
+"""The measuring scripts under benchmarks/ measure what they say (issue 25): FLOP counts that
+add up, and counting threads that change no count."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from helpers import SMALL
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+
+def test_the_flop_counter_counts_matmuls_forward_and_backward():
+    from train_flops import CountFlops
+
+    lin = torch.nn.Linear(64, 32)
+    x = torch.randn(8, 64, requires_grad=True)
+    with CountFlops() as c:
+        y = lin(x)
+    assert c.total == 2 * 8 * 64 * 32
+    with CountFlops() as c:
+        y.sum().backward()
+    assert c.total == 2 * (2 * 8 * 64 * 32), "grad of the input and of the weight"
+    with CountFlops() as c:
+        torch.relu(torch.randn(100)) + 1  # element-wise: not counted
+    assert c.total == 0
+
+
+def test_train_flops_parts_add_up_to_a_real_step(tiny_synth, tmp_path):
+    """The parts of the benchmark's step have the FLOPs of one real critic_objective +
+    generator_objective (+ backward); the table and JSON are written."""
+    small = [s for s in SMALL if not s.startswith("logger=")]
+    md = tmp_path / "flops.md"
+    r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "train_flops.py"), "--root", str(tiny_synth),
+                        "--reps", "1", "--warmup", "0", "--md", str(md), "ablation=mdpc", *small],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads(md.with_suffix(".json").read_text())
+    assert res["check"]["parts_gflop"] == pytest.approx(res["check"]["whole_step_gflop"], rel=1e-6)
+    assert res["check"]["whole_step_gflop"] > 0
+    parts = {p["part"]: p for p in res["parts"]}
+    for name in ("traj", "pose", "proj", "context"):
+        assert parts[f"critic {name}: penalty double backward"]["gflop"] > 0
+    assert parts["EMA update"]["gflop"] == 0 and parts["EMA update"]["seconds"] > 0
+    total = sum(p["share_of_step_time"] for p in res["parts"] if " / " not in p["part"])
+    assert total == pytest.approx(1.0, abs=0.01), "the whole parts share the step's time"
+    assert "| **step**" in md.read_text()
+
+
+def test_non_collision_counts_do_not_depend_on_the_workers():
+    from collision_speed import room_depth, walkers
+
+    from sgm.metrics.collision import NonCollisionRatio, cylinder_point_counts, scene_points_from_depth
+
+    depth, K = room_depth(height=90, width=160)
+    pts = scene_points_from_depth(depth, K)
+    motions = walkers(24, 16, seed=1)
+    shared = [pts[:] for _ in range(3)]
+    clouds = [shared[i % 3] for i in range(len(motions))]
+    one = NonCollisionRatio(workers=1).per_frame_counts(motions, clouds)
+    two = NonCollisionRatio(workers=2).per_frame_counts(motions, clouds)
+    assert one.sum() > 0 and np.array_equal(one, two)
+    radii = np.array([0.03, 0.06])
+    assert np.array_equal(cylinder_point_counts(motions, pts, "GTA19", radii, max_samples=2000),
+                          cylinder_point_counts(motions, pts, "GTA19", radii, max_samples=2000, workers=2))
+    with pytest.raises(ValueError, match="workers"):
+        NonCollisionRatio(workers=0)
+
+
+def test_float32_bounds_select_the_same_points_as_float64_ones():
+    from sgm.metrics.collision import _bounds_in
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=200_000).astype(np.float32)
+    lo, hi = np.array([-0.3 + 1e-9]), np.array([0.7 - 1e-9])
+    x = np.concatenate([x, np.float32([lo[0], hi[0]]), np.nextafter(np.float32([lo[0], hi[0]]), np.float32(0))])
+    lo32, hi32 = _bounds_in(np.float32, lo, hi)
+    assert lo32.dtype == np.float32
+    want = (x.astype(np.float64) >= lo[0]) & (x.astype(np.float64) <= hi[0])
+    assert np.array_equal((x >= lo32[0]) & (x <= hi32[0]), want)
