@@ -36,6 +36,7 @@ collision:
   radii_mm: [30, 45, 60]
   thresholds: [40, 60, 80, 100]
   stride: 1              # keep every stride-th depth pixel in each direction
+  workers: 2             # threads counting different point clouds at once (the counts do not depend on it)
 quality:                 # what users see (sgm/metrics/motion_quality.py, exact_collision.py)
   contact_height_m: 0.05   # a foot is in contact when its ankle, minus ankle_offset_m, is this close to the floor
   ankle_offset_m: 0.08     # height of the ankle joint above the sole

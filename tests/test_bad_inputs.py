@@ -132,6 +132,7 @@ CASES = [
     Case("sgm-eval", "config", "data.window_step=0", "data.window_step must be >= 1", "a window step of 0 (was WindowSpec.step)"),
     Case("sgm-eval", "config", "splits=[tests]", "splits: 'tests' is not a split", "an unknown split"),
     Case("sgm-eval", "config", "collision.radii_mm=[]", "collision.radii_mm must be a non-empty list", "no collision radius"),
+    Case("sgm-eval", "config", "collision.workers=0", "collision.workers must be >= 1", "no counting thread"),
     Case("sgm-eval", "config", "references.rows=[walk]", "references.rows", "an unknown reference row"),
     Case("sgm-eval", "config", "+num_sample=3", "num_sample is not a config key (did you mean num_samples?)", "a typo added with +"),
     Case("sgm-eval", "config", "quality.bone_radius_m=-1", "quality.bone_radius_m must be >= 0", "a negative capsule radius"),

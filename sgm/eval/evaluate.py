@@ -80,6 +80,7 @@ def validate_eval_config(cfg: DictConfig, files: bool = True) -> None:
     for key, kind, low, nullable in (("num_samples", int, 1, False), ("max_windows", int, 1, False),
                                      ("reference_windows", int, 1, False), ("batch_size", int, 1, False),
                                      ("seed", int, None, False), ("collision.stride", int, 1, False),
+                                     ("collision.workers", int, 1, False),
                                      ("erd.epochs", int, 1, False), ("threads", int, 1, True),
                                      ("erd.workers", int, 1, True), ("bootstrap.replicates", int, 0, True),
                                      ("bootstrap.folds", int, 2, True)):
@@ -283,7 +284,8 @@ def _evaluate_split(cfg: DictConfig, model: SGMModule, ds: WindowDataset, idx: l
     with t("fid"):
         fid = FidFamily(fid_base, K, ref_rows if ref_cfg["fid"] else [], F)
     nc = CollisionFamily(tuple(cfg.collision.radii_mm), tuple(cfg.collision.thresholds), js,
-                         ref_rows if ref_cfg["non_collision"] else [], F or 1, ctl_rows)
+                         ref_rows if ref_cfg["non_collision"] else [], F or 1, ctl_rows,
+                         workers=int(cfg.collision.workers))
     quality = QualityFamily(js, fps, st["quality"], t)
     diversity = DiversityFamily(K, model.js.root, fps)
     pending = []

@@ -109,9 +109,9 @@ class CollisionFamily:
     rows counted per bootstrap fold (one fold without bootstrap), the real motions once."""
 
     def __init__(self, radii: tuple, thresholds: tuple, js: str, rows: list[str], folds: int,
-                 controls: list[str] = ()) -> None:
+                 controls: list[str] = (), workers: int = 1) -> None:
         def make() -> NonCollisionRatio:
-            return NonCollisionRatio(radii, thresholds, bones=js)
+            return NonCollisionRatio(radii, thresholds, bones=js, workers=workers)
 
         self.gen = [make() for _ in range(folds)]
         self.gt = make()
@@ -120,9 +120,10 @@ class CollisionFamily:
 
     @staticmethod
     def _by_fold(parts: list[NonCollisionRatio], motions: torch.Tensor, clouds: list, folds: torch.Tensor) -> None:
+        # counted once for the whole batch (motions of one cloud share its search), then dealt out
+        counts = parts[0].per_frame_counts(motions, clouds)
         for k in torch.unique(folds).tolist():
-            sel = (folds == k).nonzero().flatten().tolist()
-            parts[k].update(motions[sel], [clouds[i] for i in sel])
+            parts[k].update_counts(counts[:, (folds == k).nonzero().flatten().numpy()])
 
     def update_model(self, fake_flat: torch.Tensor, real: torch.Tensor, clouds: list, K: int,
                      motion_folds: torch.Tensor) -> None:
