@@ -1,6 +1,7 @@
 """Two-stage bootstrap intervals and paired claims of sweep tables (sgm/sweep/stats.py, report)."""
 
 import json
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -99,14 +100,57 @@ def test_report_prints_intervals_claims_and_the_scene_awareness_check(tmp_path):
     assert "| M+D+P+C (full) | x | x | x | x |" in text and "21.0 [" in text
     assert "GT (real test motions)" in text and "straight walk (scene-agnostic)" in text
     fid_claim = next(ln for ln in text.splitlines() if ln.startswith("| P+C | Motion FID"))
-    assert fid_claim.endswith("| 3 | reproduced |") and "-10.0 [-10.0, -10.0]" in fid_claim
+    assert fid_claim.endswith("| 3 | - | reproduced |") and "-10.0 [-10.0, -10.0]" in fid_claim  # no curves
     nc_claim = next(ln for ln in text.splitlines() if ln.startswith("| P+C | non-collision"))
-    assert nc_claim.endswith("| 3 | inconclusive |")  # the same NC on the same draws: difference 0
-    assert "| C | Motion FID ave | 28.7 vs 32.1 | - | - | - | 0 | no data |" in text
+    assert nc_claim.endswith("| 3 | - | inconclusive |")  # the same NC on the same draws: difference 0
+    assert "| C | Motion FID ave | 28.7 vs 32.1 | - | - | - | 0 | - | no data |" in text
     aware = [ln for ln in text.splitlines() if ln.startswith("| M+D+P+C (full) | non-collision")]
     assert aware and aware[0].endswith("better than the reference |")  # 0.90 vs 0.85, same windows
     assert interval_section([{"params": {"ablation": "md"}, "run_dir": str(tmp_path / "none")}], ["ablation"],
                             "test", sweep) == []
+
+
+def _history(rec, fids, batches=(100, 200, 300, 400)):
+    """Write a trial's result.json with quick-validation Motion FIDs at ``batches``."""
+    hist = [{"batch": b, "fid_ave": f, "nc_ave": 0.9} for b, f in zip(batches, fids)]
+    (Path(rec["run_dir"]) / "result.json").write_text(json.dumps({"val_history": hist}))
+
+
+def test_curves_say_whether_a_claims_sign_held_and_mark_the_others_budget_limited(tmp_path):
+    from sgm.sweep.curves import claim_verdict, plot_curves, row_curves, sign_held
+
+    w = list(range(20))
+    recs = [_results(tmp_path, "md", s, 30.0 + s, 0.90, 0.85, w) for s in range(2)]
+    recs += [_results(tmp_path, "mdpc", s, 20.0 + s, 0.90, 0.85, w) for s in range(2)]
+    recs += [_results(tmp_path, "m", s, 35.0 + s, 0.90, 0.85, w) for s in range(2)]
+    for r in recs[:2]:  # md: above mdpc at every validation
+        _history(r, [60, 45, 38, 31])
+    for r, off in zip(recs[2:4], (0, 2)):  # mdpc: below md throughout (seeds 2 apart: a band)
+        _history(r, [55 + off, 40 + off, 30 + off, 21 + off])
+    for r in recs[4:]:  # m: crosses md at the last validation but one
+        _history(r, [70, 50, 36, 36.5])
+    curves = row_curves(recs, ["ablation"])
+    x, mean, lo, hi, n = curves["mdpc"]["fid_ave"]
+    assert x.tolist() == [100, 200, 300, 400] and n == 2 and mean.tolist() == [56, 41, 31, 22]
+    assert lo.tolist() == [55, 40, 30, 21] and hi.tolist() == [57, 42, 32, 23]
+    assert sign_held(curves, "mdpc", "md", "fid_ave", -10.0) is True
+    assert sign_held(curves, "m", "md", "fid_ave", 5.0) is False  # m - md: +5.5, -2.0, +5.5 over the last three
+    assert sign_held(curves, "mdpc", "md", "exact_collision", -1.0) is None  # not in the histories
+    assert sign_held(curves, "mdpc", "md", "fid_ave", -10.0, last=5) is None  # only 4 validations
+    assert claim_verdict("refuted", False) == "budget-limited" and claim_verdict("inconclusive", False) == "inconclusive"
+    assert claim_verdict("reproduced", None) == "reproduced"
+
+    sweep = SimpleNamespace(report={"claims": [{"name": "P+C", "a": "mdpc", "b": "md", "metric": "fid_ave",
+                                                "paper": [27.6, 32.1]},
+                                               {"name": "M", "a": "m", "b": "md", "metric": "fid_ave",
+                                                "paper": [30.0, 32.1]}]})
+    text = "\n".join(interval_section(recs, ["ablation"], "test", sweep, curves=curves))
+    pc, m = (next(ln for ln in text.splitlines() if ln.startswith(f"| {c} | Motion FID")) for c in ("P+C", "M"))
+    assert pc.endswith("| 2 | yes | reproduced |")
+    assert m.endswith("| 2 | no | budget-limited |"), m  # refuted at the end, not before
+    png = plot_curves(curves, tmp_path / "curves.png", {"mdpc": "full"})
+    assert png.is_file() and png.stat().st_size > 5000
+    assert plot_curves({}, tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()
 
 
 def test_report_include_reads_shared_rows_from_another_study_with_the_same_protocol(tmp_path):

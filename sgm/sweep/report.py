@@ -17,6 +17,7 @@ from sgm.config import compose
 from sgm.eval.columns import BASELINE_ROWS, COLUMNS, CONTROL_ROWS, QUALITY, Column, columns, paper_columns, radii_of_metrics
 from sgm.provenance import git_revision
 from sgm.safety import defuse_links
+from sgm.sweep.curves import CURVE_METRICS, LAST, claim_verdict, plot_curves, row_curves, sign_held
 from sgm.sweep.spec import Sweep, SweepError, load_sweep
 from sgm.sweep.stats import METRICS, SCENE_AGNOSTIC, Unit, claimed_direction, load_unit, paired_interval, \
     row_interval, verdict
@@ -174,9 +175,11 @@ def units_by_group(records: list[dict[str, Any]], group_by: list[str], split: st
 
 
 def interval_section(records: list[dict[str, Any]], group_by: list[str], split: str, sweep: Sweep,
-                     level: float = 0.95) -> list[str]:
+                     level: float = 0.95, curves: dict | None = None) -> list[str]:
     """The table with 95 % intervals, the reference rows, the paper's claims and the scene-awareness
-    checks (``sgm.sweep.stats``); empty when no trial stored window-bootstrap replicates."""
+    checks (``sgm.sweep.stats``); empty when no trial stored window-bootstrap replicates.
+    ``curves`` (``sgm.sweep.curves.row_curves``): the rows' validation curves, which say whether
+    each claim's sign held over the last checkpoints."""
     units = units_by_group(records, group_by, split)
     if not units:
         return []
@@ -226,23 +229,28 @@ def interval_section(records: list[dict[str, Any]], group_by: list[str], split: 
     claims = sweep.report.get("claims") or []
     if claims:
         lines += [f"### The paper's claims ({split}): paired differences A − B, same seeds and windows", "",
-                  "| claim | metric | paper A vs B | ours A | ours B | A − B [95% CI] | seeds | verdict |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  f"Sign held: whether the validation difference had the sign of A − B at each of the last {LAST} "
+                  "validations (`sgm/sweep/curves.py`); a decided verdict whose sign did not hold is "
+                  "budget-limited.", "",
+                  "| claim | metric | paper A vs B | ours A | ours B | A − B [95% CI] | seeds | sign held | verdict |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for c in claims:
             a, b, m = str(c["a"]), str(c["b"]), str(c["metric"])
             nd = _digits(m)
             paper = c.get("paper")
             ptxt = " vs ".join("-" if x is None else f"{x:g}" for x in paper) if paper else "-"
             if a not in units or b not in units:
-                lines.append(f"| {c['name']} | {METRICS[m][0]} | {ptxt} | - | - | - | 0 | no data |")
+                lines.append(f"| {c['name']} | {METRICS[m][0]} | {ptxt} | - | - | - | 0 | - | no data |")
                 continue
             d, lo, hi, n = paired_interval(units[a], units[b], m, level)
             va, vb = row_interval(units[a], m, level)[0], row_interval(units[b], m, level)[0]
             v = verdict(lo, hi, claimed_direction(m, paper))
+            held = sign_held(curves or {}, a, b, m, d)
+            v = claim_verdict(v, held)
             if n == 1 and v in ("reproduced", "refuted"):
                 v += " (one seed: test windows only)"
             lines.append(f"| {c['name']} | {METRICS[m][0]} | {ptxt} | {va:.{nd}f} | {vb:.{nd}f} | "
-                         f"{_ci(d, lo, hi, nd)} | {n} | {v} |")
+                         f"{_ci(d, lo, hi, nd)} | {n} | {'-' if held is None else 'yes' if held else 'no'} | {v} |")
         lines.append("")
     aware = [k for k in (sweep.report.get("scene_aware") or []) if k in units]
     if aware:
@@ -424,13 +432,21 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
     ecfg = eval_settings(sweep)
     cols = paper_columns(ecfg.collision.radii_mm)
     quality = {k: float(v) for k, v in ecfg.quality.items()}
+    curves: dict = {}
+    curve_png = None
+    if sweep.is_grid:
+        claim_metrics = [str(c["metric"]) for c in sweep.report.get("claims") or []]
+        curves = row_curves(records, group_by, list(dict.fromkeys([*CURVE_METRICS, *claim_metrics])))
+        names = {k: v[0] for k, v in ABLATION_ROWS.items()} | dict(sweep.report.get("labels") or {})
+        curve_png = plot_curves(curves, out_dir / "curves.png", names,
+                                f"{sweep.name}: quick validation, mean over seeds (band: min..max)")
     for split in splits:
         rows = group_rows(records, group_by, split, cols)
         tables[split] = rows
         write_csv(rows, cols, out_dir / f"table_{split}.csv")
         if sweep.is_grid:  # a search space has no groups: its trials table below says more
             over = sorted({k for r in records for k in r["params"]} - set(group_by))
-            section = interval_section(records, group_by, split, sweep)
+            section = interval_section(records, group_by, split, sweep, curves=curves)
             lines += section
             lines += [f"## {split}: mean ± std over " + (", ".join(over) or "trials")
                       + (" (all columns)" if section else ""), "", markdown(rows, cols, sweep.report.get("labels"))]
@@ -451,10 +467,10 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
                 cells.append("yes" if all(v <= 0 for v in r["constraint"]) else "no")
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
-    plots = optuna_plots(study, out_dir)
+    plots = optuna_plots(study, out_dir) + ([curve_png] if curve_png else [])
     notes = sweep.report.get("notes")
     tail = [Path(notes).read_text().rstrip(), ""] if notes and Path(notes).is_file() else []
-    local = ["Optuna plots: " + ", ".join(f"`{p.name}`" for p in plots) + f" in `{out_dir}`.", ""] if plots else []
+    local = ["Plots (Optuna's and the learning curves): " + ", ".join(f"`{p.name}`" for p in plots) + f" in `{out_dir}`.", ""] if plots else []
     text = defuse_links("\n".join(lines + local + tail))  # names from sweep files: no script links
     from sgm.atomic import write_bytes, write_text
 
@@ -466,7 +482,7 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
             plot_dir.mkdir(parents=True, exist_ok=True)
             for p in plots:
                 write_bytes(plot_dir / p.name, Path(p).read_bytes())
-        links = ["Optuna plots: " + " ".join(f"![{p.stem}]({plot_dir.name}/{p.name})" for p in plots), ""] if plots else []
+        links = ["Plots: " + " ".join(f"![{p.stem}]({plot_dir.name}/{p.name})" for p in plots), ""] if plots else []
         text = defuse_links("\n".join(lines + links + tail))
         write_text(target, text)
     return {"markdown": text, "tables": tables, "plots": [str(p) for p in plots], "out": str(target or out_dir / "table.md"),
