@@ -1,10 +1,12 @@
 # Tune alpha (speed scale), the GP sigma_c bounds and the context crop size of the full model.
 #   sgm-sweep sweeps/hparams.yaml                   # 20 TPE trials, the CPU protocol
 #   sgm-sweep sweeps/hparams.yaml storage=postgresql://user@host/db   # on N machines, same command
-# Objective: minimise Motion FID ave on the unseen-scene test split, subject to a non-collision
-# ratio of at least 0.8 there (TPE's constraint handling: infeasible trials are never "best").
-# Pruning: the median rule on val/stat_gap (the gap between generated and real speed, turning,
-# displacement, bone length and jitter) after 60 batches.
+# Tuning reads the validation split only; test is for reporting. Objective: minimise Motion FID
+# ave of the final checkpoint's evaluation on the val split, subject to a non-collision ratio of at
+# least 0.8 there (TPE's constraint handling: infeasible trials are never "best"). Pruning: the
+# median rule on the quick validation's Motion FID (val/fid_ave) after 60 batches. Then evaluate
+# the chosen trial and a run at the defaults once on test, side by side:
+#   sgm-eval ckpt=runs/sweeps/hparams/trials/<best>/checkpoints/final.ckpt splits=[test]
 name: hparams
 description: alpha, sigma_c bounds and context crop size of M+D+P+C
 base:
@@ -18,19 +20,19 @@ space:
   model.sigma_max: {type: float, low: 2.0, high: 8.0, log: true}
   model.context.crop_size: {type: categorical, choices: [8, 16, 32]}
 objective:
-  metric: test/fid_ave
+  metric: val/fid_ave
   direction: minimize
-  constraints: [{metric: test/nc_ave, min: 0.8}]
+  constraints: [{metric: val/nc_ave, min: 0.8}]
 trials: 20
 sampler: {name: tpe, seed: 0, n_startup_trials: 6}
-pruner: {name: median, n_startup_trials: 4, n_warmup_steps: 60}
+pruner: {name: median, n_startup_trials: 4, n_warmup_steps: 60, monitor: val/fid_ave}
 protocol: cpu
 protocols:
   cpu:
     train: [max_batches=150, trainer.max_time=null, trainer.val_check_interval=30, trainer.limit_val_batches=2]
-    eval: {splits: [test], max_windows: 200, num_samples: 3, reference_windows: 2000}
+    eval: {splits: [val], max_windows: 200, num_samples: 3, reference_windows: 2000}
     trial_budget_s: 1500
   gpu:
     train: [experiment=null, trainer=gpu, trainer.max_epochs=150, data.crop_size=128, data.batch_size=32]
-    eval: {splits: [test, test_view], max_windows: 1000, num_samples: 5}
+    eval: {splits: [val], max_windows: 1000, num_samples: 5}
     trial_budget_s: 86400

@@ -37,6 +37,9 @@ def test_shipped_sweeps_load():
     hp = load_sweep(REPO / "sweeps" / "hparams.yaml", ["trials=3", "space.model.alpha.high=0.2", "data.root=/x"])
     assert hp.trials == 3 and hp.space["model.alpha"]["high"] == 0.2 and hp.train[-1] == "data.root=/x"
     assert hp.constraints and hp.pruner["name"] == "median"
+    # tuning reads the validation split only: the objective, its constraint and the pruner
+    assert hp.metric.startswith("val/") and all(c["metric"].startswith("val/") for c in hp.constraints)
+    assert hp.pruner["monitor"] == "val/fid_ave" and "test" not in hp.eval["splits"]
 
 
 @pytest.mark.parametrize("edit, needle", [
@@ -49,6 +52,8 @@ def test_shipped_sweeps_load():
     ({"grid": None, "space": {"model.alpha": {"type": "gauss"}}, "trials": 2}, "space.model.alpha.type"),
     ({"protocol": "tpu"}, "protocol='tpu' is not one of"),
     ({"pruner": {"name": "hyperband"}}, "pruner.name"),
+    ({"pruner": {"name": "median"}}, "pruner.monitor must name a quick-validation metric"),
+    ({"pruner": {"name": "median", "monitor": "test/fid_ave"}}, "pruner.monitor"),
 ])
 def test_bad_sweep_files_name_the_key(tmp_path, edit, needle):
     spec = {"name": "x", "base": [], "grid": {"seed": [0, 1]}, "objective": {"metric": "test/fid_ave"}}
@@ -258,10 +263,10 @@ class _FakeModule:
 @pytest.mark.parametrize("prune", [False, True])
 def test_pruning_callback_reports_and_stops(prune):
     trial = _FakeTrial(prune)
-    cb = TrialCallback(trial, None, time.time())
-    trainer = _FakeTrainer({"val/stat_gap": 3.5})
+    cb = TrialCallback(trial, None, time.time(), "val/fid_ave")
+    trainer = _FakeTrainer({"val/stat_gap": 9.0, "val/fid_ave": 3.5})
     cb.on_validation_end(trainer, _FakeModule())
-    assert trial.reports == [(40, 3.5)]
+    assert trial.reports == [(40, 3.5)], "the monitor's value, not another metric's"
     assert trainer.should_stop is prune and cb.pruned_at == (40 if prune else None)
     budget = TrialCallback(trial, 0.0, time.time() - 1)
     trainer = _FakeTrainer({})
@@ -275,14 +280,20 @@ def test_search_space_sweep_samples_within_bounds(tmp_path, tiny_synth, tiny_erd
     path = write_sweep(tmp_path, tiny_synth, tiny_erd, name="space", base_extra=["ablation=mdpc"], grid=None,
                        space=space, trials=2,
                        sampler={"name": "random", "seed": 3},
-                       objective={"metric": "test/fid_ave", "direction": "minimize",
-                                  "constraints": [{"metric": "test/nc_ave", "min": 0.5}]})
+                       # as sweeps/hparams.yaml: chosen, constrained and pruned on the validation split only
+                       objective={"metric": "val/fid_ave", "direction": "minimize",
+                                  "constraints": [{"metric": "val/nc_ave", "min": 0.5}]},
+                       pruner={"name": "median", "n_startup_trials": 5, "monitor": "val/fid_ave"},
+                       eval={"splits": ["val"], "max_windows": 6, "num_samples": 2, "reference_windows": 48,
+                             "controls.rows": [], "erd.path": str(tiny_erd), "erd.lengths": [16, 32]})
     study = run_sweep(load_sweep(path))
     done = study.get_trials(states=(TS.COMPLETE,))
     assert len(done) == 2
     for t in done:
         assert 0.03 <= t.params["model.alpha"] <= 0.09 and t.params["model.context.crop_size"] in (4, 8)
         assert len(t.user_attrs["constraint"]) == 1
+        assert t.value == t.user_attrs["metrics"]["val/fid_ave"] and not any(k.startswith("test/")
+                                                                            for k in t.user_attrs["metrics"])
     md = build_report(load_sweep(path), study)["markdown"]
     assert "## Trials" in md and "model.alpha" in md
 

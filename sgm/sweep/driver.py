@@ -7,7 +7,7 @@ worker pops waiting points (also atomic), so no point runs twice. A search space
 study's sampler until ``trials`` trials are finished or running.
 
 Each trial: compose ``train.yaml`` with the sweep's overrides and the trial's values, train (its
-validation ``val/stat_gap`` is reported to Optuna for pruning), evaluate the final checkpoint,
+validation's ``pruner.monitor`` is reported to Optuna for pruning), evaluate the final checkpoint,
 log the evaluation into the trial's wandb run (group = sweep name) and finish it, and tell the
 study the objective. Failures (exceptions, divergence, the time budget) are recorded as FAIL with
 ``fail_reason``; Ctrl-C (or SIGTERM, via the CLI) fails the running trial as "interrupted" and puts a grid point back in the
@@ -353,13 +353,15 @@ def check_compose(sweep: Sweep) -> None:
 
 
 class TrialCallback(L.Callback):
-    """Reports ``val/stat_gap`` to Optuna at each validation and stops training when the trial
-    should be pruned or has used its time budget (the driver then raises, outside Lightning)."""
+    """Reports the sweep's ``pruner.monitor`` (a quick-validation metric, lower is better) to
+    Optuna at each validation and stops training when the trial should be pruned or has used its
+    time budget (the driver then raises, outside Lightning)."""
 
-    def __init__(self, trial: optuna.Trial, budget_s: float | None, t0: float, monitor: str = "val/stat_gap"):
+    def __init__(self, trial: optuna.Trial, budget_s: float | None, t0: float, monitor: str = "val/fid_ave"):
         self.trial, self.budget_s, self.t0, self.monitor = trial, budget_s, t0, monitor
         self.pruned_at: int | None = None
         self.over_budget = False
+        self._warned = False
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         if self.budget_s is not None and time.time() - self.t0 > self.budget_s:
@@ -367,7 +369,14 @@ class TrialCallback(L.Callback):
             trainer.should_stop = True
 
     def on_validation_end(self, trainer, pl_module) -> None:
-        if trainer.sanity_checking or self.monitor not in trainer.callback_metrics:
+        if trainer.sanity_checking:
+            return
+        if self.monitor not in trainer.callback_metrics:
+            if not self._warned:
+                self._warned = True
+                log.warning("pruner.monitor=%s is not logged by this trial's validation (have: %s): it is never "
+                            "pruned", self.monitor, ", ".join(sorted(k for k in trainer.callback_metrics
+                                                                     if k.startswith("val/"))) or "nothing")
             return
         value = float(trainer.callback_metrics[self.monitor])
         if not math.isfinite(value):
@@ -407,7 +416,8 @@ def run_trial(trial: optuna.Trial, sweep: Sweep, on_params: Callable[[dict], Non
     cfg = train_config(sweep, params, run_dir, label)
     trial.set_user_attr("ablation", str(cfg.ablation.name))
     trial.set_user_attr("seed", int(cfg.seed))
-    cb = TrialCallback(trial, sweep.trial_budget_s, t0)
+    monitor = str(sweep.pruner.get("monitor") or "val/fid_ave")
+    cb = TrialCallback(trial, sweep.trial_budget_s, t0, monitor)
     log.info("trial %d: %s -> %s", trial.number, " ".join(trial_overrides(params)), run_dir)
     wandb_run = None
     try:
@@ -419,7 +429,7 @@ def run_trial(trial: optuna.Trial, sweep: Sweep, on_params: Callable[[dict], Non
             raise TrialBudgetExceeded(f"training passed the trial budget of {sweep.trial_budget_s:.0f} s "
                                       f"after {result['batches_seen']} batches")
         if cb.pruned_at is not None:
-            raise optuna.TrialPruned(f"pruned at batch {cb.pruned_at} (val/stat_gap)")
+            raise optuna.TrialPruned(f"pruned at batch {cb.pruned_at} ({monitor})")
         ecfg = eval_config(sweep, cfg, Path(result["checkpoint"]), run_dir / "eval")
         results = evaluate(ecfg)
         metrics = flat_metrics(results)

@@ -15,7 +15,8 @@ A sweep file is plain YAML (not a Hydra config) with these keys::
                 constraints: [{metric: test/nc_ave, min: 0.8}]}
     trials: 20                       # search spaces only; a grid runs each point once
     sampler: {name: tpe, seed: 0}    # tpe | random | grid
-    pruner: {name: median, n_startup_trials: 4, n_warmup_steps: 100}   # or none
+    pruner: {name: median, n_startup_trials: 4, n_warmup_steps: 100,   # or none
+             monitor: val/fid_ave}   # the quick validation's metric it reads (lower is better)
     storage: null                    # default sqlite:///<dir>/study.db; any Optuna storage URL
     dir: null                        # default runs/sweeps/<name>
     trial_budget_s: 1800             # a trial (training + evaluation) running longer fails
@@ -240,6 +241,11 @@ def load_sweep(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
     pruner = dict(raw.get("pruner") or {"name": "none"})
     if pruner.get("name") not in ("none", "median"):
         raise SweepError(f"{path}: pruner.name must be none or median, got {pruner.get('name')!r}")
+    if pruner["name"] == "median":
+        mon = pruner.get("monitor")
+        if not (isinstance(mon, str) and mon.startswith("val/")):
+            raise SweepError(f"{path}: pruner.monitor must name a quick-validation metric such as val/fid_ave "
+                             f"(the pruner reads the validation split only), got {mon!r}")
 
     sweep_dir = Path(raw.get("dir") or f"runs/sweeps/{name}")
     storage = raw.get("storage") or f"sqlite:///{sweep_dir / 'study.db'}"
