@@ -10,7 +10,8 @@ import yaml
 
 from sgm.data.ground import BevSpec, ground_basis, mirror_floor, obstacle_field
 from sgm.metrics.controls import with_scene_of
-from sgm.training.scene_terms import BevInput, bev_patch, clearance, field_distance, floor_contact, ground_velocities, heights
+from sgm.training.scene_terms import BevInput, bev_patch, clearance, field_distance, floor_contact, foot_skating, \
+    ground_velocities, heights
 
 FLOOR = np.array([0.0, -1.0, 0.0, 1.5], dtype=np.float32)
 SPEC = BevSpec.from_config(yaml.safe_load((Path(__file__).parents[1] / "configs/model/sgm.yaml").read_text())
@@ -121,6 +122,30 @@ def test_floor_contact_costs_sinking_and_floating_and_nothing_at_ankle_height():
     assert float(floor_contact(X, torch.full((1, 4), float("nan")), 0.06, 0.10)) == 0.0, "unknown floor: skipped"
 
 
+def test_skating_costs_a_sliding_foot_on_the_floor_only():
+    """The stick walker's ankle (joint 0) 8 cm above the floor slides at 5 m / 31 frames x 30 fps
+    = 4.84 m/s: in contact, it costs its speed above 0.25 m/s; lifted 20 cm, or planted, nothing."""
+    floor = torch.tensor(FLOOR).expand(1, 4)
+    X = _walker(1.2)  # slides along z with the body
+    cost = foot_skating(X, floor, [0], 30.0, 0.13, 0.25)
+    want = torch.sigmoid(torch.tensor(5.0)) * (5.0 / 31 * 30 - 0.25)  # contact weight sigmoid((0.13 - 0.08) / 0.01)
+    assert abs(float(cost) - float(want)) < 1e-4, float(cost)
+    lifted = X - torch.tensor([0.0, 0.2, 0.0])  # y down: -y lifts
+    assert float(foot_skating(lifted, floor, [0], 30.0, 0.13, 0.25)) < 1e-4
+    planted = X.clone()
+    planted[:, :, 0] = X[:, :1, 0]  # the ankle stays where it started
+    assert float(foot_skating(planted, floor, [0], 30.0, 0.13, 0.25)) == 0.0
+    vertical = X.clone()  # stamping up and down in place: not along the floor
+    vertical[:, :, 0, 2] = X[0, 0, 0, 2]
+    vertical[:, :, 0, 1] = 1.42 + 0.01 * torch.sin(torch.arange(32.0))
+    assert float(foot_skating(vertical, floor, [0], 30.0, 0.13, 0.25)) == 0.0
+    Xg = X.clone().requires_grad_(True)
+    foot_skating(Xg, floor, [0], 30.0, 0.13, 0.25).backward()
+    # descent moves the first frame forward and the last one back: a shorter slide
+    assert float(Xg.grad[0, 0, 0, 2]) < 0 and float(Xg.grad[0, -1, 0, 2]) > 0
+    assert float(foot_skating(X, torch.full((1, 4), float("nan")), [0], 30.0, 0.13, 0.25)) == 0.0
+
+
 def test_ground_velocities_are_level_up_to_the_vertical_scale():
     B = torch.tensor(ground_basis(FLOOR))[None]
     v = torch.tensor([[[0.05, 0.04, 0.06]]])
@@ -173,6 +198,8 @@ def test_the_other_view_control_swaps_the_image_and_the_obstacle_field_only():
     ("model.scene_terms.margin=0", "model.scene_terms.margin"),
     ("model.scene_terms.bev.levels=1", "model.scene_terms.bev: need"),
     ("model.scene_terms.ground_frame=3", "model.scene_terms.ground_frame: expected true or false, got 3"),
+    ("model.scene_terms.skate_weight=-1", "model.scene_terms.skate_weight must be >= 0"),
+    ("model.scene_terms.skate_height=0", "model.scene_terms.skate_height"),
 ])
 def test_bad_scene_terms_are_one_line(tiny_synth, tmp_path, override, message):
     from helpers import compose_cfg
@@ -199,9 +226,10 @@ def test_training_with_the_scene_terms_logs_them_and_keeps_paths_level(tiny_synt
     res = train(compose_cfg(tiny_synth, tmp_path, "ablation=m", "max_batches=2", "trainer.limit_val_batches=0",
                             "sample_sheet=false", "quick_eval.windows=0", "logger=csv",
                             "model.scene_terms.clearance_weight=1", "model.scene_terms.floor_weight=1",
+                            "model.scene_terms.skate_weight=1",
                             "model.scene_terms.ground_frame=true", "model.scene_terms.bev_input=true"))
     csv = next((tmp_path / "run").rglob("metrics.csv")).read_text().splitlines()
-    assert "train/gen/clearance" in csv[0] and "train/gen/floor" in csv[0]
+    assert "train/gen/clearance" in csv[0] and "train/gen/floor" in csv[0] and "train/gen/skate" in csv[0]
     model = load_model(res["checkpoint"])
     assert "bev_net" in model.generator_names and "bev_net" in model.ema
     ds = WindowDataset(tiny_synth, "val", WindowSpec(65, 5, None, 32), bev=model.bev_spec)

@@ -56,6 +56,9 @@ scene_terms:               # beyond the paper (issue 20, sgm.training.scene_term
   floor_weight: 0.0        # > 0: the lowest joint of each frame between floor_low and floor_high above the floor
   floor_low: 0.06          # metres (the data's lowest joints: 0.073-0.088 m in 98 % of the synthetic frames)
   floor_high: 0.10
+  skate_weight: 0.0        # > 0: hinge on the horizontal speed of ankles in contact with the floor (foot skating)
+  skate_height: 0.13       # metres: an ankle lower than this is in contact (the data's ankles stand 0.073-0.088 m high)
+  skate_speed: 0.25        # m/s a foot in contact may slide before it costs (sgm-eval's skating threshold)
   ground_frame: false      # true: trajectory velocities along the floor's axes, the vertical one x vertical_scale
   vertical_scale: 0.1
   bev_input: false         # true: the obstacle field around the start root, through a small CNN, joins the scene feature

@@ -55,7 +55,7 @@ from torch import Tensor, nn
 
 from sgm.data.ground import BevSpec
 from sgm.training.losses import berhu_loss, critic_loss, generator_loss, gradient_penalty
-from sgm.training.scene_terms import BevInput, bev_patch, clearance, floor_contact, ground_velocities
+from sgm.training.scene_terms import BevInput, bev_patch, clearance, floor_contact, foot_skating, ground_velocities
 from sgm.metrics.diversity import apd
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
 from sgm.models.build import ARCH_GENERATOR, build_critics, build_encoder, build_generators, check_arch
@@ -111,7 +111,8 @@ def absolute(motion: Motion, start_root: Tensor) -> Tensor:
 
 
 #: ``model.scene_terms`` of a model that uses none of them (checkpoints from before they existed)
-SCENE_TERMS_OFF = {"clearance_weight": 0.0, "floor_weight": 0.0, "ground_frame": False, "bev_input": False}
+SCENE_TERMS_OFF = {"clearance_weight": 0.0, "floor_weight": 0.0, "skate_weight": 0.0, "ground_frame": False,
+                   "bev_input": False}
 
 
 def needs_bev(model_cfg) -> bool:
@@ -408,9 +409,9 @@ class SGMModule(L.LightningModule):
         """The weighted scene terms (sgm.training.scene_terms) of ``fake``: k samples for each of
         the first ``rows`` windows of ``batch``."""
         st = self.scene_terms
-        cw, fw = float(st["clearance_weight"]), float(st["floor_weight"])
+        cw, fw, sw = float(st["clearance_weight"]), float(st["floor_weight"]), float(st["skate_weight"])
         total = torch.zeros((), device=self.device)
-        if cw <= 0 and fw <= 0:
+        if cw <= 0 and fw <= 0 and sw <= 0:
             return total
         if cw > 0 and "bev" not in batch:
             raise ValueError("model.scene_terms.clearance_weight > 0 needs the windows' obstacle fields "
@@ -426,6 +427,11 @@ class SGMModule(L.LightningModule):
             lf = floor_contact(X, sub["floor"], float(st["floor_low"]), float(st["floor_high"]))
             total = total + fw * lf
             logs["gen/floor"] = lf.detach()
+        if sw > 0:
+            feet = [self.js.index(n) for n in ("left_ankle", "right_ankle")]
+            ls = foot_skating(X, sub["floor"], feet, self.fps, float(st["skate_height"]), float(st["skate_speed"]))
+            total = total + sw * ls
+            logs["gen/skate"] = ls.detach()
         return total
 
     def regression_step(self, batch: dict[str, Tensor]) -> None:

@@ -10,6 +10,10 @@ condition depth map (``sgm.data.ground``), and the gravity-aligned trajectory fr
   (the data's ankles: 0.073-0.088 m for 98 % of the synthetic benchmark's frames);
   ``relu(low - h_min) + relu(h_min - high)`` averaged over frames: below the floor and floating
   both cost.
+* **skating**: an ankle lower than ``height`` above the floor is in contact (a soft step of
+  1 cm width, so the weight is differentiable); ``contact * relu(|v_h| - speed)`` averaged over
+  both ankles and frames, v_h the ankle's velocity along the floor. Zero for a foot that is
+  planted or in the air; a sliding foot in contact costs its excess speed.
 * **bird's-eye input** (``BevInput``, ``bev_patch``): the obstacle field at one height around
   the start root, in the floor's axes, read by a small CNN whose output is added to the scene
   feature (zero-initialised: the model starts as the paper's), so that the generators and the
@@ -30,7 +34,7 @@ from torch import Tensor, nn
 
 from sgm.data.ground import BevSpec
 
-__all__ = ["BevInput", "bev_patch", "clearance", "floor_contact", "ground_velocities", "heights"]
+__all__ = ["BevInput", "bev_patch", "clearance", "floor_contact", "foot_skating", "ground_velocities", "heights"]
 
 
 def heights(X: Tensor, floor: Tensor) -> Tensor:
@@ -77,6 +81,23 @@ def floor_contact(X: Tensor, floor: Tensor, low: float, high: float) -> Tensor:
         return X.sum() * 0.0
     h = heights(X[ok], floor[ok]).min(-1).values
     return (F.relu(float(low) - h) + F.relu(h - float(high))).mean()
+
+
+def foot_skating(X: Tensor, floor: Tensor, feet: list[int], fps: float, height: float, speed: float,
+                 width: float = 0.01) -> Tensor:
+    """Mean over the ``feet`` joints and frame steps of ``contact * relu(|v_h| - speed)`` (see the
+    module docstring; 0 without a known floor). X (N, T, J, 3) camera-frame joints, floors (N, 4)."""
+    ok = _known(floor)
+    if not ok.any() or X.shape[1] < 2:
+        return X.sum() * 0.0
+    A, fl = X[ok][:, :, feet], floor[ok]
+    n = fl[:, None, None, :3]
+    v = (A[:, 1:] - A[:, :-1]) * float(fps)  # (n, T-1, F, 3)
+    vh = v - (v * n).sum(-1, keepdim=True) * n
+    s = torch.sqrt((vh * vh).sum(-1) + 1e-8)  # smooth at 0: a planted foot has a finite gradient
+    h = heights(A, fl)
+    contact = torch.sigmoid((float(height) - 0.5 * (h[:, 1:] + h[:, :-1])) / float(width))
+    return (contact * F.relu(s - float(speed))).mean()
 
 
 def ground_velocities(v: Tensor, basis: Tensor, vertical_scale: float) -> Tensor:

@@ -300,10 +300,12 @@ def check_scene_terms(cfg: DictConfig) -> None:
     """model.scene_terms (beyond the paper; absent from the baselines' model configs)."""
     if OmegaConf.select(cfg, "model.scene_terms") is None:
         return
-    for key in ("clearance_weight", "floor_weight", "radius"):
+    for key in ("clearance_weight", "floor_weight", "skate_weight", "radius"):
         get_checked(cfg, f"model.scene_terms.{key}", float, 0)
     get_checked(cfg, "model.scene_terms.margin", float, 0, above=True)
     get_checked(cfg, "model.scene_terms.vertical_scale", float, 0)
+    get_checked(cfg, "model.scene_terms.skate_height", float, 0, above=True)
+    get_checked(cfg, "model.scene_terms.skate_speed", float, 0)
     st = cfg.model.scene_terms
     low, high = get_checked(cfg, "model.scene_terms.floor_low", float), get_checked(cfg, "model.scene_terms.floor_high", float)
     if not low < high:
