@@ -54,6 +54,8 @@ def test_shipped_sweeps_load():
     ({"pruner": {"name": "hyperband"}}, "pruner.name"),
     ({"pruner": {"name": "median"}}, "pruner.monitor must name a quick-validation metric"),
     ({"pruner": {"name": "median", "monitor": "test/fid_ave"}}, "pruner.monitor"),
+    ({"pruner": {"name": "median", "monitor": "val/fid_ave"}, "objective": {"metric": "test/nc_ave",
+      "direction": "maximize"}}, "compares val/fid_ave in the objective's direction"),
 ])
 def test_bad_sweep_files_name_the_key(tmp_path, edit, needle):
     spec = {"name": "x", "base": [], "grid": {"seed": [0, 1]}, "objective": {"metric": "test/fid_ave"}}

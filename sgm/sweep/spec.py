@@ -246,6 +246,9 @@ def load_sweep(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
         if not (isinstance(mon, str) and mon.startswith("val/")):
             raise SweepError(f"{path}: pruner.monitor must name a quick-validation metric such as val/fid_ave "
                              f"(the pruner reads the validation split only), got {mon!r}")
+        if direction != "minimize":  # Optuna's pruner compares the reports in the study's direction
+            raise SweepError(f"{path}: pruner.name=median compares {mon} in the objective's direction, which is "
+                             f"{direction}: the monitor must be lower-is-better, so use pruner.name=none")
 
     sweep_dir = Path(raw.get("dir") or f"runs/sweeps/{name}")
     storage = raw.get("storage") or f"sqlite:///{sweep_dir / 'study.db'}"
