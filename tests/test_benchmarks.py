@@ -74,15 +74,3 @@ def test_non_collision_counts_do_not_depend_on_the_workers():
     with pytest.raises(ValueError, match="workers"):
         NonCollisionRatio(workers=0)
 
-
-def test_float32_bounds_select_the_same_points_as_float64_ones():
-    from sgm.metrics.collision import _bounds_in
-
-    rng = np.random.default_rng(0)
-    x = rng.normal(size=200_000).astype(np.float32)
-    lo, hi = np.array([-0.3 + 1e-9]), np.array([0.7 - 1e-9])
-    x = np.concatenate([x, np.float32([lo[0], hi[0]]), np.nextafter(np.float32([lo[0], hi[0]]), np.float32(0))])
-    lo32, hi32 = _bounds_in(np.float32, lo, hi)
-    assert lo32.dtype == np.float32
-    want = (x.astype(np.float64) >= lo[0]) & (x.astype(np.float64) <= hi[0])
-    assert np.array_equal((x >= lo32[0]) & (x <= hi32[0]), want)

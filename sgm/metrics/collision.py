@@ -142,18 +142,6 @@ def dense_reference_counts(motions, points, bones, radius, chunk: int = 4096) ->
 
 
 # ---------------------------------------------------------------------------------- fast path
-def _bounds_in(dtype, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """float64 box bounds as values of the points' own dtype that select exactly the same points
-    (``x >= lo`` iff ``x >= lo'`` for every x of that dtype): the comparison then runs without
-    converting the cloud to float64 (about half the pruning time for float32 clouds)."""
-    if not np.issubdtype(dtype, np.floating) or np.dtype(dtype).itemsize >= 8:
-        return lo, hi
-    lo_c, hi_c = lo.astype(dtype), hi.astype(dtype)
-    lo_c = np.where(lo_c < lo, np.nextafter(lo_c, np.asarray(np.inf, dtype)), lo_c)  # rounded down: step up
-    hi_c = np.where(hi_c > hi, np.nextafter(hi_c, np.asarray(-np.inf, dtype)), hi_c)
-    return lo_c, hi_c
-
-
 def _fast_chunk(a, ab, ab2, p, radii, spacing):
     """Counts (R, M, T) for segments a, ab, ab2 (M, T, B, ...) against points p (N, 3)."""
     M, T, B = ab2.shape
@@ -179,7 +167,7 @@ def _fast_chunk(a, ab, ab2, p, radii, spacing):
 
     smin, smax = samples.min(axis=0), samples.max(axis=0)
     pad = query + 1e-6 * (1.0 + max(np.abs(smin).max(), np.abs(smax).max()))  # dtype-safe slack
-    lo, hi = _bounds_in(p.dtype, smin - pad, smax + pad)
+    lo, hi = smin - pad, smax + pad
     inbox = (p[:, 0] >= lo[0]) & (p[:, 0] <= hi[0])  # column-wise: ~10x faster than .all(1)
     for c in (1, 2):
         inbox &= (p[:, c] >= lo[c]) & (p[:, c] <= hi[c])

@@ -357,7 +357,7 @@ class TrialCallback(L.Callback):
     Optuna at each validation and stops training when the trial should be pruned or has used its
     time budget (the driver then raises, outside Lightning)."""
 
-    def __init__(self, trial: optuna.Trial, budget_s: float | None, t0: float, monitor: str = "val/fid_ave"):
+    def __init__(self, trial: optuna.Trial, budget_s: float | None, t0: float, monitor: str | None = None):
         self.trial, self.budget_s, self.t0, self.monitor = trial, budget_s, t0, monitor
         self.pruned_at: int | None = None
         self.over_budget = False
@@ -369,7 +369,7 @@ class TrialCallback(L.Callback):
             trainer.should_stop = True
 
     def on_validation_end(self, trainer, pl_module) -> None:
-        if trainer.sanity_checking:
+        if trainer.sanity_checking or self.monitor is None:  # None: no pruner, nothing to report
             return
         if self.monitor not in trainer.callback_metrics:
             if not self._warned:
@@ -416,7 +416,7 @@ def run_trial(trial: optuna.Trial, sweep: Sweep, on_params: Callable[[dict], Non
     cfg = train_config(sweep, params, run_dir, label)
     trial.set_user_attr("ablation", str(cfg.ablation.name))
     trial.set_user_attr("seed", int(cfg.seed))
-    monitor = str(sweep.pruner.get("monitor") or "val/fid_ave")
+    monitor = sweep.pruner.get("monitor")  # required with a pruner (sgm.sweep.spec)
     cb = TrialCallback(trial, sweep.trial_budget_s, t0, monitor)
     log.info("trial %d: %s -> %s", trial.number, " ".join(trial_overrides(params)), run_dir)
     wandb_run = None

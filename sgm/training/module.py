@@ -148,6 +148,8 @@ class SGMModule(L.LightningModule):
         # beyond the paper (sgm.training.scene_terms): off in checkpoints from before they existed
         self.scene_terms = dict(SCENE_TERMS_OFF, **(m.get("scene_terms") or {}))
         self.bev_spec = BevSpec.from_config(self.scene_terms["bev"]) if self.scene_terms.get("bev") else None
+        self.feet = ([self.js.index(n) for n in ("left_ankle", "right_ankle")]  # the skating term's joints
+                     if float(self.scene_terms["skate_weight"]) > 0 else [])
         if self.scene_terms.get("bev_input"):
             self.bev_net = BevInput(int(m["feat_dim"]), int(self.scene_terms["bev_patch"]["size"]))
         # EMA copy of everything that generates (Karras et al. 2018): sampled outside training
@@ -428,8 +430,7 @@ class SGMModule(L.LightningModule):
             total = total + fw * lf
             logs["gen/floor"] = lf.detach()
         if sw > 0:
-            feet = [self.js.index(n) for n in ("left_ankle", "right_ankle")]
-            ls = foot_skating(X, sub["floor"], feet, self.fps, float(st["skate_height"]), float(st["skate_speed"]))
+            ls = foot_skating(X, sub["floor"], self.feet, self.fps, float(st["skate_height"]), float(st["skate_speed"]))
             total = total + sw * ls
             logs["gen/skate"] = ls.detach()
         return total
