@@ -10,8 +10,10 @@ import yaml
 
 from sgm.data.ground import BevSpec, ground_basis, mirror_floor, obstacle_field
 from sgm.metrics.controls import with_scene_of
+from sgm.models.critics import Motion
+from sgm.skeleton import GTA19
 from sgm.training.scene_terms import BevInput, bev_patch, clearance, field_distance, floor_contact, foot_skating, \
-    ground_velocities, heights
+    ground_velocities, heights, turned_negatives
 
 FLOOR = np.array([0.0, -1.0, 0.0, 1.5], dtype=np.float32)
 SPEC = BevSpec.from_config(yaml.safe_load((Path(__file__).parents[1] / "configs/model/sgm.yaml").read_text())
@@ -200,6 +202,9 @@ def test_the_other_view_control_swaps_the_image_and_the_obstacle_field_only():
     ("model.scene_terms.ground_frame=3", "model.scene_terms.ground_frame: expected true or false, got 3"),
     ("model.scene_terms.skate_weight=-1", "model.scene_terms.skate_weight must be >= 0"),
     ("model.scene_terms.skate_height=0", "model.scene_terms.skate_height"),
+    ("model.scene_terms.negatives=1", "model.scene_terms.negatives=1 must be below 1"),
+    ("model.scene_terms.negatives=-0.1", "model.scene_terms.negatives must be >= 0"),
+    ("model.scene_terms.negatives_min_yaw=200", "model.scene_terms.negatives_min_yaw=200 must be at most 180"),
 ])
 def test_bad_scene_terms_are_one_line(tiny_synth, tmp_path, override, message):
     from helpers import compose_cfg
@@ -238,3 +243,73 @@ def test_training_with_the_scene_terms_logs_them_and_keeps_paths_level(tiny_synt
     climb = (torch.diff(out["traj"], dim=2, prepend=torch.zeros_like(out["traj"][:, :, :1])) * batch["floor"][:, None, None, :3]).sum(-1)
     alpha, scale = float(model.hparams.model["alpha"]), float(model.scene_terms["vertical_scale"])
     assert float(climb.abs().max()) <= alpha * scale + 1e-6
+
+
+def _walk(n: int = 6, T: int = 16) -> tuple[Motion, torch.Tensor]:
+    """Walks from a start root 1.5 m above nothing in particular: each straight along a random
+    horizontal direction (OpenCV: up is -y), standing bodies whose neck is straight above the
+    ankles, and the start roots."""
+    g = torch.Generator().manual_seed(0)
+    ang = torch.rand(n, generator=g) * 6.28
+    step = torch.stack([torch.cos(ang), torch.zeros(n), torch.sin(ang)], -1) * 0.04  # metres / frame
+    vel = step[:, None].expand(n, T, 3).clone()
+    poses = torch.randn(n, T, GTA19.num_joints, 3, generator=g) * 0.1
+    neck, feet = GTA19.index("neck"), [GTA19.index("left_ankle"), GTA19.index("right_ankle")]
+    poses[:, :, neck] = torch.tensor([0.0, -0.6, 0.0])
+    poses[:, :, feet] = torch.tensor([0.0, 0.9, 0.0])
+    return Motion(vel, vel.cumsum(1), poses), torch.tensor([[0.3, 0.6, 4.0]]).expand(n, 3)
+
+
+@pytest.mark.parametrize("floor", [torch.tensor(FLOOR), torch.full((4,), float("nan"))], ids=["floor", "no floor"])
+def test_scene_negatives_turn_real_walks_by_at_least_the_minimum_yaw_and_keep_heights_and_speeds(floor):
+    real, start = _walk()
+    n = real.traj.shape[0]
+    out = turned_negatives(real, floor.expand(n, 4), "GTA19", 90.0, torch.Generator().manual_seed(1))
+    X = lambda m: m.poses + (start[:, None] + m.traj)[:, :, None]  # noqa: E731
+    # about the vertical (-y, the floor's normal or the body's ankles -> neck) through the start root
+    assert torch.allclose(X(out)[..., 1], X(real)[..., 1], atol=1e-5), "heights kept"
+    assert torch.allclose(out.velocities.norm(dim=-1), real.velocities.norm(dim=-1), atol=1e-6), "speeds kept"
+    assert torch.allclose(out.traj, out.velocities.cumsum(1), atol=1e-5), "the trajectory is its velocities' sum"
+    a, b = real.traj[:, -1, [0, 2]], out.traj[:, -1, [0, 2]]
+    cos = (a * b).sum(-1) / (a.norm(dim=-1) * b.norm(dim=-1))
+    assert float(cos.max()) <= 1e-5, "every walk turned by 90 degrees or more"
+    out0 = turned_negatives(real, floor.expand(n, 4), "GTA19", 0.0, torch.Generator().manual_seed(1))
+    assert not torch.allclose(out0.traj, out.traj), "the minimum yaw bounds the draw"
+
+
+def test_scene_negatives_replace_the_last_fakes_of_the_scene_critics_only(tiny_synth, tmp_path, monkeypatch):
+    """With model.scene_terms.negatives = 0.5 the projection and context critics see the turned
+    real motions of the batch's last rows in place of those rows' fakes; the trajectory and pose
+    critics see only fakes. Spied: negatives equal to the real rows give a gap of exactly 0."""
+    from helpers import compose_cfg
+
+    from sgm.training.module import real_motion
+    from sgm.training.train import make_datamodule, make_module
+
+    cfg = compose_cfg(tiny_synth, tmp_path, "ablation=mdpc", "model.scene_terms.negatives=0.5")
+    dm = make_datamodule(cfg)
+    dm.setup("fit")
+    m = make_module(cfg, dm, None)
+    batch = next(iter(dm.train_dataloader()))
+    B, real = batch["rgb"].shape[0], real_motion(batch)
+    enc = m.encoder(batch["rgb"])
+    ctx = m._context(batch, enc.feature.detach(), enc.depth.detach())
+    neg = m.scene_negatives(batch, real)
+    n = neg.traj.shape[0]
+    assert n == min(round(0.5 * B), B - 1) >= 1
+    floor, start = batch["floor"][-n:], batch["start_root"][-n:]
+    X = lambda mo: mo.poses + (start[:, None] + mo.traj)[:, :, None]  # noqa: E731
+    tail = Motion(*(x[-n:] for x in real))
+    assert torch.allclose(heights(X(neg), floor), heights(X(tail), floor), atol=1e-4)
+    assert not torch.allclose(neg.traj, tail.traj, atol=1e-3), "turned"
+    logs = {}
+    m.critic_objective(batch, ctx, real, logs)
+    assert {k for k in logs if k.endswith("neg_gap")} == {"critic/proj/neg_gap", "critic/context/neg_gap"}
+    monkeypatch.setattr(m, "scene_negatives", lambda b, r: Motion(*(x[-n:] for x in r)))
+    logs = {}
+    m.critic_objective(batch, ctx, real, logs)
+    for name in ("proj", "context"):
+        assert float(logs[f"critic/{name}/neg_gap"]) == 0.0, "the last rows are the negatives"
+        assert float(logs[f"critic/{name}/wdist"]) != 0.0
+    cfg0 = compose_cfg(tiny_synth, tmp_path, "ablation=mdpc")
+    assert make_module(cfg0, dm, None).scene_negatives(batch, real) is None, "off by default"

@@ -59,6 +59,9 @@ scene_terms:               # beyond the paper (issue 20, sgm.training.scene_term
   skate_weight: 0.0        # > 0: hinge on the horizontal speed of ankles in contact with the floor (foot skating)
   skate_height: 0.13       # metres: an ankle lower than this is in contact (the data's ankles stand 0.073-0.088 m high)
   skate_speed: 0.25        # m/s a foot in contact may slide before it costs (sgm-eval's skating threshold)
+  negatives: 0.0           # share of the scene critics' (proj, context) fakes replaced by real motions of the
+                           # same windows turned by a yaw >= negatives_min_yaw about the start root
+  negatives_min_yaw: 90.0  # degrees
   ground_frame: false      # true: trajectory velocities along the floor's axes, the vertical one x vertical_scale
   vertical_scale: 0.1
   bev_input: false         # true: the obstacle field around the start root, through a small CNN, joins the scene feature

@@ -55,7 +55,8 @@ from torch import Tensor, nn
 
 from sgm.data.ground import BevSpec
 from sgm.training.losses import berhu_loss, critic_loss, generator_loss, gradient_penalty
-from sgm.training.scene_terms import BevInput, bev_patch, clearance, floor_contact, foot_skating, ground_velocities
+from sgm.training.scene_terms import (BevInput, bev_patch, clearance, floor_contact, foot_skating, ground_velocities,
+                                      turned_negatives)
 from sgm.metrics.diversity import apd
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
 from sgm.models.build import ARCH_GENERATOR, build_critics, build_encoder, build_generators, check_arch
@@ -112,7 +113,10 @@ def absolute(motion: Motion, start_root: Tensor) -> Tensor:
 
 #: ``model.scene_terms`` of a model that uses none of them (checkpoints from before they existed)
 SCENE_TERMS_OFF = {"clearance_weight": 0.0, "floor_weight": 0.0, "skate_weight": 0.0, "ground_frame": False,
-                   "bev_input": False}
+                   "bev_input": False, "negatives": 0.0}
+
+#: The critics that judge a motion against its scene, the ones that read scene negatives
+SCENE_CRITICS = ("proj", "context")
 
 
 def needs_bev(model_cfg) -> bool:
@@ -352,6 +356,7 @@ class SGMModule(L.LightningModule):
         with torch.no_grad():
             fake = self.generate(cond.feature, batch["init_pose"], ground=batch.get("ground"))
         cond = cond._replace(frames=self._context_frames())
+        negatives = self.scene_negatives(batch, real)
         # lazy regularisation (StyleGAN2): the penalty every k-th critic step, weighted by k
         every = max(1, int(lcfg["gp_every"]))
         with_gp = self._critic_steps % every == 0
@@ -359,7 +364,11 @@ class SGMModule(L.LightningModule):
         total = torch.zeros((), device=self.device)
         for name, D in self.critics.items():
             fn = D.penalty_fn(cond)
-            r_in, f_in = D.inputs(real), D.inputs(fake)
+            f, n = fake, 0  # n: the last rows of the fakes that are scene negatives
+            if negatives is not None and name in SCENE_CRITICS:
+                n = negatives.traj.shape[0]
+                f = Motion(*(torch.cat([a[:-n], b]) for a, b in zip(fake, negatives)))
+            r_in, f_in = D.inputs(real), D.inputs(f)
             s_real, s_fake = fn(*r_in), fn(*f_in)
             lc = critic_loss(s_real.float(), s_fake.float(), drift=float(lcfg["drift"]))
             total = total + lc
@@ -369,9 +378,24 @@ class SGMModule(L.LightningModule):
                                       scale_by_target=bool(lcfg["gp_scale_by_target"]), generator=self.noise)
                 total = total + gp
                 logs[f"critic/{name}/gp"] = gp.detach() / every
-            logs[f"critic/{name}/wdist"] = (s_real.mean() - s_fake.mean()).detach().float()
+            gen_rows = s_fake[:len(s_fake) - n]
+            logs[f"critic/{name}/wdist"] = (s_real.mean() - gen_rows.mean()).detach().float()
+            if n:  # how far the real rows score above their own turned copies
+                logs[f"critic/{name}/neg_gap"] = (s_real[-n:] - s_fake[-n:]).mean().detach().float()
             logs[f"critic/{name}/loss"] = lc.detach()
         return total
+
+    def scene_negatives(self, batch: dict[str, Tensor], real: Motion) -> Motion | None:
+        """With ``scene_terms.negatives`` = w > 0: the real motions of the last round(w B) rows
+        turned by a yaw >= ``negatives_min_yaw`` (sgm.training.scene_terms.turned_negatives),
+        which replace the fakes of those rows for the scene critics; else None."""
+        w = float(self.scene_terms["negatives"])
+        n = min(int(round(w * real.traj.shape[0])), real.traj.shape[0] - 1)  # keep one generated row
+        if w <= 0 or n == 0:
+            return None
+        tail = Motion(*(x[-n:] for x in real))
+        return turned_negatives(tail, batch["floor"][-n:], self.js.name, float(self.scene_terms["negatives_min_yaw"]),
+                                self.noise)
 
     def generator_objective(self, batch: dict[str, Tensor], enc, cond: Condition,
                             logs: dict[str, Tensor]) -> Tensor:

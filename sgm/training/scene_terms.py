@@ -18,6 +18,13 @@ condition depth map (``sgm.data.ground``), and the gravity-aligned trajectory fr
   the start root, in the floor's axes, read by a small CNN whose output is added to the scene
   feature (zero-initialised: the model starts as the paper's), so that the generators and the
   critics that read the feature know where the obstacles are.
+* **scene negatives** (``turned_negatives``): a share of the scene critics' (projection,
+  context) fake rows is replaced by *real* motions of the same windows turned about the vertical
+  through the start root by a yaw of at least ``negatives_min_yaw`` degrees (negative data
+  augmentation, Sinha et al., ICLR 2021). A turned real path has real speed, turning and body
+  motion, so the only way to score it below the real one is to read where it goes in the scene
+  (into a box, a wall, out of the view): the critics are taught what the paper's critics are
+  meant to learn, and the generator step, which is unchanged, is judged by them.
 * **ground frame** (``ground_velocities``): the trajectory generator's three outputs become the
   velocity along the floor's two horizontal axes and, scaled by ``vertical_scale``, along its
   normal, so that a path stays level unless it climbs on purpose.
@@ -33,8 +40,11 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from sgm.data.ground import BevSpec
+from sgm.metrics.reference_rows import estimate_up, rotate
+from sgm.models.critics import Motion
 
-__all__ = ["BevInput", "bev_patch", "clearance", "floor_contact", "foot_skating", "ground_velocities", "heights"]
+__all__ = ["BevInput", "bev_patch", "clearance", "floor_contact", "foot_skating", "ground_velocities", "heights",
+           "turned_negatives"]
 
 
 def heights(X: Tensor, floor: Tensor) -> Tensor:
@@ -98,6 +108,28 @@ def foot_skating(X: Tensor, floor: Tensor, feet: list[int], fps: float, height: 
     h = heights(A, fl)
     contact = torch.sigmoid((float(height) - 0.5 * (h[:, 1:] + h[:, :-1])) / float(width))
     return (contact * F.relu(s - float(speed))).mean()
+
+
+def turned_negatives(real: Motion, floor: Tensor, joint_set: str, min_yaw_deg: float,
+                     generator: torch.Generator) -> Motion:
+    """``real`` turned about the vertical through its start root by a yaw of random sign and
+    magnitude uniform in [min_yaw_deg, 180] degrees. The vertical is the floor normal
+    (``floor`` (N, 4)); where the floor is unknown (NaN), the body's ankles -> neck direction
+    averaged over the frames (``sgm.metrics.reference_rows.estimate_up``). Heights above the
+    floor, speeds and the poses' shapes are those of ``real``."""
+    N = real.traj.shape[0]
+    known = _known(floor)
+    up = torch.nan_to_num(floor[:, :3]).to(real.traj.dtype)
+    if not bool(known.all()):
+        est = estimate_up(real.poses, joint_set).to(real.traj)
+        up = torch.where(known[:, None], up, est)
+    up = up / up.norm(dim=-1, keepdim=True).clamp(min=1e-9)
+    dev = generator.device
+    lo = torch.pi * float(min_yaw_deg) / 180.0
+    mag = lo + (torch.pi - lo) * torch.rand(N, generator=generator, device=dev)
+    sign = torch.randint(0, 2, (N,), generator=generator, device=dev) * 2 - 1
+    th = (sign * mag).to(device=real.traj.device, dtype=real.traj.dtype)
+    return Motion(*(rotate(x, up, th) for x in real))
 
 
 def ground_velocities(v: Tensor, basis: Tensor, vertical_scale: float) -> Tensor:

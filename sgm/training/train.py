@@ -306,6 +306,12 @@ def check_scene_terms(cfg: DictConfig) -> None:
     get_checked(cfg, "model.scene_terms.vertical_scale", float, 0)
     get_checked(cfg, "model.scene_terms.skate_height", float, 0, above=True)
     get_checked(cfg, "model.scene_terms.skate_speed", float, 0)
+    w = get_checked(cfg, "model.scene_terms.negatives", float, 0)
+    if w >= 1:
+        raise ConfigError(f"model.scene_terms.negatives={w} must be below 1 (a share of the scene critics' fakes)")
+    yaw = get_checked(cfg, "model.scene_terms.negatives_min_yaw", float, 0)
+    if yaw > 180:
+        raise ConfigError(f"model.scene_terms.negatives_min_yaw={yaw} must be at most 180 (degrees)")
     st = cfg.model.scene_terms
     low, high = get_checked(cfg, "model.scene_terms.floor_low", float), get_checked(cfg, "model.scene_terms.floor_high", float)
     if not low < high:
