@@ -236,6 +236,31 @@ def test_projection_critic_safe_behind_camera():
     assert torch.isfinite(out).all() and torch.isfinite(g).all()
 
 
+
+def test_projection_critic_depth_cue_reads_the_scene_depth_at_each_joint():
+    """model.critic.proj_depth: per joint, the map's depth at its pixel minus its own depth
+    (clipped), zero with validity 0 outside the map; gradients reach the joints through it."""
+    K = torch.tensor([[50.0, 0, S / 2], [0, 50.0, S / 2], [0, 0, 1]])[None]
+    depth = torch.full((1, 1, S, S), 5.0)
+    depth[..., :, : S // 2] = 3.0  # a wall nearer on the image's left half
+    c = ProjectionCritic(GTA19, F_DIM, image_size=S, hidden=16, depth_cue=True, depth_clip=2.0)
+    pts = torch.stack([_root_at(10.0, 16.0, 4.0, K[0]),   # left: 1 m behind the wall
+                       _root_at(50.0, 16.0, 4.0, K[0]),   # right: 1 m in front of the far surface
+                       _root_at(10.0, 16.0, 9.0, K[0]),   # left, far behind: clipped
+                       _root_at(-40.0, 16.0, 4.0, K[0])])[None, None]  # outside the map
+    rel = c.relative_depth(pts, K, depth)[0, 0]
+    assert torch.allclose(rel[:, 0], torch.tensor([-1.0, 1.0, -2.0, 0.0]), atol=1e-5)
+    assert torch.equal(rel[:, 1], torch.tensor([1.0, 1.0, 1.0, 0.0]))
+    Kb, start, traj, poses = _scene_inputs()
+    d = 2.0 + torch.rand(B, 1, S, S) * 3
+    x = poses.clone().requires_grad_(True)
+    out = c(x, traj, start, Kb, torch.randn(B, F_DIM), poses[:, 0], depth=d)
+    (g,) = torch.autograd.grad(out.sum(), x)
+    assert out.shape == (B,) and torch.isfinite(g).all() and g.abs().sum() > 0
+    with pytest.raises(ValueError, match="proj_depth=true needs the estimated depth map"):
+        c(poses, traj, start, Kb, torch.randn(B, F_DIM), poses[:, 0])
+
+
 def _root_at(u, v, z, K):
     return torch.tensor([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])
 

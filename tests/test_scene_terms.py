@@ -205,6 +205,7 @@ def test_the_other_view_control_swaps_the_image_and_the_obstacle_field_only():
     ("model.scene_terms.negatives=1", "model.scene_terms.negatives=1 must be below 1"),
     ("model.scene_terms.negatives=-0.1", "model.scene_terms.negatives must be >= 0"),
     ("model.scene_terms.negatives_min_yaw=200", "model.scene_terms.negatives_min_yaw=200 must be at most 180"),
+    ("ablation=mdp ablation.depth=false model.critic.proj_depth=true", "model.critic.proj_depth=true needs ablation.depth"),
 ])
 def test_bad_scene_terms_are_one_line(tiny_synth, tmp_path, override, message):
     from helpers import compose_cfg
@@ -213,7 +214,7 @@ def test_bad_scene_terms_are_one_line(tiny_synth, tmp_path, override, message):
     from sgm.training.train import validate_config
 
     with pytest.raises(ConfigError, match=message.replace("[", r"\[")) as info:
-        validate_config(compose_cfg(tiny_synth, tmp_path, override))
+        validate_config(compose_cfg(tiny_synth, tmp_path, *override.split()))
     assert "\n" not in str(info.value)
 
 
@@ -313,3 +314,21 @@ def test_scene_negatives_replace_the_last_fakes_of_the_scene_critics_only(tiny_s
         assert float(logs[f"critic/{name}/wdist"]) != 0.0
     cfg0 = compose_cfg(tiny_synth, tmp_path, "ablation=mdpc")
     assert make_module(cfg0, dm, None).scene_negatives(batch, real) is None, "off by default"
+
+
+def test_training_with_negatives_and_the_depth_cue_logs_the_gaps(tiny_synth, tmp_path):
+    """Two mdpc batches with scene negatives and the projection critic's depth cue: both scene
+    critics log the real rows' score above their turned copies, and the checkpoint's projection
+    critic reads depth."""
+    from helpers import compose_cfg
+
+    from sgm.eval import load_model
+    from sgm.training.train import train
+
+    res = train(compose_cfg(tiny_synth, tmp_path, "ablation=mdpc", "max_batches=2", "trainer.limit_val_batches=0",
+                            "sample_sheet=false", "quick_eval.windows=0", "logger=csv",
+                            "model.scene_terms.negatives=0.5", "model.critic.proj_depth=true"))
+    header = next((tmp_path / "run").rglob("metrics.csv")).read_text().splitlines()[0].split(",")
+    assert {"train/critic/proj/neg_gap", "train/critic/context/neg_gap"} <= set(header)
+    assert not any(h.startswith(("train/critic/traj/neg", "train/critic/pose/neg")) for h in header)
+    assert load_model(res["checkpoint"]).critics["proj"].depth_cue

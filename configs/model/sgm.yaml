@@ -31,6 +31,8 @@ critic:
   pose_rich: true          # D_pose also reads joint velocities, bone-length changes and the root velocity
   pose_hidden: null         # D_pose width (null: critic_hidden)
   motion_hidden: null       # the csgn row's single motion critic (null: 2 x critic_hidden, D_traj + D_pose)
+  proj_depth: false        # beyond the paper: D_proj also reads, at each projected joint, the estimated scene depth
+                           # there minus the joint's depth (needs ablation.depth; off in the paper's rows)
   frame: false             # a per-frame pose critic beside the others (the Two-Stage GAN baseline's spatial critic)
   frame_hidden: null       # its width (null: 2 x critic_hidden)
 traj_vel_scale: 0.02       # D_traj reads velocities / this (metres/frame; 0.02 m/frame = 0.6 m/s -> 1)

@@ -107,7 +107,8 @@ def build_critics(m: dict[str, Any], a: dict[str, Any], arch: str, js: JointSet,
     if cc.get("frame", False):
         critics["frame"] = FrameCritic(js, feat, hidden=int(cc.get("frame_hidden") or 2 * ch))
     if a["projection"]:
-        critics["proj"] = ProjectionCritic(js, feat, image_size=crop_size, hidden=ch, antialias=aa)
+        critics["proj"] = ProjectionCritic(js, feat, image_size=crop_size, hidden=ch, antialias=aa,
+                                           depth_cue=bool(cc.get("proj_depth", False)))
     if a["context"]:
         c = m["context"]
         critics["context"] = ContextCritic(feat, image_size=crop_size, crop_size=c["crop_size"],

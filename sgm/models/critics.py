@@ -286,16 +286,38 @@ class ProjectionCritic(Critic):
     s = log(fy / (H z)) (log pixels-per-metre relative to the crop height; z clamped at z_min).
     With ``init_pose`` the projected frame 0 (start_root + init_pose) is appended as 3 more
     channels, broadcast over time. Graph convs with graph downsampling, global average pooling
-    over time. ``forward(poses, traj, start_root, intrinsics, scene, init_pose=None) -> (B,)``.
+    over time. ``forward(poses, traj, start_root, intrinsics, scene, init_pose=None, depth=None)
+    -> (B,)``.
+
+    ``depth_cue`` (beyond the paper, ``model.critic.proj_depth``): two more channels per joint
+    and frame, the (estimated) scene depth at the joint's pixel minus the joint's depth (metres,
+    clipped at +-``depth_clip``; negative: the joint is behind the visible surface, inside a box
+    or a wall or under the floor) and whether the pixel is inside the map (the cue is 0 outside).
+    The paper gives this relative-depth cue to the context critic only, along the root's path.
     """
 
     def __init__(self, joint_set: JointSet, scene_dim: int, image_size: int | tuple[int, int] = 128,
-                 hidden: int = 64, z_min: float = 0.05, slope: float = 0.2, antialias: bool = False):
+                 hidden: int = 64, z_min: float = 0.05, slope: float = 0.2, antialias: bool = False,
+                 depth_cue: bool = False, depth_clip: float = 2.0):
         super().__init__()
         self.image_size, self.z_min = _size2(image_size), float(z_min)
+        self.depth_cue, self.depth_clip = bool(depth_cue), float(depth_clip)
         e = hidden // 2
         self.cond = _CondHead(scene_dim, e, hidden, slope)
-        self.body = _GraphCriticBody(joint_set, 6 + e, hidden, antialias=antialias)
+        self.body = _GraphCriticBody(joint_set, 6 + 2 * self.depth_cue + e, hidden, antialias=antialias)
+
+    def relative_depth(self, points: Tensor, intrinsics: Tensor, depth: Tensor) -> Tensor:
+        """points (B, T, J, 3) -> (B, T, J, 2): the scene depth at each point's pixel minus the
+        point's depth (clipped), and the pixel's validity (inside the map)."""
+        B, T, J, _ = points.shape
+        if tuple(depth.shape[-2:]) != self.image_size:
+            raise ValueError(f"depth map is {tuple(depth.shape[-2:])}; this critic was built for {self.image_size}")
+        uvn, z, _ = project_points(points, intrinsics, self.image_size, self.z_min)
+        valid = (uvn.detach().abs() <= 1.0).all(-1).to(points.dtype)  # (B, T, J)
+        d = F.grid_sample(depth.to(points.dtype), uvn.reshape(B, T, J, 2), mode="bilinear", padding_mode="border",
+                          align_corners=False)[:, 0]
+        rel = (d - z).clamp(-self.depth_clip, self.depth_clip) * valid
+        return torch.stack([rel, valid], -1)
 
     def features(self, points: Tensor, intrinsics: Tensor) -> Tensor:
         """points (B, ..., 3) -> (B, ..., 3) = (u_n, v_n, log(fy / (H z)))."""
@@ -305,10 +327,14 @@ class ProjectionCritic(Critic):
         return torch.cat([uvn, torch.log(fy / (self.image_size[0] * z))[..., None]], dim=-1)
 
     def forward(self, poses: Tensor, traj: Tensor, start_root: Tensor, intrinsics: Tensor, scene: Tensor,
-                init_pose: Tensor | None = None) -> Tensor:
+                init_pose: Tensor | None = None, depth: Tensor | None = None) -> Tensor:
         B, T, J, _ = poses.shape
         X = poses + (start_root[:, None, :] + traj)[:, :, None, :]
         f = self.features(X, intrinsics)  # (B, T, J, 3)
+        if self.depth_cue:
+            if depth is None:
+                raise ValueError("model.critic.proj_depth=true needs the estimated depth map (ablation.depth=true)")
+            f = torch.cat([f, self.relative_depth(X, intrinsics, depth)], dim=-1)
         f0 = self.features(init_pose + start_root[:, None, :], intrinsics) if init_pose is not None else torch.zeros_like(f[:, 0])
         x = torch.cat([f, f0[:, None].expand(-1, T, -1, -1)], dim=-1).permute(0, 3, 1, 2)
         e = self.cond.cond(scene, None)
@@ -318,7 +344,8 @@ class ProjectionCritic(Critic):
     reads = ("poses", "traj")
 
     def score(self, motion: Motion, cond: Condition) -> Tensor:
-        return self(motion.poses, motion.traj, cond.start_root, cond.intrinsics, cond.feature, cond.init_pose)
+        return self(motion.poses, motion.traj, cond.start_root, cond.intrinsics, cond.feature, cond.init_pose,
+                    cond.depth if self.depth_cue else None)
 
 
 class ContextCritic(Critic):

@@ -178,6 +178,9 @@ def validate_config(cfg: DictConfig) -> None:
     if a.context and not a.depth:
         raise ConfigError("ablation.context=true needs ablation.depth=true: the context critic reads the "
                           "encoder's estimated depth map (C without D is not a valid row)")
+    if a.projection and OmegaConf.select(cfg, "model.critic.proj_depth") and not a.depth:
+        raise ConfigError("model.critic.proj_depth=true needs ablation.depth=true: the projection critic then reads "
+                          "the encoder's estimated depth map")
     get_checked(cfg, "model.alpha", float)
     get_checked(cfg, "model.sigma_min", float)
     get_checked(cfg, "model.sigma_max", float)
