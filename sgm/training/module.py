@@ -32,8 +32,10 @@ for every sample drawn outside training), ``loss.diversity_weight`` / ``diversit
 mode-seeking term on two samples for each of half the batch's conditions), ``loss.gp_every``
 (lazy penalty) and ``loss.context_frames`` (the context critic on a random evenly spaced subset
 of frames). Beyond the paper, off by default (``model.scene_terms``, sgm.training.scene_terms,
-probed in docs/results/scene_probes.md): the gravity-aligned trajectory frame, the floor and
-clearance terms and the bird's-eye obstacle input.
+probed in docs/results/scene_probes.md): the gravity-aligned trajectory frame, the floor,
+clearance and skating terms, the bird's-eye obstacle input and the scene critics' negatives
+(real motions turned away from their path, ``scene_negatives``); and ``model.critic.proj_depth``,
+the projection critic's relative-depth cue.
 
 Motion convention: T = window_length - 1 generated frames; ``traj[:, t]`` is the root of frame
 t + 1 relative to the start root (camera frame of the condition image, metres), ``velocities``
