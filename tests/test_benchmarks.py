@@ -74,3 +74,26 @@ def test_non_collision_counts_do_not_depend_on_the_workers():
     with pytest.raises(ValueError, match="workers"):
         NonCollisionRatio(workers=0)
 
+
+
+def test_a_widened_projection_critic_scores_as_before_until_it_learns_the_cue():
+    """benchmarks/widen_proj_critic.py: the depth cue's input channels enter with zero weights,
+    so the widened critic with the cue scores exactly what the original scored without it."""
+    from widen_proj_critic import widen
+
+    from sgm.models.critics import ProjectionCritic
+    from sgm.skeleton import GTA19
+
+    torch.manual_seed(0)
+    plain = ProjectionCritic(GTA19, 8, image_size=16, hidden=16)
+    cue = ProjectionCritic(GTA19, 8, image_size=16, hidden=16, depth_cue=True)
+    state = widen({"state_dict": {f"critics.proj.{k}": v.clone() for k, v in plain.state_dict().items()},
+                   "hyper_parameters": {"model": {"critic": {"proj_depth": False}}}})
+    cue.load_state_dict({k.removeprefix("critics.proj."): v for k, v in state["state_dict"].items()})
+    assert state["hyper_parameters"]["model"]["critic"]["proj_depth"] is True
+    K = torch.tensor([[20.0, 0, 8], [0, 20.0, 8], [0, 0, 1]]).expand(2, 3, 3)
+    poses, traj = torch.randn(2, 16, 19, 3) * 0.3, torch.randn(2, 16, 3).cumsum(1) * 0.05
+    start, scene = torch.tensor([[0.0, 0.2, 3.0], [0.3, 0.1, 4.0]]), torch.randn(2, 8)
+    depth = 1.0 + 4 * torch.rand(2, 1, 16, 16)
+    assert torch.allclose(cue(poses, traj, start, K, scene, poses[:, 0], depth=depth),
+                          plain(poses, traj, start, K, scene, poses[:, 0]), atol=1e-6)
