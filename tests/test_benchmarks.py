@@ -97,3 +97,29 @@ def test_a_widened_projection_critic_scores_as_before_until_it_learns_the_cue():
     depth = 1.0 + 4 * torch.rand(2, 1, 16, 16)
     assert torch.allclose(cue(poses, traj, start, K, scene, poses[:, 0], depth=depth),
                           plain(poses, traj, start, K, scene, poses[:, 0]), atol=1e-6)
+
+
+def test_critic_only_training_moves_the_scene_critics_alone_and_widens_their_gap(tiny_ckpts, tiny_synth):
+    """benchmarks/critic_capacity.py: the projection and context critics learn to score real
+    windows above their turned copies (the gap they are trained on grows), and nothing else of
+    the model changes."""
+    from critic_capacity import train_scene_critics
+
+    from sgm.data.datamodule import WindowDataset, collate_windows
+    from sgm.data.windows import WindowSpec
+    from sgm.eval import load_model
+
+    model = load_model(tiny_ckpts["FullModelMG"])
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    hp = model.hparams
+    ds = WindowDataset(tiny_synth, "train", WindowSpec(int(hp.window_length), int(hp.data["window_step"]),
+                                                       hp.data["crop_px"], int(hp.crop_size)))
+    batch = [collate_windows([ds[i] for i in range(8)])]  # one batch, seen every step
+    gaps = train_scene_critics(model, batch, ["proj", "context"], 40, lr=2e-3)
+    after = model.state_dict()
+    changed = {k.split(".")[1] if k.startswith("critics.") else k.split(".")[0]
+               for k in before if not torch.equal(before[k], after[k])}
+    assert changed == {"proj", "context"}, changed
+    for n in ("proj", "context"):
+        first, last = np.mean([g[n] for g in gaps[:5]]), np.mean([g[n] for g in gaps[-5:]])
+        assert last > first + 1e-3, (n, first, last)

@@ -1,0 +1,140 @@
+"""Can a scene critic learn to see a collision when it is told directly? Critic-only training.
+
+From a checkpoint, the scene critics (projection, context) are trained alone, the encoder and
+the generators frozen and no generated motion drawn: each step scores real training windows
+against the same windows turned about the start root by a yaw of 90-180 degrees
+(``sgm.training.scene_terms.turned_negatives``), with the checkpoint's WGAN-GP loss (penalty on
+real-turned interpolates). Every ``--every`` steps the critic check (``sgm.eval.critic_check``,
+uniform yaws, so about half the pairs are turned by less than 90 degrees) is read on the
+validation split. A critic that does not pass it here, where the supervision is given, cannot
+learn it from the GAN game either: its inputs do not show the collision. ``--true-depth`` feeds
+the stored depth maps instead of the encoder's estimate (is the estimate what hides the scene?).
+
+    python benchmarks/critic_capacity.py --ckpt runs/probes/A_paper/checkpoints/last.ckpt \
+        --data-root data/synth_default --steps 300 --every 100 [--true-depth] \
+        --out docs/results/scene_probes/critic_capacity_A
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from sgm.data.datamodule import WindowDataset, collate_windows
+from sgm.data.windows import WindowSpec
+from sgm.eval import load_model
+from sgm.eval.critic_check import critic_check
+from sgm.provenance import git_revision
+from sgm.training.losses import critic_loss, gradient_penalty
+from sgm.training.module import SCENE_CRITICS, SGMModule, needs_bev, real_motion
+from sgm.training.scene_terms import turned_negatives
+
+
+def train_scene_critics(model: SGMModule, loader, names: list[str], steps: int, lr: float, true_depth: bool = False,
+                        seed: int = 0, every: int = 0, on_check=None) -> list[dict[str, float]]:
+    """``steps`` Adam steps on the critics ``names`` alone (real vs turned, the checkpoint's
+    WGAN-GP loss); ``on_check(step)`` after every ``every`` steps. Returns, per step, each
+    critic's mean score of the real rows minus their turned copies (before the step)."""
+    o, lc = model.hparams.optim, model.hparams.loss
+    opt = torch.optim.Adam([q for n in names for q in model.critics[n].parameters()], lr=lr, betas=tuple(o["betas"]))
+    noise = torch.Generator().manual_seed(seed + 1)
+    model.eval()  # throughout: the frozen encoder's batch norm stays as trained
+    gaps: list[dict[str, float]] = []
+    while len(gaps) < steps:
+        for batch in loader:
+            if len(gaps) >= steps:
+                break
+            real = real_motion(batch)
+            with torch.no_grad():
+                enc = model.encoder(batch["rgb"])
+                cond = model._context(batch, model.scene_feature(enc.feature, batch),
+                                      batch["depth"] if true_depth else enc.depth)
+                cond = cond._replace(frames=model._context_frames())
+                neg = turned_negatives(real, batch["floor"], model.js.name, 90.0, noise)
+            total, gap = torch.zeros(()), {}
+            for n in names:
+                D = model.critics[n]
+                fn = D.penalty_fn(cond)
+                r_in, f_in = D.inputs(real), D.inputs(neg)
+                s_r, s_f = fn(*r_in), fn(*f_in)
+                total = total + critic_loss(s_r, s_f, drift=float(lc["drift"])) + gradient_penalty(
+                    fn, r_in, f_in, weight=float(lc["gp_weight"]), target=float(lc["gp_target"]),
+                    scale_by_target=bool(lc["gp_scale_by_target"]), generator=noise)
+                gap[n] = float((s_r - s_f).mean())
+            opt.zero_grad(set_to_none=True)
+            total.backward()
+            opt.step()
+            gaps.append(gap)
+            if every and len(gaps) % every == 0 and on_check is not None:
+                on_check(len(gaps))
+                model.eval()
+    return gaps
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--ckpt", required=True)
+    p.add_argument("--data-root", required=True)
+    p.add_argument("--steps", type=int, default=300)
+    p.add_argument("--every", type=int, default=100)
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--lr", type=float, default=None, help="default: the checkpoint's critic learning rate")
+    p.add_argument("--windows", type=int, default=256, help="windows of the validation critic check")
+    p.add_argument("--true-depth", action="store_true")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="docs/results/critic_capacity")
+    a = p.parse_args(argv)
+    torch.manual_seed(a.seed)
+    t0 = time.time()
+    model = load_model(a.ckpt)
+    hp = model.hparams
+    names = [n for n in SCENE_CRITICS if n in model.critics]
+    if not names:
+        sys.exit(f"{a.ckpt}: the model has no scene critic (projection or context)")
+    spec = WindowSpec(int(hp.window_length), int(hp.data["window_step"]), hp.data["crop_px"], int(hp.crop_size))
+    bev = model.bev_spec if needs_bev(hp.model) else None
+    train, val = (WindowDataset(a.data_root, s, spec, bev=bev) for s in ("train", "val"))
+    o = hp.optim
+    lr = float(a.lr or o["lr_critic"] or o["lr"])
+    loader = torch.utils.data.DataLoader(train, batch_size=a.batch_size, shuffle=True, drop_last=True,
+                                         collate_fn=collate_windows, generator=torch.Generator().manual_seed(a.seed))
+
+    def check(step: int) -> dict:
+        res = critic_check(model, val, a.windows, a.seed, true_depth=a.true_depth)
+        row = {"step": step, **{n: res["critics"][n] for n in names}}
+        print(json.dumps(row), flush=True)
+        history.append(row)
+        return row
+
+    history: list[dict] = []
+    check(0)
+    gaps = train_scene_critics(model, loader, names, a.steps, lr, a.true_depth, a.seed, a.every, check)
+    last = gaps[-20:]
+    res = {"command": "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])]),
+           "revision": git_revision(), "machine": f"{platform.node()} ({platform.machine()})", "ckpt": a.ckpt,
+           "lr": lr, "true_depth": a.true_depth, "history": history, "seconds": round(time.time() - t0, 1),
+           "train_gap_last20": {n: sum(g[n] for g in last) / max(1, len(last)) for n in names}}
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(res, indent=1))
+    lines = [f"# Scene critics trained alone on real vs turned ({'stored' if a.true_depth else 'estimated'} depth)",
+             "", f"- command: `{res['command']}`", f"- revision {res['revision']}, machine {res['machine']}, "
+             f"{res['seconds']} s, critic lr {lr:g}", "",
+             "Critic check on val (share of pairs where the real path scores higher; colliding pairs in brackets):", "",
+             "| step | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for h in history:
+        lines.append(f"| {h['step']} | " + " | ".join(f"{h[n]['real_higher']:.2f} ({h[n]['real_higher_colliding']:.2f})"
+                                                    for n in names) + " |")
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return res
+
+
+if __name__ == "__main__":
+    main()
