@@ -66,7 +66,7 @@ def train_scene_critics(model: SGMModule, loader, names: list[str], steps: int, 
                 total = total + critic_loss(s_r, s_f, drift=float(lc["drift"])) + gradient_penalty(
                     fn, r_in, f_in, weight=float(lc["gp_weight"]), target=float(lc["gp_target"]),
                     scale_by_target=bool(lc["gp_scale_by_target"]), generator=noise)
-                gap[n] = float((s_r - s_f).mean())
+                gap[n] = float((s_r - s_f).detach().mean())
             opt.zero_grad(set_to_none=True)
             total.backward()
             opt.step()
