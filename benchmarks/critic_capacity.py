@@ -6,8 +6,9 @@ against the same windows turned about the start root by a yaw of 90-180 degrees
 (``sgm.training.scene_terms.turned_negatives``), with the checkpoint's WGAN-GP loss (penalty on
 real-turned interpolates). Every ``--every`` steps the critic check (``sgm.eval.critic_check``,
 uniform yaws, so about half the pairs are turned by less than 90 degrees) is read on the
-validation split. A critic that does not pass it here, where the supervision is given, cannot
-learn it from the GAN game either: its inputs do not show the collision. ``--true-depth`` feeds
+validation split (``--check-split``). A critic that does not pass it here, where the
+supervision is given, cannot learn it from the GAN game either: its inputs do not show the
+collision. ``--true-depth`` feeds
 the stored depth maps instead of the encoder's estimate (is the estimate what hides the scene?).
 
     python benchmarks/critic_capacity.py --ckpt runs/probes/A_paper/checkpoints/last.ckpt \
@@ -85,7 +86,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--every", type=int, default=100)
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--lr", type=float, default=None, help="default: the checkpoint's critic learning rate")
-    p.add_argument("--windows", type=int, default=256, help="windows of the validation critic check")
+    p.add_argument("--windows", type=int, default=256, help="windows of the critic check")
+    p.add_argument("--check-split", default="val", help="the split the critic check reads (never test for choices)")
     p.add_argument("--true-depth", action="store_true")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="docs/results/critic_capacity")
@@ -99,7 +101,7 @@ def main(argv: list[str] | None = None) -> dict:
         sys.exit(f"{a.ckpt}: the model has no scene critic (projection or context)")
     spec = WindowSpec(int(hp.window_length), int(hp.data["window_step"]), hp.data["crop_px"], int(hp.crop_size))
     bev = model.bev_spec if needs_bev(hp.model) else None
-    train, val = (WindowDataset(a.data_root, s, spec, bev=bev) for s in ("train", "val"))
+    train, val = (WindowDataset(a.data_root, s, spec, bev=bev) for s in ("train", a.check_split))
     o = hp.optim
     lr = float(a.lr or o["lr_critic"] or o["lr"])
     loader = torch.utils.data.DataLoader(train, batch_size=a.batch_size, shuffle=True, drop_last=True,
@@ -118,7 +120,8 @@ def main(argv: list[str] | None = None) -> dict:
     last = gaps[-20:]
     res = {"command": "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])]),
            "revision": git_revision(), "machine": f"{platform.node()} ({platform.machine()})", "ckpt": a.ckpt,
-           "lr": lr, "true_depth": a.true_depth, "history": history, "seconds": round(time.time() - t0, 1),
+           "lr": lr, "true_depth": a.true_depth, "check_split": a.check_split, "history": history,
+           "seconds": round(time.time() - t0, 1),
            "train_gap_last20": {n: sum(g[n] for g in last) / max(1, len(last)) for n in names}}
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -126,7 +129,8 @@ def main(argv: list[str] | None = None) -> dict:
     lines = [f"# Scene critics trained alone on real vs turned ({'stored' if a.true_depth else 'estimated'} depth)",
              "", f"- command: `{res['command']}`", f"- revision {res['revision']}, machine {res['machine']}, "
              f"{res['seconds']} s, critic lr {lr:g}", "",
-             "Critic check on val (share of pairs where the real path scores higher; colliding pairs in brackets):", "",
+             f"Critic check on {a.check_split} (share of pairs where the real path scores higher; "
+             "colliding pairs in brackets):", "",
              "| step | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     for h in history:
         lines.append(f"| {h['step']} | " + " | ".join(f"{h[n]['real_higher']:.2f} ({h[n]['real_higher_colliding']:.2f})"
