@@ -314,6 +314,8 @@ def test_scene_negatives_replace_the_last_fakes_of_the_scene_critics_only(tiny_s
         assert float(logs[f"critic/{name}/wdist"]) != 0.0
     cfg0 = compose_cfg(tiny_synth, tmp_path, "ablation=mdpc")
     assert make_module(cfg0, dm, None).scene_negatives(batch, real) is None, "off by default"
+    cfg_m = compose_cfg(tiny_synth, tmp_path, "ablation=md", "model.scene_terms.negatives=0.5")
+    assert make_module(cfg_m, dm, None).scene_negatives(batch, real) is None, "no scene critic, nothing drawn"
 
 
 def test_training_with_negatives_and_the_depth_cue_logs_the_gaps(tiny_synth, tmp_path):

@@ -393,7 +393,7 @@ class SGMModule(L.LightningModule):
         which replace the fakes of those rows for the scene critics; else None."""
         w = float(self.scene_terms["negatives"])
         n = min(int(round(w * real.traj.shape[0])), real.traj.shape[0] - 1)  # keep one generated row
-        if w <= 0 or n == 0:
+        if w <= 0 or n == 0 or not any(c in self.critics for c in SCENE_CRITICS):
             return None
         tail = Motion(*(x[-n:] for x in real))
         return turned_negatives(tail, batch["floor"][-n:], self.js.name, float(self.scene_terms["negatives_min_yaw"]),
