@@ -13,7 +13,8 @@ JSON. Parts:
   (new: bf16 features, one thread); also the FID values, to check they agree within 1 %;
 - ``collision``: the non-collision ratio of 10,000 walkers against 320x180-point clouds
   (``benchmarks/collision_speed.py``'s scene; new: two threads over chunks), with the counts;
-- ``erd``: training the ERD bundle of ``--root`` (not saved; new: two extractors at once);
+- ``erd``: training the ERD bundle of ``--root`` (each revision's ``erd.workers``), and whether the
+  two bundles' weights are bitwise the same;
 - ``eval``: ``sgm-eval`` of ``--ckpt`` with ``--eval-windows`` windows x K = 5 on both test splits,
   this checkout both times: "old" with the speed options off (``SLOW_EVAL``: no feature thread,
   float32 features, no reference cache; the old revision cannot load today's checkpoints), "new"
@@ -100,10 +101,25 @@ def _collision_part(motions: int) -> dict:
             "collision_free": np.asarray(metric.collision_free).tolist(), "non_collision_ave": float(res["mean"])}
 
 
+def _erd_workers() -> dict:
+    """The revision's own ``erd.workers`` (its configs/eval.yaml), 2 before that key existed but the
+    argument did, nothing before the argument existed."""
+    import sgm
+    from sgm.metrics.erd import train_erd_bundle
+
+    if "workers" not in inspect.signature(train_erd_bundle).parameters:
+        return {}
+    cfg = Path(sgm.__file__).resolve().parent.parent / "configs" / "eval.yaml"
+    from omegaconf import OmegaConf
+
+    workers = OmegaConf.select(OmegaConf.load(cfg), "erd.workers") if cfg.is_file() else None
+    return {"workers": int(workers) if workers is not None else 2}
+
+
 def _erd_part(root: str, out: str) -> dict:
     from sgm.metrics.erd import train_erd_bundle
 
-    kw = {"workers": 2} if "workers" in inspect.signature(train_erd_bundle).parameters else {}
+    kw = _erd_workers()
     t0 = time.perf_counter()
     train_erd_bundle(root, path=out, progress=False, **kw)
     return {"part": "erd", "total_s": round(time.perf_counter() - t0, 1), **kw, "bundle": out}
@@ -174,6 +190,19 @@ def _run_part(args: argparse.Namespace) -> dict:
 
 
 # ----------------------------------------------------------------------------------------- driver
+def _same_weights(a: str, b: str) -> bool:
+    """Whether two ERD bundle files hold bitwise the same extractors."""
+    import torch
+
+    from sgm.metrics.erd import load_erd_bundle
+
+    x, y = load_erd_bundle(a), load_erd_bundle(b)
+    if x.lengths != y.lengths:
+        return False
+    return all(torch.equal(p, q) for L in x.lengths
+               for p, q in zip(x.models[L].state_dict().values(), y.models[L].state_dict().values()))
+
+
 def _spawn(tree: Path, part: str, extra: list[str], env: dict) -> dict:
     cmd = [sys.executable, str(REPO / "benchmarks" / "eval_speed.py"), "--part", part, *extra]
     e = dict(env, PYTHONPATH=str(tree), OMP_NUM_THREADS="1")
@@ -258,6 +287,8 @@ def main(argv=None) -> None:
                 line["compute_s"] = [o.get("compute_s"), n.get("compute_s")]
             if part == "collision":
                 line["counts_identical"] = o.get("collision_free") == n.get("collision_free")
+            if part == "erd" and o.get("bundle") and n.get("bundle"):
+                line["weights_identical"] = _same_weights(o["bundle"], n["bundle"])
             print(json.dumps({"summary": line}))
     finally:
         subprocess.run(["git", "worktree", "remove", "--force", str(old_tree)], cwd=REPO, capture_output=True)

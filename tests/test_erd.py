@@ -1,5 +1,6 @@
 """ERD feature extractors: features, clips, training, bundles (sgm.metrics.erd)."""
 
+import contextlib
 import numpy as np
 import pytest
 import torch
@@ -104,6 +105,19 @@ def test_fit_loss_goes_down_and_deterministic():
     assert h3["noise"] == [0.0, 0.1, 0.1]
 
 
+def test_foreach_adam_trains_the_weights_of_the_per_tensor_loop(monkeypatch):
+    """fit_erd's Adam runs foreach (faster); the claim is that it changes no bit of the weights."""
+    clips = cut_clips(walk_motions(48), 16)
+    kw = dict(epochs=2, batch_size=16, seed=1, progress=False, **TINY)
+    fast, _, h_fast = fit_erd(clips, 12, **kw)
+    adam = torch.optim.Adam
+    monkeypatch.setattr(torch.optim, "Adam", lambda params, **a: adam(params, **{**a, "foreach": False}))
+    slow, _, h_slow = fit_erd(clips, 12, **kw)
+    assert h_fast["loss"] == h_slow["loss"] and h_fast["clean_loss"][-1] < h_fast["clean_loss"][0]
+    for (k, a), b in zip(fast.state_dict().items(), slow.state_dict().values()):
+        assert torch.equal(a, b), k
+
+
 def test_train_erd_on_tiny_synth(tiny_synth):
     motions, info = load_window_motions(tiny_synth, "train")
     assert motions.shape[1:] == (64, 19, 3) and info["joint_set"] == "GTA19" and info["fps"] == 30.0
@@ -117,9 +131,14 @@ def test_train_erd_on_tiny_synth(tiny_synth):
 
 @pytest.fixture(scope="module")
 def small_bundle(tiny_synth):
+    """A bundle saved at its default place inside the session's shared tiny benchmark, removed
+    again afterwards so that no other test sees it."""
     bundle, path = train_erd_bundle(tiny_synth, lengths=(16, 32), epochs=1, max_clips=64, save=True,
                                     progress=False, **TINY)
-    return bundle, path
+    yield bundle, path
+    path.unlink(missing_ok=True)
+    with contextlib.suppress(OSError):  # only if nothing else was put there
+        path.parent.rmdir()
 
 
 def test_bundle_metadata(small_bundle, tiny_synth):
@@ -173,12 +192,13 @@ def test_norm_round_trip():
     assert np.isfinite(MotionNorm.fit(torch.zeros(3, 2)).std.numpy()).all()
 
 
-def test_bundle_trained_on_two_threads_has_the_weights_of_one(tiny_synth, tmp_path):
-    kw = dict(lengths=(8, 16), epochs=1, max_clips=64, save=False, progress=False, amp=False, **TINY)
+def test_bundle_trained_on_several_threads_has_the_weights_of_one(tiny_synth, tmp_path):
+    kw = dict(lengths=(8, 16, 32), epochs=1, max_clips=64, save=False, progress=False, amp=False, **TINY)
     one, _ = train_erd_bundle(tiny_synth, workers=1, **kw)
-    two, _ = train_erd_bundle(tiny_synth, workers=2, **kw)
+    for workers in (2, 3):  # 3: more threads than the machine's two cores, as eval.yaml sets
+        many, _ = train_erd_bundle(tiny_synth, workers=workers, **kw)
+        for L in (8, 16, 32):
+            for (k, a), b in zip(one.models[L].state_dict().items(), many.models[L].state_dict().values()):
+                assert torch.equal(a, b), (workers, L, k)
     assert torch.get_num_threads() >= 1
-    for L in (8, 16):
-        for (k, a), b in zip(one.models[L].state_dict().items(), two.models[L].state_dict().values()):
-            assert torch.equal(a, b), (L, k)
     assert not torch.equal(one.models[8].lstm.weight_hh_l0, one.models[16].lstm.weight_hh_l0)  # own seeds
