@@ -60,8 +60,7 @@ erd:
   amp: bf16              # features under bf16 autocast (null: float32); Motion FID within 0.1 % of float32
   lengths: [16, 32, 64]
   epochs: 10
-  workers: 3             # extractors trained at once, one thread each (the weights do not depend on it;
-                         # three share two cores faster than two at a time leave the third alone)
+  workers: 2             # threads the extractors train on, taking turns step by step (the weights do not depend on it)
 
 defaults:
   - hydra: default

@@ -195,7 +195,7 @@ def test_norm_round_trip():
 def test_bundle_trained_on_several_threads_has_the_weights_of_one(tiny_synth, tmp_path):
     kw = dict(lengths=(8, 16, 32), epochs=1, max_clips=64, save=False, progress=False, amp=False, **TINY)
     one, _ = train_erd_bundle(tiny_synth, workers=1, **kw)
-    for workers in (2, 3):  # 3: more threads than the machine's two cores, as eval.yaml sets
+    for workers in (2, 3):  # 2: three extractors taking turns on two threads; 3: one thread each
         many, _ = train_erd_bundle(tiny_synth, workers=workers, **kw)
         for L in (8, 16, 32):
             for (k, a), b in zip(one.models[L].state_dict().items(), many.models[L].state_dict().values()):

@@ -393,14 +393,68 @@ def fit_erd(clips, root: int, *, epochs: int = 10, batch_size: int = 128, lr: fl
     """
     device = torch.device(device)
     with torch_threads(num_threads if device.type == "cpu" else None):
-        return _fit_erd(clips, root, epochs=epochs, batch_size=batch_size, lr=lr, noise_schedule=noise_schedule,
-                        seed=seed, device=device, enc=enc, lstm=lstm, layers=layers, dec=dec, dropout=dropout,
-                        grad_clip=grad_clip, probe_clips=probe_clips, amp=amp, progress=progress, desc=desc)
+        return _run(_fit_erd_steps(clips, root, epochs=epochs, batch_size=batch_size, lr=lr,
+                                   noise_schedule=noise_schedule, seed=seed, device=device, enc=enc, lstm=lstm,
+                                   layers=layers, dec=dec, dropout=dropout, grad_clip=grad_clip,
+                                   probe_clips=probe_clips, amp=amp, progress=progress, desc=desc))
 
 
-def _fit_erd(clips, root: int, *, epochs, batch_size, lr, noise_schedule, seed, device, enc, lstm, layers, dec,
-             dropout, grad_clip, probe_clips, amp, progress, desc) -> tuple[ERD, MotionNorm, dict[str, Any]]:
+def _run(steps: Iterator[None]) -> Any:
+    """Drive a step generator to its end; its return value."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
+
+
+def _interleave(jobs: Sequence[Iterator[None]], workers: int) -> list[Any]:
+    """Run step generators on ``workers`` threads, one step at a time in turn; their return values.
+
+    A job's steps run one after another (never two at once), so each gives what it gives alone;
+    more jobs than threads share them evenly instead of one job running alone at the end.
+    """
+    queue = list(range(len(jobs)))
+    results: list[Any] = [None] * len(jobs)
+    failed: list[BaseException] = []
+    lock = threading.Lock()
+
+    def work() -> None:
+        while True:
+            with lock:
+                if failed or not queue:
+                    return
+                i = queue.pop(0)
+            try:
+                next(jobs[i])
+            except StopIteration as done:
+                results[i] = done.value
+                continue
+            except BaseException as e:  # noqa: BLE001 - re-raised in the caller's thread
+                with lock:
+                    failed.append(e)
+                return
+            with lock:
+                queue.append(i)
+
+    threads = [threading.Thread(target=work, name=f"sgm-erd-{k}", daemon=True)
+               for k in range(max(1, min(int(workers), len(jobs))))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if failed:
+        raise failed[0]
+    return results
+
+
+def _fit_erd_steps(clips, root: int, *, epochs, batch_size, lr, noise_schedule, seed, device, enc, lstm, layers,
+                   dec, dropout, grad_clip, probe_clips, amp, progress, desc
+                   ) -> Iterator[None]:
+    """``fit_erd`` as a generator that yields after every optimiser step and returns
+    ``(model, norm, history)``, so that several trainings can share threads (``_interleave``)."""
     t0 = time.perf_counter()
+    device = torch.device(device)
     x = torch.as_tensor(clips)
     if x.ndim != 4 or x.shape[-1] != 3 or x.shape[1] < 2 or x.shape[0] < 1:
         raise ValueError(f"clips must be (N, L >= 2, J, 3) with N >= 1, got shape {tuple(x.shape)}")
@@ -454,6 +508,7 @@ def _fit_erd(clips, root: int, *, epochs, batch_size, lr, noise_schedule, seed, 
             opt.step()
             tot += float(loss.detach()) * batch.shape[0]
             cnt += batch.shape[0]
+            yield
         history["loss"].append(tot / max(cnt, 1))
         history["clean_loss"].append(clean_loss())
         if bar is not None:
@@ -480,6 +535,16 @@ def train_erd(root: str | os.PathLike, clip_len: int, *, epochs: int = 10, batch
     ``max_clips`` keeps a seeded random subset of the clips. Returns ``(model, norm, history)``
     (see ``fit_erd``; history also has ``data``: joint set, fps, index hash, window counts).
     """
+    with torch_threads(num_threads if torch.device(device).type == "cpu" else None):
+        return _run(_train_erd_steps(root, clip_len, epochs=epochs, batch_size=batch_size, lr=lr,
+                                     noise_schedule=noise_schedule, seed=seed, device=device, enc=enc, lstm=lstm,
+                                     layers=layers, dec=dec, max_clips=max_clips, progress=progress, split=split,
+                                     spec=spec, dropout=dropout, amp=amp))
+
+
+def _train_erd_steps(root, clip_len, *, epochs, batch_size, lr, noise_schedule, seed, device, enc, lstm, layers,
+                     dec, max_clips, progress, split, spec, dropout, amp) -> Iterator[None]:
+    """``train_erd`` as a step generator (see ``_fit_erd_steps``); the data load is its first step."""
     from sgm.data.windows import WindowSpec
 
     spec = WindowSpec() if spec is None else spec
@@ -493,10 +558,11 @@ def train_erd(root: str | os.PathLike, clip_len: int, *, epochs: int = 10, batch
     if max_clips is not None and clips.shape[0] > max_clips:
         keep = torch.randperm(clips.shape[0], generator=torch.Generator().manual_seed(seed))[:int(max_clips)]
         clips = clips[keep.sort().values]
-    model, norm, history = fit_erd(
+    yield
+    model, norm, history = yield from _fit_erd_steps(
         clips, info["root"], epochs=epochs, batch_size=batch_size, lr=lr, noise_schedule=noise_schedule,
-        seed=seed, device=device, enc=enc, lstm=lstm, layers=layers, dec=dec, dropout=dropout,
-        amp=amp, num_threads=num_threads, progress=progress, desc="ERD")
+        seed=seed, device=device, enc=enc, lstm=lstm, layers=layers, dec=dec, dropout=dropout, grad_clip=1.0,
+        probe_clips=256, amp=amp, progress=progress, desc="ERD")
     history["data"] = {**info, "windows_used": int(motions.shape[0]), "window": [spec.length, spec.step]}
     return model, norm, history
 
@@ -679,12 +745,11 @@ def train_erd_bundle(root: str | os.PathLike, lengths: Sequence[int] = (16, 32, 
     ``BUNDLE_MAX_FRAMES // L`` clips per extractor (the default synthetic benchmark's windows
     overlap 13-fold, so a subset loses little), ``batch_size`` None = ``BUNDLE_BATCH_FRAMES // L``
     clips (a constant number of frames per step). Extractor i uses seed ``seed + i``.
-    ``workers`` > 1 trains that many extractors at once, each in its own thread with one torch
-    thread (independent streams, so a neighbour on a core slows them down instead of stalling
-    them); the weights are the same as with one worker.
+    ``workers`` > 1 trains the extractors on that many threads with one torch thread each
+    (independent streams, so a neighbour on a core slows them down instead of stalling them),
+    taking turns step by step: three extractors on two threads all progress at the same rate
+    instead of the third running alone at the end. The weights are the same as with one worker.
     """
-    from concurrent.futures import ThreadPoolExecutor
-
     from sgm.data.windows import WindowSpec
 
     spec = WindowSpec()
@@ -694,21 +759,17 @@ def train_erd_bundle(root: str | os.PathLike, lengths: Sequence[int] = (16, 32, 
     order = sorted(int(x) for x in lengths)
     parallel = int(workers) > 1 and len(order) > 1
 
-    def one(i: int, L: int):
-        mc = BUNDLE_MAX_FRAMES // L if max_clips == "auto" else max_clips
-        bs = max(8, BUNDLE_BATCH_FRAMES // L) if batch_size is None else int(batch_size)
-        return bs, train_erd(root, L, epochs=epochs, batch_size=bs, lr=lr, noise_schedule=noise_schedule,
+    sizes = [max(8, BUNDLE_BATCH_FRAMES // L) if batch_size is None else int(batch_size) for L in order]
+    jobs = [_train_erd_steps(root, L, epochs=epochs, batch_size=bs, lr=lr, noise_schedule=noise_schedule,
                              seed=seed + i, device=device, enc=enc, lstm=lstm, layers=layers, dec=dec,
-                             max_clips=mc, progress=progress, spec=spec, amp=amp,
-                             num_threads=None if parallel else num_threads)
-
-    if parallel:  # torch's thread count is global: set it once, not from every thread
-        with torch_threads(1 if num_threads is None else int(num_threads)), \
-                ThreadPoolExecutor(max_workers=int(workers)) as pool:
-            done = list(pool.map(one, range(len(order)), order))
-    else:
-        done = [one(i, L) for i, L in enumerate(order)]
-    for L, (bs, (m, n, h)) in zip(order, done):
+                             max_clips=BUNDLE_MAX_FRAMES // L if max_clips == "auto" else max_clips,
+                             progress=progress, split="train", spec=spec, dropout=0.0, amp=amp)
+            for i, (L, bs) in enumerate(zip(order, sizes))]
+    # torch's thread count is global: set once here, not from the worker threads
+    cpu = torch.device(device).type == "cpu"
+    with torch_threads((1 if parallel and num_threads is None else num_threads) if cpu else None):
+        done = _interleave(jobs, int(workers)) if parallel else [_run(j) for j in jobs]
+    for L, bs, (m, n, h) in zip(order, sizes, done):
         info = h.pop("data")
         models[L], norms[L] = m, n
         hist[L] = {"loss": h["loss"], "clean_loss": h["clean_loss"], "noise": h["noise"],
