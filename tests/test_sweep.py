@@ -402,3 +402,48 @@ def test_a_finished_grid_grows_by_new_seeds_only(tmp_path, tiny_synth, tiny_erd)
     path.write_text(yaml.safe_dump(spec, sort_keys=False))
     with pytest.raises(SweepError, match="grid.ablation changed.*only integer keys"):
         run_sweep(load_sweep(path))
+
+
+def _search_study(n: int = 24) -> optuna.Study:
+    """A finished search over alpha (which decides the objective) and a crop size (which does not):
+    val metrics only, as sweeps/hparams.yaml records them."""
+    import numpy as np
+    from optuna.distributions import CategoricalDistribution, FloatDistribution
+
+    rng = np.random.default_rng(0)
+    study = optuna.create_study(direction="minimize")
+    dists = {"model.alpha": FloatDistribution(0.02, 0.12, log=True),
+             "model.context.crop_size": CategoricalDistribution([8, 16, 32])}
+    for _ in range(n):
+        alpha, crop = float(rng.uniform(0.02, 0.12)), int(rng.choice([8, 16, 32]))
+        fid = 5.0 + 400.0 * (alpha - 0.05) ** 2 + float(rng.normal(0, 0.01))
+        study.add_trial(optuna.trial.create_trial(
+            params={"model.alpha": alpha, "model.context.crop_size": crop}, distributions=dists, value=fid,
+            user_attrs={"metrics": {"val/fid_ave": fid, "val/nc_ave": 0.9, "val/exact_collision": 0.4},
+                        "constraint": [-0.1]}))
+    return study
+
+
+@pytest.mark.parametrize("sklearn", [True, False])
+def test_search_report_ranks_importances_and_shows_the_objectives_split(tmp_path, monkeypatch, sklearn):
+    """The trials table of a val-tuned search shows val columns (not test ones it never measured)
+    and the importances name the parameter that decides the objective first: fANOVA when
+    scikit-learn is installed, PED-ANOVA (named as such) when it is not."""
+    if not sklearn:
+        monkeypatch.setitem(sys.modules, "sklearn", None)  # import sklearn -> ImportError
+    space = {"model.alpha": {"type": "float", "low": 0.02, "high": 0.12, "log": True},
+             "model.context.crop_size": {"type": "categorical", "choices": [8, 16, 32]}}
+    path = write_sweep(tmp_path, tmp_path / "data", tmp_path / "erd.pt", name="space", grid=None, space=space,
+                       trials=24, objective={"metric": "val/fid_ave", "direction": "minimize",
+                                             "constraints": [{"metric": "val/nc_ave", "min": 0.8}]},
+                       eval={"splits": ["val"], "max_windows": 6, "num_samples": 2})
+    md = build_report(load_sweep(path), _search_study())["markdown"]
+    header = next(line for line in md.splitlines() if line.startswith("| trial |"))
+    assert "val/nc_ave" in header and "val/exact_collision" in header and "test/" not in header
+    section = md.split("## Parameter importances", 1)[1]
+    assert section.startswith(" (fANOVA" if sklearn else " (PED-ANOVA")
+    rows = [line for line in section.splitlines() if line.startswith("| model.")]
+    assert rows[0].startswith("| model.alpha |") and len(rows) == 2
+    assert float(rows[0].split("|")[2]) > 2 * float(rows[1].split("|")[2])
+    plots = build_report(load_sweep(path), _search_study())["plots"]
+    assert any(p.endswith("importances.png") for p in plots)

@@ -330,8 +330,41 @@ def included_records(sweep: Sweep) -> tuple[list[dict[str, Any]], list[str]]:
     return records, notes
 
 
+def importance_evaluator() -> tuple[str, optuna.importance.BaseImportanceEvaluator]:
+    """fANOVA (a random forest over the completed trials; needs scikit-learn, the ``tune`` extra)
+    when it can run, else PED-ANOVA (no dependency: which values the best 10 % of trials share)."""
+    try:
+        import sklearn  # noqa: F401
+    except ImportError:
+        return "PED-ANOVA (scikit-learn not installed: `pip install -e '.[tune]'` for fANOVA)", \
+            optuna.importance.PedAnovaImportanceEvaluator()
+    return "fANOVA", optuna.importance.FanovaImportanceEvaluator(seed=0)
+
+
+def _varied(done: list[optuna.trial.FrozenTrial]) -> bool:
+    return len(done) >= 2 and any(len({str(t.params.get(k)) for t in done}) > 1 for k in done[0].params)
+
+
+def importance_section(study: optuna.Study) -> list[str]:
+    """The parameter importances of the completed trials' objective as a Markdown table (empty when
+    fewer than two trials completed or no parameter varied)."""
+    done = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+    if not _varied(done):
+        return []
+    name, evaluator = importance_evaluator()
+    try:
+        imp = optuna.importance.get_param_importances(study, evaluator=evaluator)
+    except (ValueError, RuntimeError, ZeroDivisionError) as e:  # e.g. too few trials for PED-ANOVA's quantile
+        return ["## Parameter importances", "", f"Not computed ({name}): {e}", ""]
+    lines = [f"## Parameter importances ({name}, {len(done)} completed trials; pruned ones are not in it)", "",
+             "| parameter | importance |", "|---|---|"]
+    lines += [f"| {k} | {v:.3f} |" for k, v in imp.items()]
+    return lines + [""]
+
+
 def optuna_plots(study: optuna.Study, out_dir: Path) -> list[Path]:
-    """Optimisation history, parameter importances and slices (matplotlib backend)."""
+    """Optimisation history, parameter importances (the evaluator of ``importance_evaluator``) and
+    slices (matplotlib backend)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -343,8 +376,9 @@ def optuna_plots(study: optuna.Study, out_dir: Path) -> list[Path]:
     done = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
     saved = []
     plots = [("history", ovm.plot_optimization_history), ("slices", ovm.plot_slice)]
-    if len(done) >= 2 and any(len({str(t.params.get(k)) for t in done}) > 1 for k in done[0].params):
-        plots.insert(1, ("importances", ovm.plot_param_importances))
+    if _varied(done):
+        evaluator = importance_evaluator()[1]
+        plots.insert(1, ("importances", lambda s: ovm.plot_param_importances(s, evaluator=evaluator)))
     for name, fn in plots:
         if not done:
             break
@@ -453,7 +487,9 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
             lines += quality_markdown(records, rows, split, sweep.report.get("labels"), quality)
     if not sweep.is_grid and records:
         cons = [c["metric"] for c in sweep.constraints]
-        extra = [m for m in ("test/nc_ave",) if m != sweep.metric and m not in cons] + cons
+        split = sweep.metric.split("/")[0]  # the objective's split: a val objective shows val columns
+        extra = [m for m in (f"{split}/nc_ave", f"{split}/exact_collision")
+                 if m != sweep.metric and m not in cons and any(m in r["metrics"] for r in records)] + cons
         keys = list(records[0]["params"])
         lines += ["## Trials" + (" (feasible: every constraint met; Optuna's best trial is the best "
                                  "feasible one)" if cons else ""), "",
@@ -467,6 +503,7 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
                 cells.append("yes" if all(v <= 0 for v in r["constraint"]) else "no")
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
+        lines += importance_section(study)
     plots = optuna_plots(study, out_dir) + ([curve_png] if curve_png else [])
     notes = sweep.report.get("notes")
     tail = [Path(notes).read_text().rstrip(), ""] if notes and Path(notes).is_file() else []
