@@ -26,6 +26,9 @@ objective:
 trials: 20
 sampler: {name: tpe, seed: 0, n_startup_trials: 6}
 pruner: {name: median, n_startup_trials: 4, n_warmup_steps: 60, monitor: val/fid_ave}
+report:
+  out: docs/results/synth_hparams.md
+  notes: docs/results/synth_hparams_notes.md   # the test-split comparison of the chosen trial and the defaults
 protocol: cpu
 protocols:
   cpu:
