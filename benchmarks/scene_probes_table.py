@@ -1,6 +1,7 @@
 """The rows of docs/results/scene_probes.md from sgm-eval results (issue 20's metrics).
 
     python benchmarks/scene_probes_table.py NAME=runs/probes/NAME/eval/results.json ... [--split test]
+        [--base NAME]
 
 For each evaluation: the model's exact and box collision with their sequence-bootstrap
 intervals, the paired differences against the straight walk, the random-yaw reference and the
@@ -9,7 +10,10 @@ with the same sequence folds and weights, so the replicates pair up), the contro
 collision as a ratio of the model's, below floor, the lowest sole's height, skating, APD, the
 trajectory spread at the last frame, Motion FID, non-collision and jitter, each beside the
 ground truth's where the issue's targets compare them. The batches trained come from the
-evaluated checkpoint.
+evaluated checkpoint. With ``--base NAME`` a second table gives every other row minus that row
+on Motion FID ave, non-collision and exact collision, paired over the replicates: two
+evaluations pair up when they drew the same bootstrap (same seed, folds and sequences: the same
+windows of the same data), which the table checks.
 """
 
 from __future__ import annotations
@@ -87,22 +91,58 @@ def row(name: str, path: Path, split: str) -> dict[str, str]:
     return out
 
 
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("results", nargs="+", help="NAME=path/to/results.json")
-    ap.add_argument("--split", default="test")
-    a = ap.parse_args(argv)
-    rows = []
-    for item in a.results:
-        name, _, path = item.partition("=")
-        rows.append(row(name, Path(path), a.split))
+PAIRED = (("fid_ave", "FID ave"), ("nc_ave", "NC ave"), ("exact_collision", "exact coll."))
+
+
+def _same_draws(a: dict, b: dict) -> bool:
+    return all(a.get(k) == b.get(k) for k in ("replicates", "folds", "seed", "sequences"))
+
+
+def paired_rows(named: list[tuple[str, Path]], base: str, split: str) -> list[dict[str, str]]:
+    """Each row minus the ``base`` row over paired replicates of two evaluations (see the module
+    docstring); '-' where the two did not draw the same bootstrap."""
+    boot = {n: json.loads(p.read_text())["splits"][split].get("bootstrap") or {} for n, p in named}
+    if base not in boot:
+        raise SystemExit(f"--base {base}: not one of the rows ({', '.join(boot)})")
+    b = boot[base]
+    out = []
+    for name, _ in named:
+        if name == base:
+            continue
+        a = boot[name]
+        same = bool(a) and _same_draws(a, b)
+        row = {"row": f"{name} - {base}"}
+        for key, label in PAIRED:
+            row[f"{label} [95 %]"] = _diff(a.get(key), b.get(key), float(a.get("level", 0.95))) if same else "-"
+        out.append(row)
+    return out
+
+
+def _print(rows: list[dict[str, str]]) -> None:
     cols = list(rows[0])
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
     for r in rows:
         print("| " + " | ".join(r[c] for c in cols) + " |")
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("results", nargs="+", help="NAME=path/to/results.json")
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--base", help="a row's NAME: every other row minus it, paired (a second table)")
+    a = ap.parse_args(argv)
+    named = []
+    for item in a.results:
+        name, _, path = item.partition("=")
+        named.append((name, Path(path)))
+    _print([row(name, path, a.split) for name, path in named])
     print(f"\nsplit {a.split}; paired differences model - row over the sequence-bootstrap replicates "
           "(* : the whole 95 % interval below 0, the model collides less)")
+    if a.base:
+        print()
+        _print(paired_rows(named, a.base, a.split))
+        print(f"\nrow - {a.base} over the replicates both evaluations drew (* : the whole 95 % interval below 0)")
 
 
 if __name__ == "__main__":

@@ -123,3 +123,30 @@ def test_critic_only_training_moves_the_scene_critics_alone_and_widens_their_gap
     for n in ("proj", "context"):
         first, last = np.mean([g[n] for g in gaps[:5]]), np.mean([g[n] for g in gaps[-5:]])
         assert last > first + 1e-3, (n, first, last)
+
+
+def _results(path: Path, fid: list[float], nc: list[float], seed: int = 0) -> Path:
+    """A results.json with only what scene_probes_table reads for its paired table."""
+    def metric(reps):
+        return {"value": float(np.mean(reps)), "lo": min(reps), "hi": max(reps), "replicates": reps}
+
+    boot = {"replicates": len(fid), "folds": 20, "seed": seed, "sequences": ["a", "b"], "level": 0.9,
+            "fid_ave": metric(fid), "nc_ave": metric(nc), "exact_collision": metric([0.4] * len(fid))}
+    path.write_text(json.dumps({"splits": {"test": {"bootstrap": boot}}}))
+    return path
+
+
+def test_paired_table_differences_replicates_only_of_evaluations_that_drew_the_same_bootstrap(tmp_path):
+    from scene_probes_table import paired_rows
+
+    base = _results(tmp_path / "a.json", [10.0, 11.0, 12.0, 13.0], [0.8, 0.8, 0.8, 0.8])
+    better = _results(tmp_path / "b.json", [7.0, 8.0, 9.0, 10.0], [0.9, 0.85, 0.9, 0.95])  # 3 below on every draw
+    other = _results(tmp_path / "c.json", [7.0, 8.0, 9.0, 10.0], [0.9, 0.85, 0.9, 0.95], seed=1)
+    rows = paired_rows([("A", base), ("B", better), ("C", other)], "A", "test")
+    assert [r["row"] for r in rows] == ["B - A", "C - A"]
+    assert rows[0]["FID ave [95 %]"] == "-3.000 [-3.000, -3.000] *"  # paired: the common spread cancels
+    assert rows[0]["NC ave [95 %]"].startswith("+0.100 [")
+    assert rows[0]["exact coll. [95 %]"] == "+0.000 [+0.000, +0.000]"
+    assert set(rows[1].values()) == {"C - A", "-"}, "another seed's draws do not pair"
+    with pytest.raises(SystemExit, match="--base Z"):
+        paired_rows([("A", base)], "Z", "test")
