@@ -10,6 +10,7 @@ from pathlib import Path
 
 import optuna
 import pytest
+import torch
 import yaml
 
 from sgm.sweep import SweepError, load_sweep
@@ -294,6 +295,7 @@ def test_search_space_sweep_samples_within_bounds(tmp_path, tiny_synth, tiny_erd
     for t in done:
         assert 0.03 <= t.params["model.alpha"] <= 0.09 and t.params["model.context.crop_size"] in (4, 8)
         assert len(t.user_attrs["constraint"]) == 1
+        assert t.constraints == {"0": t.user_attrs["constraint"][0]}, "what TPE and best_trial read"
         assert t.value == t.user_attrs["metrics"]["val/fid_ave"] and not any(k.startswith("test/")
                                                                             for k in t.user_attrs["metrics"])
     md = build_report(load_sweep(path), study)["markdown"]
@@ -344,14 +346,22 @@ def test_ctrl_c_leaves_the_study_consistent_and_rerun_resumes(tmp_path, tiny_syn
     assert p.returncode == 130, err[-2000:]
     study = optuna.load_study(study_name="interrupt", storage=f"sqlite:///{db}")
     assert states(study) == [TS.FAIL, TS.WAITING]
-    assert study.get_trials()[0].user_attrs["fail_reason"] == "interrupted (SIGINT/SIGTERM)"
-    # the re-run picks the queued point up (shortened so the test stays quick)
+    stopped, queued = study.get_trials()
+    assert stopped.user_attrs["fail_reason"] == "interrupted (SIGINT/SIGTERM)"
+    last = Path(stopped.user_attrs["run_dir"]) / "checkpoints" / "last.ckpt"
+    saved = torch.load(last, map_location="cpu", weights_only=True)["sgm_state"]["batches_seen"]
+    assert saved > 2 and queued.user_attrs["resume_from"] == stopped.user_attrs["run_dir"]
+    # the re-run picks the queued point up and goes on from the stopped trial's last.ckpt (its
+    # max_batches shortened below the batches already trained, so nothing more is trained)
     p = subprocess.run(_sweep_cmd(path, "base=[data.root=" + str(tiny_synth) + "," + ",".join(
         s for s in SMALL if not s.startswith("logger=")) + ",logger=none,max_batches=2,trainer.limit_val_batches=0"
         + ",sample_sheet=false]"), cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-2000:]
     study = optuna.load_study(study_name="interrupt", storage=f"sqlite:///{db}")
     assert states(study) == [TS.FAIL, TS.COMPLETE]
+    done = study.get_trials()[1]
+    assert done.user_attrs["run_dir"] == stopped.user_attrs["run_dir"] and done.user_attrs["retry_of"] == 0
+    assert done.user_attrs["batches"] >= saved, "a fresh start would have trained 2 batches"
 
 
 def test_a_flag_toggled_by_a_base_override_names_the_trial_and_the_report_row():
@@ -447,3 +457,13 @@ def test_search_report_ranks_importances_and_shows_the_objectives_split(tmp_path
     assert float(rows[0].split("|")[2]) > 2 * float(rows[1].split("|")[2])
     plots = build_report(load_sweep(path), _search_study())["plots"]
     assert any(p.endswith("importances.png") for p in plots)
+
+
+def test_the_constrained_tpe_sampler_uses_no_deprecated_argument():
+    import warnings
+
+    from sgm.sweep.driver import make_sampler
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", FutureWarning)  # Optuna 5 deprecates TPESampler(constraints_func=...)
+        make_sampler(load_sweep(REPO / "sweeps" / "hparams.yaml"))

@@ -60,10 +60,9 @@ def make_sampler(sweep: Sweep) -> optuna.samplers.BaseSampler:
     if s["name"] == "random":
         return optuna.samplers.RandomSampler(seed=seed)
     if s["name"] == "tpe":
-        kw: dict[str, Any] = dict(seed=seed, n_startup_trials=int(s.get("n_startup_trials", 5)))
-        if sweep.constraints:
-            kw["constraints_func"] = lambda ft: ft.user_attrs.get("constraint", [1.0] * len(sweep.constraints))
-        return optuna.samplers.TPESampler(**kw)
+        # constraints reach TPE through each trial's set_constraint (run_trial), Optuna 5's way:
+        # its constraints_func argument is deprecated
+        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=int(s.get("n_startup_trials", 5)))
     # grid points arrive through the queue; the sampler only ever sees enqueued (fixed) params
     return optuna.samplers.RandomSampler(seed=seed)
 
@@ -90,12 +89,21 @@ def make_pruner(sweep: Sweep) -> optuna.pruners.BasePruner:
     return optuna.pruners.NopPruner()
 
 
+def _resume_attrs(run_dir: str | None) -> dict[str, str]:
+    """What a queued grid point needs to go on from a stopped trial's ``last.ckpt`` (the one a
+    SIGTERM / SIGINT saved, or the last periodic one of a killed worker): nothing when it has none."""
+    if run_dir and (Path(run_dir) / "checkpoints" / "last.ckpt").is_file():
+        return {"resume_from": str(run_dir)}
+    return {}
+
+
 def requeue_stale(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
     """Optuna's callback for a trial failed for a stale heartbeat (its worker was killed): a grid
     point goes back to the queue; a search space samples a new trial anyway."""
     point = trial.params or trial.system_attrs.get("fixed_params")
     if trial.user_attrs.get("grid_point") and point:
-        study.enqueue_trial(point, user_attrs={"grid_point": True, "retry_of": trial.number})
+        study.enqueue_trial(point, user_attrs={"grid_point": True, "retry_of": trial.number,
+                                               **_resume_attrs(trial.user_attrs.get("run_dir"))})
         log.warning("trial %d had no heartbeat (worker killed?): failed, and its grid point %s queued again",
                     trial.number, point)
     else:
@@ -302,9 +310,11 @@ def trial_label(number: int, params: dict[str, Any], row: str | None = None) -> 
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in label)[:80]
 
 
-def train_config(sweep: Sweep, params: dict[str, Any], run_dir: Path, label: str) -> DictConfig:
+def train_config(sweep: Sweep, params: dict[str, Any], run_dir: Path, label: str, resume: bool = False) -> DictConfig:
+    """The trial's ``train.yaml``; ``resume``: go on from ``<run_dir>/checkpoints/last.ckpt``."""
     cfg = compose_checked("train", sweep.train + trial_overrides(params)
-                  + [f"run_dir={run_dir}", f"group={sweep.name}", f"name={label}"])
+                          + [f"run_dir={run_dir}", f"group={sweep.name}", f"name={label}"]
+                          + (["ckpt_path=last"] if resume else []))
     if cfg.logger.kind == "wandb":
         cfg.logger.job_type = "sweep-trial"
     return cfg
@@ -410,10 +420,16 @@ def run_trial(trial: optuna.Trial, sweep: Sweep, on_params: Callable[[dict], Non
     row = str(train_config(sweep, params, sweep.dir / "trials" / "probe", "probe").ablation.name)
     label = trial_label(trial.number, params, row)
     run_dir = sweep.dir / "trials" / label
+    resume = trial.user_attrs.get("resume_from")  # a stopped trial of this grid point: go on from its last.ckpt
+    if resume and (Path(resume) / "checkpoints" / "last.ckpt").is_file():
+        run_dir, label = Path(resume), Path(resume).name
+        log.info("trial %d resumes %s from its last.ckpt", trial.number, run_dir)
+    else:
+        resume = None
     trial.set_user_attr("run_dir", str(run_dir))
     trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
     trial.set_user_attr("revision", revision or git_revision())
-    cfg = train_config(sweep, params, run_dir, label)
+    cfg = train_config(sweep, params, run_dir, label, resume=resume is not None)
     trial.set_user_attr("ablation", str(cfg.ablation.name))
     trial.set_user_attr("seed", int(cfg.seed))
     monitor = sweep.pruner.get("monitor")  # required with a pruner (sgm.sweep.spec)
@@ -451,6 +467,8 @@ def run_trial(trial: optuna.Trial, sweep: Sweep, on_params: Callable[[dict], Non
             for c in sweep.constraints:
                 v = metrics[c["metric"]]
                 cons.append((float(c["min"]) - v) if "min" in c else (v - float(c["max"])))
+            for i, v in enumerate(cons):  # keys "0", "1", ...: what constraints_func stored in earlier studies
+                trial.set_constraint(str(i), v)
             trial.set_user_attr("constraint", cons)
         return float(value)
     finally:
@@ -506,7 +524,8 @@ def run_sweep(sweep: Sweep, max_trials: int | None = None) -> optuna.Study:
             trial.set_user_attr("fail_reason", "interrupted (SIGINT/SIGTERM)")
             study.tell(trial, state=TS.FAIL)
             if sweep.is_grid and current:
-                study.enqueue_trial(current, user_attrs={"grid_point": True})
+                study.enqueue_trial(current, user_attrs={"grid_point": True, "retry_of": trial.number,
+                                                         **_resume_attrs(trial.user_attrs.get("run_dir"))})
             log.warning("interrupted: trial %d marked failed%s; re-run the same command to resume", trial.number,
                         " and its grid point queued again" if sweep.is_grid else "")
             raise KeyboardInterrupt from None
