@@ -1,6 +1,7 @@
 # Table 1 of the paper (ablations M / D / P / C) on the synthetic benchmark: six rows x seeds.
 #   sgm-sweep sweeps/ablation_table1.yaml                      # the CPU protocol (about 75 min, 2 workers)
 #   sgm-sweep sweeps/ablation_table1.yaml protocol=equal_time  # every row the same training time instead
+#   sgm-sweep sweeps/ablation_table1.yaml protocol=cpu_long    # 4 rows until val FID is flat (6-9 h)
 #   sgm-sweep sweeps/ablation_table1.yaml protocol=gpu         # the paper's settings
 # Two workers on one machine share the study: start the same command twice (OMP_NUM_THREADS=1
 # each on a 2-core machine). The report (mean and 95 % interval over seeds and test windows, and
@@ -28,6 +29,19 @@ protocols:
             trainer.limit_val_batches=2]
     eval: {splits: [test], max_windows: 200, num_samples: 3, reference_windows: 2000, bootstrap.replicates: 200}
     trial_budget_s: 1500
+  cpu_long:
+    # The rows the claims hinge on, trained until the validation curve is flat. The rule: a quick
+    # validation every 100 batches; stop when 3 in a row (300 batches) have not lowered the best
+    # val/fid_ave by more than 0.5 (Lightning's EarlyStopping), at the latest after 1500 batches;
+    # evaluate the final checkpoint. Budget on 2 cores, two one-thread workers: about 3.4 s a batch
+    # for mdpc, so 12 trials of 800-1500 batches take 6-9 hours (runs as its own study,
+    # ablation_table1-cpu_long; Ctrl-C and re-running the command resumes each trial from its last.ckpt).
+    description: CSGN, M, M+D and the full model trained until val Motion FID is flat (at most 1500 batches)
+    grid: {ablation: [csgn, m, md, mdpc]}
+    train: [max_batches=1500, trainer.max_time=null, trainer.val_check_interval=100, trainer.limit_val_batches=2,
+            callbacks=early_stopping, callbacks.early_stopping.patience=3, callbacks.early_stopping.min_delta=0.5]
+    eval: {splits: [test], max_windows: 200, num_samples: 3, reference_windows: 2000, bootstrap.replicates: 200}
+    trial_budget_s: 6000
   gpu:
     description: the paper's settings (150 epochs, full-size networks, 128 px crops, K = 5, 1000 windows)
     train: [~experiment=cpu_budget, trainer=gpu, trainer.max_epochs=150, data.crop_size=128, data.batch_size=32]

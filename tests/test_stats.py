@@ -110,6 +110,22 @@ def test_report_prints_intervals_claims_and_the_scene_awareness_check(tmp_path):
                             "test", sweep) == []
 
 
+def test_training_length_counts_the_trials_a_stopping_rule_ended():
+    from sgm.sweep.report import length_section
+
+    stop = {"monitor": "val/fid_ave", "best": 9.0, "at_batch": 700}
+    recs = [{"params": {"ablation": "mdpc", "seed": 0}, "batches": 700, "stopped_early": stop},
+            {"params": {"ablation": "mdpc", "seed": 1}, "batches": 1500, "stopped_early": None},
+            {"params": {"ablation": "csgn", "seed": 0}, "batches": 1500},
+            {"params": {"ablation": "m", "seed": 0}}]  # an old trial without a batch count: left out
+    lines = length_section(recs, ["ablation"])
+    rows = [ln for ln in lines if ln.startswith("| CSGN") or ln.startswith("| M+D+P+C")]
+    assert rows == ["| CSGN | 1 | 1500 (1500..1500) | 0 of 1 | - |",
+                    "| M+D+P+C (full) | 2 | 1100 (700..1500) | 1 of 2 (val/fid_ave) | 9.00 |"]
+    assert not any(ln.startswith("| M |") for ln in lines)
+    assert length_section([{"params": {"ablation": "m"}}], ["ablation"]) == []
+
+
 def _history(rec, fids, batches=(100, 200, 300, 400)):
     """Write a trial's result.json with quick-validation Motion FIDs at ``batches``."""
     hist = [{"batch": b, "fid_ave": f, "nc_ave": 0.9} for b, f in zip(batches, fids)]

@@ -104,6 +104,7 @@ def test_grid_sweep_runs_reports_and_logs_to_wandb(tmp_path, grid_sweep):
     rep = build_report(sweep, study)
     md = (sweep.dir / "report" / "table.md").read_text()
     assert "| M | x |" in md and "| M+D+P+C (full) | x | x | x | x |" in md and "GT (real test motions)" in md
+    assert "| M | 1 | 3 (3..3) | 0 of 1 | - |" in md  # training length: the batch cap ended it
     csv_rows = (sweep.dir / "report" / "table_test.csv").read_text().splitlines()
     assert csv_rows[0].startswith("ablation,fid_short_mean") and len(csv_rows) == 3
     assert any(p.endswith("history.png") for p in rep["plots"])
@@ -457,6 +458,37 @@ def test_search_report_ranks_importances_and_shows_the_objectives_split(tmp_path
     assert float(rows[0].split("|")[2]) > 2 * float(rows[1].split("|")[2])
     plots = build_report(load_sweep(path), _search_study())["plots"]
     assert any(p.endswith("importances.png") for p in plots)
+
+
+def test_a_protocol_other_than_the_files_runs_as_its_own_study_and_may_replace_grid_rows(tmp_path, tiny_synth, tiny_erd):
+    from sgm.sweep.driver import open_study, train_config
+
+    own = load_sweep(REPO / "sweeps" / "ablation_table1.yaml")
+    long = load_sweep(REPO / "sweeps" / "ablation_table1.yaml", ["protocol=cpu_long"])
+    assert (own.name, own.report["out"]) == ("ablation_table1", "docs/results/synth_table1.md")
+    assert long.name == "ablation_table1-cpu_long" and long.dir == Path("runs/sweeps/ablation_table1-cpu_long")
+    assert long.report["out"] == "docs/results/synth_table1_cpu_long.md" and long.report["claims"] == own.report["claims"]
+    assert long.grid == {"ablation": ["csgn", "m", "md", "mdpc"], "seed": [0, 1, 2]} and long.trials == 12
+    cfg = train_config(long, {"ablation": "md", "seed": 1}, tmp_path / "r", "r")
+    assert cfg.max_batches == 1500 and cfg.trainer.val_check_interval == 100
+    es = cfg.callbacks.early_stopping
+    assert (es.monitor, es.patience, es.min_delta) == ("val/fid_ave", 3, 0.5)
+    assert load_sweep(REPO / "sweeps" / "ablation_table1.yaml", ["protocol=cpu"]).name == "ablation_table1"
+    assert load_sweep(REPO / "sweeps" / "ablation_table1.yaml",
+                      ["protocol=cpu_long", "report.out=x.md"]).report["out"] == "x.md"
+    # a study forced onto another protocol's name is refused, in one line, before any trial
+    path = write_sweep(tmp_path, tiny_synth, tiny_erd, protocol="a",
+                       protocols={"a": {"train": ["max_batches=2"]}, "b": {"train": ["max_batches=3"]},
+                                  "c": {"grid": {"ablation": ["m"]}}})
+    open_study(load_sweep(path))
+    c = load_sweep(path, ["protocol=c"])
+    assert c.name == "tiny-c" and c.grid["ablation"] == ["m"] and c.trials == 1
+    with pytest.raises(SweepError, match="was run with protocol=a, this command asks for protocol=b"):
+        open_study(load_sweep(path, ["protocol=b", "name=tiny"]))
+    bad = write_sweep(tmp_path, tiny_synth, tiny_erd, name="bad", protocol="a",
+                      protocols={"a": {"grid": {"crop": [1]}}})
+    with pytest.raises(SweepError, match="protocols.a.grid.crop is not a key of grid"):
+        load_sweep(bad)
 
 
 def test_the_constrained_tpe_sampler_uses_no_deprecated_argument():

@@ -97,6 +97,25 @@ def test_a_callback_of_ones_own_trains_with_its_arguments(tiny_synth, tmp_path):
     assert res["batches_seen"] == 2 and out.read_text() == "2 mine"
 
 
+def test_early_stopping_ends_a_flat_run_and_result_json_says_so(tiny_synth, tiny_erd, tmp_path):
+    import json
+
+    from sgm.training.train import train
+
+    quick = ("trainer.val_check_interval=2", "trainer.limit_val_batches=1", "quick_eval.windows=4",
+             "quick_eval.num_samples=1", "quick_eval.reference_windows=48", f"quick_eval.bundle_path={tiny_erd}",
+             "sample_sheet=false", "checkpoint_every=null", "ablation=m", "max_batches=8")
+    # nothing lowers the best by 1e6: the second validation (batch 4) exhausts a patience of 1
+    res = train(compose_cfg(tiny_synth, tmp_path, *quick, "callbacks=early_stopping",
+                            "callbacks.early_stopping.patience=1", "callbacks.early_stopping.min_delta=1e6"))
+    rec = json.loads((tmp_path / "run" / "result.json").read_text())["stopped_early"]
+    assert res["batches_seen"] == 4 and rec["at_batch"] == 4 and rec["reason"] == "patience_exhausted"
+    assert rec["monitor"] == "val/fid_ave" and rec["patience"] == 1 and rec["min_delta"] == 1e6
+    assert rec["best"] == pytest.approx(res["val_history"][0]["fid_ave"], abs=1e-5)  # the history keeps 5 digits
+    res = train(compose_cfg(tiny_synth, tmp_path / "cap", *quick))  # no rule: the batch cap ends it
+    assert res["batches_seen"] == 8 and "stopped_early" not in res
+
+
 @pytest.mark.parametrize("args, needle", [
     (["+callbacks.x._target_=nope.Nope"], "callbacks.x: cannot import _target_=nope.Nope (ModuleNotFoundError: "
                                           "No module named 'nope')"),

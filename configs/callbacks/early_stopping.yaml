@@ -6,4 +6,5 @@ early_stopping:
   monitor: val/fid_ave
   mode: min
   patience: 3
+  min_delta: 0.0          # an improvement smaller than this does not count (FID units)
   check_on_train_epoch_end: false

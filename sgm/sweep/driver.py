@@ -223,6 +223,11 @@ def open_study(sweep: Sweep) -> optuna.Study:
                                  f"by another sweep file?)")
             if study.user_attrs[GRID_READY] != len(sweep.grid_points()):
                 grow_grid(study, sweep)
+    had = study.user_attrs.get("protocol", sweep.protocol)
+    if had != sweep.protocol:  # a grid's finished points would pass for this protocol's
+        raise SweepError(f"study {sweep.name!r} in {sweep.storage} was run with protocol={had}, this command asks "
+                         f"for protocol={sweep.protocol}: give it its own name=... (or dir=...)")
+    study.set_user_attr("protocol", sweep.protocol)
     study.set_user_attr("sweep", json.loads(json.dumps(sweep.raw, default=str)))
     return study
 
@@ -441,6 +446,8 @@ def run_trial(trial: optuna.Trial, sweep: Sweep, on_params: Callable[[dict], Non
         wandb_run = result.get("wandb_run")
         trial.set_user_attr("train_seconds", round(result["fit_seconds"], 1))
         trial.set_user_attr("batches", int(result["batches_seen"]))
+        if result.get("stopped_early"):  # the protocol's stopping rule ended it, not its batch cap
+            trial.set_user_attr("stopped_early", result["stopped_early"])
         if cb.over_budget:
             raise TrialBudgetExceeded(f"training passed the trial budget of {sweep.trial_budget_s:.0f} s "
                                       f"after {result['batches_seen']} batches")

@@ -53,7 +53,8 @@ def collect(study: optuna.Study) -> list[dict[str, Any]]:
             params["ablation"] = t.user_attrs["ablation"]
         out.append({"number": t.number, "params": params, "metrics": dict(t.user_attrs.get("metrics", {})),
                     "value": t.value, "seconds": t.user_attrs.get("seconds"), "run_dir": t.user_attrs.get("run_dir"),
-                    "constraint": t.user_attrs.get("constraint", []),
+                    "constraint": t.user_attrs.get("constraint", []), "batches": t.user_attrs.get("batches"),
+                    "stopped_early": t.user_attrs.get("stopped_early"),
                     "start": t.datetime_start, "end": t.datetime_complete})
     return out
 
@@ -149,6 +150,32 @@ def quality_markdown(records: list[dict[str, Any]], rows: list[dict[str, Any]], 
               "root-relative joints; bone spread: std over time of each bone's length; traj std last: std of "
               "the K trajectories at the last frame (`sgm/metrics/motion_quality.py`).", ""]
     return lines
+
+
+def length_section(records: list[dict[str, Any]], group_by: list[str], labels: dict[str, str] | None = None) -> list[str]:
+    """How long each row trained: batches over its trials, and how many a stopping rule ended
+    (``callbacks=early_stopping``, e.g. ``protocol=cpu_long``) rather than the batch cap; empty
+    when the trials recorded no batch counts."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in records:
+        if r.get("batches") is not None:
+            groups.setdefault(tuple(str(r["params"].get(k)) for k in group_by), []).append(r)
+    if not groups:
+        return []
+    lines = ["## Training length (generator batches per trial; a stopping rule or the batch cap ended each)", "",
+             "| row | trials | batches: mean (min..max) | stopped by the rule | its monitor's best (mean) |",
+             "|---|---|---|---|---|"]
+    order = list(ABLATION_ROWS)
+    for key in sorted(groups, key=lambda k: (order.index(k[0]) if k and k[0] in order else len(order), k)):
+        recs = groups[key]
+        b = [int(r["batches"]) for r in recs]
+        early = [r["stopped_early"] for r in recs if r.get("stopped_early")]
+        best = [float(e["best"]) for e in early if e.get("best") is not None]
+        label = _label(dict(zip(group_by, key)), labels)[0]
+        rule = f"{len(early)} of {len(recs)}" + (f" ({early[0]['monitor']})" if early else "")
+        lines.append(f"| {label} | {len(recs)} | {np.mean(b):.0f} ({min(b)}..{max(b)}) | {rule} | "
+                     + (f"{np.mean(best):.2f}" if best else "-") + " |")
+    return lines + [""]
 
 
 def _digits(metric: str) -> int:
@@ -474,6 +501,7 @@ def build_report(sweep: Sweep, study: optuna.Study, out: str | Path | None = Non
         names = {k: v[0] for k, v in ABLATION_ROWS.items()} | dict(sweep.report.get("labels") or {})
         curve_png = plot_curves(curves, out_dir / "curves.png", names,
                                 f"{sweep.name}: quick validation, mean over seeds (band: min..max)")
+        lines += length_section(records, group_by, sweep.report.get("labels"))
     for split in splits:
         rows = group_rows(records, group_by, split, cols)
         tables[split] = rows

@@ -7,6 +7,9 @@ A sweep file is plain YAML (not a Hydra config) with these keys::
     protocol: cpu                    # which entry of ``protocols`` to use
     protocols:
       cpu: {train: [max_batches=250], eval: {max_windows: 300}, trial_budget_s: 1200}
+      long: {train: [...], grid: {ablation: [csgn, mdpc]}}   # a protocol may replace grid entries
+    # a protocol other than the file's own runs as its own study: name <name>-<protocol> (folder,
+    # wandb group) and report files <out>_<protocol>.md, so its points never pass for the default's
     grid: {ablation: [csgn, mdpc], seed: [0, 1]}          # either a grid ...
     space:                                               # ... or a search space
       model.alpha: {type: float, low: 0.03, high: 0.12, log: true}
@@ -164,6 +167,9 @@ def load_sweep(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
     if not isinstance(raw, dict):
         raise SweepError(f"{path}: a sweep file is a mapping (name, base, grid or space, objective, ...)")
     extra_train: list[str] = []
+    file_protocol = raw.get("protocol")
+    keys_given = {ov.split("=", 1)[0] for ov in overrides}
+    given = {k.split(".")[0] for k in keys_given}
     for ov in overrides:
         if "=" not in ov:
             raise SweepError(f"override {ov!r} is not key=value")
@@ -193,9 +199,25 @@ def load_sweep(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
         if protocol not in protocols:
             raise SweepError(f"{path}: protocol={protocol!r} is not one of {', '.join(protocols) or '(none defined)'}")
         proto = protocols[protocol] or {}
-        bad = sorted(set(proto) - {"train", "eval", "trial_budget_s", "trials", "description"})
+        bad = sorted(set(proto) - {"train", "eval", "trial_budget_s", "trials", "description", "grid"})
         if bad:
-            raise SweepError(f"{path}: protocols.{protocol}.{bad[0]} is not a protocol key (train, eval, trial_budget_s, trials)")
+            raise SweepError(f"{path}: protocols.{protocol}.{bad[0]} is not a protocol key "
+                             "(train, eval, trial_budget_s, trials, grid)")
+        if proto.get("grid") is not None:
+            if not isinstance(raw.get("grid"), dict) or not isinstance(proto["grid"], dict):
+                raise SweepError(f"{path}: protocols.{protocol}.grid replaces entries of the grid, which this file has not")
+            unknown_keys = sorted(set(proto["grid"]) - set(raw["grid"]))
+            if unknown_keys:
+                raise SweepError(f"{path}: protocols.{protocol}.grid.{unknown_keys[0]} is not a key of grid")
+            raw = {**raw, "grid": {**raw["grid"], **proto["grid"]}}
+        if protocol != file_protocol:  # its own study, folder and report files
+            if "name" not in given:
+                name = raw["name"] = f"{name}-{protocol}"
+            rep = dict(raw.get("report") or {})
+            for k in ("out", "notes"):
+                if rep.get(k) and f"report.{k}" not in keys_given:
+                    rep[k] = str(Path(rep[k]).with_name(f"{Path(rep[k]).stem}_{protocol}{Path(rep[k]).suffix}"))
+            raw = {**raw, "report": rep}
     train = (_as_override_list(f"{path}: base", raw.get("base"))
              + _as_override_list(f"{path}: protocols.{protocol}.train", proto.get("train"))
              + _as_override_list(f"{path}: train", raw.get("train")) + extra_train)

@@ -415,6 +415,21 @@ def make_trainer(cfg: DictConfig, run_dir: Path, loggers, callbacks: list, fast:
 
 
 @torch.no_grad()
+def early_stop_record(callbacks: list, batch: int) -> dict[str, Any] | None:
+    """What stopped the run when an ``EarlyStopping`` callback did (its monitor, best value and the
+    batch it stopped at), so that a converged run says so in ``result.json``; None otherwise."""
+    from lightning.pytorch.callbacks import EarlyStopping
+
+    for cb in callbacks:
+        reason = getattr(cb, "stopping_reason", None)
+        if isinstance(cb, EarlyStopping) and reason is not None and reason.name != "NOT_STOPPED":
+            best = cb.best_score
+            return {"monitor": cb.monitor, "reason": reason.name.lower(), "message": cb.stopping_reason_message,
+                    "best": float(best) if torch.is_tensor(best) else best, "patience": int(cb.patience),
+                    "min_delta": abs(float(cb.min_delta)), "at_batch": int(batch)}
+    return None
+
+
 def statistics_on(module: SGMModule, loader, max_batches: int = 8, seed: int = 0) -> dict[str, float]:
     """Generated-vs-real motion statistics (sgm.metrics.motion_stats) on a few batches."""
     was_training = module.training
@@ -568,6 +583,9 @@ def _run(cfg: DictConfig, callbacks: list[L.Callback] | None, finish_wandb: bool
     result["metrics"] = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.is_tensor(v) and v.numel() == 1}
     if quick is not None:
         result["val_history"] = quick.history
+    stopped = early_stop_record(trainer.callbacks, module.batches_seen)
+    if stopped:
+        result["stopped_early"] = stopped
     if not fast:
         final = run_dir / "checkpoints" / "final.ckpt"
         trainer.save_checkpoint(final)
