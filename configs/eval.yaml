@@ -57,7 +57,7 @@ references:              # scene-agnostic rows from the real test motions (sgm/m
   non_collision: true
 erd:
   path: null             # default: <data.root>/erd/erd_bundle.pt
-  amp: bf16              # features under bf16 autocast (null: float32); Motion FID within 0.1 % of float32
+  amp: auto              # bf16 autocast where the CPU runs it natively (AVX512), else float32; Motion FID within 0.1 %
   lengths: [16, 32, 64]
   epochs: 10
   workers: 2             # threads the extractors train on, taking turns step by step (the weights do not depend on it)

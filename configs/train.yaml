@@ -29,7 +29,7 @@ quick_eval:              # at every validation: Motion FID, non-collision, diver
   num_samples: 3
   reference_windows: 1000  # training windows of the Motion FID reference
   bundle_path: null      # default <data.root>/erd/erd_bundle.pt (no bundle: no val/fid_ave)
-  amp: bf16              # ERD features under bf16 autocast (null: float32); FID within 0.1 % of float32
+  amp: auto              # ERD features under bf16 where the CPU runs it natively, else float32 (bf16, null: force)
 group: null              # wandb group (sweeps set it; default: the run's own, <name>-<wandb id>)
 callbacks: {}            # Lightning callbacks from config: callbacks=lr_monitor, +callbacks.<name>._target_=...
 

@@ -42,6 +42,27 @@ def test_bf16_features_keep_motion_fid_within_one_percent(tiny_erd, motions):
         assert torch.equal(v, two[k]) if isinstance(v, torch.Tensor) else v == two[k], k
 
 
+@pytest.mark.parametrize("fast", [True, False])
+def test_auto_amp_takes_bf16_only_where_the_cpu_runs_it_natively(tiny_synth, tiny_erd, monkeypatch, fast):
+    """On an AVX2-only CPU bf16 autocast is a scalar fallback (11x slower for the ERD features):
+    "auto", the configs' default, must then run float32, and its cache files say which it ran."""
+    from sgm.metrics import erd
+    from sgm.metrics.motion_fid import reference_cache_path
+
+    monkeypatch.setattr(erd.torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: fast)
+    assert erd.bf16_is_fast() is fast
+    assert MotionFID(load_erd_bundle(tiny_erd), amp="auto").amp == ("bf16" if fast else None)
+    auto = reference_cache_path(tiny_erd, tiny_synth, WindowSpec(), 50, 3, amp="auto")  # a path; nothing written
+    assert auto == reference_cache_path(tiny_erd, tiny_synth, WindowSpec(), 50, 3, amp="bf16" if fast else None)
+    assert auto.name.endswith("_bf16.pt" if fast else "_fp32.pt")
+
+
+def test_shipped_configs_default_to_auto_amp():
+    from sgm.config import compose
+
+    assert compose("eval").erd.amp == "auto" and compose("train").quick_eval.amp == "auto"
+
+
 def test_reference_cache_returns_the_fresh_sums(tiny_synth, tiny_erd, tmp_path):
     import shutil
 

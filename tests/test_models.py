@@ -95,6 +95,29 @@ def test_scene_encoder_shapes_channels_last():
     assert SceneEncoder(feat_dim=F_DIM, depth_head=False)(torch.rand(1, 3, 48, 48)).depth is None
 
 
+@pytest.mark.parametrize("fast", [True, False])
+def test_auto_trunk_bf16_follows_the_cpus_native_bf16(monkeypatch, fast):
+    """cpu_budget's trunk_bf16=auto: bf16 convolutions only where oneDNN runs them natively (on an
+    AVX2-only CPU they are 20x slower than float32), always on a GPU."""
+    from sgm.config import compose
+    from sgm.metrics import erd
+    from sgm.models.build import build_encoder
+
+    monkeypatch.setattr(erd.torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: fast)
+    m = compose("train", ["experiment=cpu_budget"]).model
+    enc = build_encoder(m, depth=False)
+    assert enc.trunk_bf16 == "auto" and enc.trunk_in_bf16("cpu") is fast and enc.trunk_in_bf16("cuda") is True
+    assert SceneEncoder(feat_dim=F_DIM, trunk_bf16=True).trunk_in_bf16("cpu") is True
+    assert SceneEncoder(feat_dim=F_DIM).trunk_in_bf16("cuda") is False
+    seen = []
+    enc.trunk.features = lambda x, return_all: seen.append(torch.is_autocast_enabled("cpu")) or {
+        "layer4": torch.zeros(len(x), 512, 2, 2)}
+    enc(torch.rand(2, 3, 32, 32), depth=False)
+    assert seen == [fast]
+    with pytest.raises(ValueError, match="trunk_bf16 must be true, false or auto"):
+        SceneEncoder(feat_dim=F_DIM, trunk_bf16="yes")
+
+
 # ---- graph ----------------------------------------------------------------------------------
 @pytest.mark.parametrize("js, sizes", [(GTA19, (19, 10, 5, 1)), (PROX16, (16, 10, 5, 1))])
 def test_graph_hierarchy(js, sizes):

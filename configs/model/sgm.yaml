@@ -9,7 +9,8 @@ feat_dim: 256
 scene_encoder:
   pretrained_path: null    # a local torchvision resnet18 ImageNet state dict (never downloaded)
   decoder_width: 32
-  trunk_bf16: false        # run only the ResNet trunk under bf16 autocast (4x faster convs on CPUs)
+  trunk_bf16: false        # the ResNet trunk under bf16 autocast: true, false, or auto (where the CPU
+                           # runs bf16 natively, AVX512: 4x faster convs; AVX2 only: 20x slower)
 latent_channels: 32
 T0: 4                      # latent length; T = T0 * 2^K must equal window_length - 1
 K: 4

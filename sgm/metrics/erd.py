@@ -358,11 +358,21 @@ def _noise_levels(schedule, epochs: int) -> list[float]:
     return [vals[min(e, len(vals) - 1)] for e in range(epochs)]
 
 
+def bf16_is_fast() -> bool:
+    """Whether this CPU runs bf16 matmuls natively (oneDNN's own check: AVX512 or better); an
+    AVX2-only CPU falls back to a scalar bf16 dot product, 11x slower than float32 for the ERD
+    features (2-core AMD EPYC), and its oneDNN LSTM refuses bf16 outright."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except Exception:  # pragma: no cover - a build without oneDNN
+        return False
+
+
 def _bf16_supported(device: torch.device) -> bool:
     """Whether bf16 autocast is worth using for training on ``device``."""
     try:
         if device.type == "cpu":
-            return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+            return bf16_is_fast()
         if device.type == "cuda":
             return bool(torch.cuda.is_bf16_supported())
     except Exception:  # pragma: no cover - missing backend

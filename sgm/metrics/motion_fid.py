@@ -34,7 +34,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import torch
 from torchmetrics import Metric
 
-from sgm.metrics.erd import ERDBundle, motion_frame_features, torch_threads
+from sgm.metrics.erd import ERDBundle, bf16_is_fast, motion_frame_features, torch_threads
 from sgm.metrics.frechet import frechet_distance, gaussian_from_features, gaussian_from_sums
 from sgm.safe_load import load as safe_load
 
@@ -143,14 +143,19 @@ def _pair_features(bundle: ERDBundle, x: torch.Tensor, clip_lengths: Sequence[in
 
 #: ``amp`` values of the feature extraction: None (float32) or "bf16" (LSTM and linear layers under
 #: bf16 autocast, features returned in float32; half the time on CPUs with AVX512-BF16 or AMX, and
-#: Motion FID within 0.1 % of float32 on the default benchmark, tests/test_eval_speed.py).
-AMP_MODES = (None, "bf16")
+#: Motion FID within 0.1 % of float32 on the default benchmark, tests/test_eval_speed.py), or
+#: "auto": bf16 where oneDNN runs it natively, else float32 (on an AVX2-only CPU bf16 falls back to
+#: a scalar dot product: 11x slower than float32 for the ERD features, measured on a 2-core EPYC).
+AMP_MODES = (None, "bf16", "auto")
 
 
 def _check_amp(amp: str | None) -> str | None:
+    """The mode the features run in: None (float32) or "bf16" ("auto" resolved for this CPU)."""
     amp = None if amp in (None, "none", "fp32", "float32", False) else str(amp)
     if amp not in AMP_MODES:
-        raise ValueError(f"amp must be one of none, bf16; got {amp!r}")
+        raise ValueError(f"amp must be one of none, bf16, auto; got {amp!r}")
+    if amp == "auto":
+        return "bf16" if bf16_is_fast() else None
     return amp
 
 

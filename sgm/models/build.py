@@ -48,7 +48,7 @@ def build_encoder(m: dict[str, Any], depth: bool) -> SceneEncoder:
     if enc["pretrained_path"] is None:
         log.info("scene encoder: random initialisation (model.scene_encoder.pretrained_path unset)")
     return SceneEncoder(int(m["feat_dim"]), depth_head=depth, pretrained_path=enc["pretrained_path"],
-                        decoder_width=int(enc["decoder_width"]), trunk_bf16=bool(enc["trunk_bf16"]))
+                        decoder_width=int(enc["decoder_width"]), trunk_bf16=enc["trunk_bf16"])
 
 
 def build_generators(m: dict[str, Any], arch: str, separate: bool, js: JointSet, T: int) -> dict[str, nn.Module]:

@@ -91,12 +91,17 @@ class SceneEncoder(nn.Module):
         normalize: bool = True,
         decoder_width: int = 32,
         depth_init: float = 3.0,
-        trunk_bf16: bool = False,
+        trunk_bf16: bool | str = False,
     ):
         super().__init__()
-        # Only the ResNet trunk runs in bf16 when asked: on CPUs its convolutions are ~4x faster
-        # in bf16, while the decoder's upsampling and the small heads are slower than in fp32.
-        self.trunk_bf16 = bool(trunk_bf16)
+        # Only the ResNet trunk runs in bf16 when asked: on CPUs with AVX512 its convolutions are
+        # ~4x faster in bf16, while the decoder's upsampling and the small heads are slower than in
+        # fp32. On an AVX2-only CPU bf16 convolutions are a fallback, 20x slower (forward and
+        # backward of 32 crops of 64 px: 33 s against 1.7 s, 2-core AMD EPYC): "auto" takes bf16
+        # only where oneDNN runs it natively (and always on a GPU).
+        if trunk_bf16 not in (True, False, "auto"):
+            raise ValueError(f"trunk_bf16 must be true, false or auto, got {trunk_bf16!r}")
+        self.trunk_bf16 = trunk_bf16
         trunk = ResNet18()
         if pretrained_path is not None:
             load_pretrained(trunk, pretrained_path)
@@ -109,14 +114,23 @@ class SceneEncoder(nn.Module):
         self.proj = nn.Linear(512, feat_dim)
         self.depth_decoder = DepthDecoder(feat_dim, decoder_width, depth_init) if depth_head else None
 
+    def trunk_in_bf16(self, device_type: str) -> bool:
+        """Whether the trunk runs under bf16 autocast on this device (``trunk_bf16`` resolved)."""
+        if self.trunk_bf16 == "auto":
+            from sgm.metrics.erd import bf16_is_fast
+
+            return device_type != "cpu" or bf16_is_fast()
+        return bool(self.trunk_bf16)
+
     def forward(self, rgb: Tensor, depth: bool = True) -> SceneEncoding:
         """``depth=False`` skips the depth decoder (sampling for evaluation needs only the feature)."""
         if rgb.dim() != 4 or rgb.shape[1] != 3:
             raise ValueError(f"expected rgb of shape (B, 3, H, W), got {tuple(rgb.shape)}")
         x = (rgb - self.mean) / self.std if self.normalize else rgb
-        with torch.autocast(device_type=rgb.device.type, dtype=torch.bfloat16, enabled=self.trunk_bf16):
+        bf16 = self.trunk_in_bf16(rgb.device.type)
+        with torch.autocast(device_type=rgb.device.type, dtype=torch.bfloat16, enabled=bf16):
             maps = self.trunk.features(x, return_all=True)
-        if self.trunk_bf16:
+        if bf16:
             maps = {k: v.float() for k, v in maps.items()}
         feature = self.proj(torch.flatten(F.adaptive_avg_pool2d(maps["layer4"], 1), 1))
         pred = None
