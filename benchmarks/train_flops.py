@@ -22,7 +22,8 @@ Seconds: the median of ``--reps`` repetitions of the whole sequence after ``--wa
 ``time.perf_counter`` between parts. The penalty runs every ``loss.gp_every``-th critic step
 (lazy regularisation): the step totals weight its parts by ``1 / gp_every`` and multiply the
 critic parts by ``n_critic``, as training does. The peak: a 2048 x 2048 float32 matmul (and a
-bfloat16 one, for the trunk under ``trunk_bf16``) on the same threads, in the same run.
+bfloat16 one, for the trunk under ``trunk_bf16``, where the CPU runs bf16 natively) on the same
+threads, in the same run.
 """
 
 from __future__ import annotations
@@ -273,7 +274,9 @@ def markdown(res: dict) -> str:
              f"Batch {res['batch_size']}, crop {res['crop_size']}, n_critic {res['n_critic']}, gp_every "
              f"{res['gp_every']}, precision {res['precision']}; medians of {res['reps']} steps.  ",
              f"Matmul peak (2048 x 2048): float32 {res['peak_fp32_gflop_per_s']} GFLOP/s, bfloat16 "
-             f"{res['peak_bf16_gflop_per_s']} GFLOP/s. Shares of peak are of the float32 peak.", "",
+             + (f"{res['peak_bf16_gflop_per_s']} GFLOP/s" if res['peak_bf16_gflop_per_s'] is not None
+                else "not measured (this CPU has no native bf16)")
+             + ". Shares of peak are of the float32 peak.", "",
              "| part | GFLOP | seconds | GFLOP/s | share of fp32 peak | share of step time |",
              "|---|---:|---:|---:|---:|---:|"]
     for r in res["parts"]:
@@ -310,7 +313,11 @@ def main(argv=None) -> dict:
     if not module.adversarial:
         raise SystemExit("train_flops: the model has no critics (an adversarial ablation is needed)")
     opts = module.configure_optimizers()
-    peak32, peak16 = matmul_peak(torch.float32), matmul_peak(torch.bfloat16)
+    from sgm.metrics.erd import bf16_is_fast
+
+    # on a CPU without native bf16 the bf16 matmul is a scalar fallback (minutes for this size),
+    # and no part of the step runs in bf16 there (trunk_bf16: auto): not measured
+    peak32, peak16 = matmul_peak(torch.float32), (matmul_peak(torch.bfloat16) if bf16_is_fast() else None)
     gflop, sec = measure(module, batch, opts, precision, a.reps, a.warmup)
     every = max(1, int(cfg.model.loss.gp_every))
     rows, step = table(gflop, sec, peak32, every)
@@ -321,7 +328,8 @@ def main(argv=None) -> dict:
         "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "note": a.note,
         "batch_size": int(cfg.data.batch_size), "crop_size": int(cfg.data.crop_size),
         "n_critic": int(cfg.model.optim.n_critic), "gp_every": every, "precision": precision, "reps": a.reps,
-        "peak_fp32_gflop_per_s": round(peak32, 1), "peak_bf16_gflop_per_s": round(peak16, 1),
+        "peak_fp32_gflop_per_s": round(peak32, 1),
+        "peak_bf16_gflop_per_s": None if peak16 is None else round(peak16, 1),
         "parts": rows, "step": step,
         "check": {"parts_gflop": round(sum(v for k, v in gflop.items() if Recorder.SUB not in k), 2),
                   "whole_step_gflop": round(whole_step_flops(module, batch, precision), 2)},

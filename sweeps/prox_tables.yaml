@@ -38,8 +38,8 @@ protocols:
   tiny:
     description: a smoke run of the whole path (minutes on 1 core; numbers mean nothing)
     train: [max_batches=3, trainer.max_time=null, trainer.val_check_interval=3, trainer.limit_val_batches=1,
-            quick_eval.windows=0, checkpoint_every=null,
-            "init_from='runs/sweeps/prox_pretrain/trials/t*-${ablation.name}-seed${seed}/checkpoints/final.ckpt'"]
+            quick_eval.windows=0, checkpoint_every=null,  # prox_pretrain's tiny protocol: its own study
+            "init_from='runs/sweeps/prox_pretrain-tiny/trials/t*-${ablation.name}-seed${seed}/checkpoints/final.ckpt'"]
     eval: {splits: [test], max_windows: 12, num_samples: 2, reference_windows: 100}
     trial_budget_s: 900
   gpu:
