@@ -5,8 +5,9 @@
 # On the CPU, stage 1 is Tables 1 and 2 (sweeps/ablation_table1.yaml, sweeps/baselines_table2.yaml:
 # the same rows and seeds at 250 batches): `sgm-sweep sweeps/prox_tables.yaml` (protocol=cpu)
 # fine-tunes their trials, so this sweep has no cpu protocol.
-# Trial folders are runs/sweeps/prox_pretrain/trials/t<NNN>-<ablation>-seed<S>; the fine-tuning
-# sweep finds its row's checkpoint there by ablation and seed.
+# Trial folders are runs/sweeps/prox_pretrain/trials/t<NNN>-<ablation>-seed<S> (protocol=tiny: its
+# own study, runs/sweeps/prox_pretrain-tiny/); the fine-tuning sweep finds its row's checkpoint
+# there by ablation and seed.
 name: prox_pretrain
 description: Tables 3/4 stage 1 -- pre-training on GTA-IM, one run per row and seed
 base:
