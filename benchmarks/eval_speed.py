@@ -10,7 +10,7 @@ JSON. Parts:
 - ``fid``: Motion FID features of ``--motions`` 64-frame motions (real training windows + 2 cm
   noise) with the default bundle (3 extractors x 6 clip lengths) and ``compute()`` against a
   reference of 4000 training windows filled beforehand (not timed), each revision's defaults
-  (new: bf16 features, one thread); also the FID values, to check they agree within 1 %;
+  (new: bf16 features where the CPU runs bf16 natively, one thread); also the FID values, to check they agree within 1 %;
 - ``collision``: the non-collision ratio of 10,000 walkers against 320x180-point clouds
   (``benchmarks/collision_speed.py``'s scene; new: two threads over chunks), with the counts;
 - ``erd``: training the ERD bundle of ``--root`` (each revision's ``erd.workers``), and whether the
@@ -58,7 +58,9 @@ def _fid_part(root: str, motions: int, bundle_path: str) -> dict:
     fake = torch.from_numpy(fake)
     fake = fake + 0.02 * torch.randn(fake.shape, generator=torch.Generator().manual_seed(0))
     params = inspect.signature(MotionFID).parameters
-    kw = {"amp": "bf16"} if "amp" in params else {}
+    # bf16 where the CPU runs it natively (what "auto" resolves to; spelled out for old revisions)
+    native = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    kw = {"amp": "bf16" if native else None} if "amp" in params else {}
     if "workers" in params:
         kw["workers"] = 2
     fid = MotionFID(bundle, **kw)
@@ -142,7 +144,7 @@ def _anchors_part(root: str, bundle_path: str) -> dict:
         sets[f"noise {s:g} m"] = held + s * torch.randn(held.shape, generator=g)
     from sgm.metrics.motion_fid import extract_clip_features, motion_fid_from_features
 
-    feats = {k: extract_clip_features(bundle, v, amp="bf16") for k, v in {"ref": ref, **sets}.items()}
+    feats = {k: extract_clip_features(bundle, v, amp="auto") for k, v in {"ref": ref, **sets}.items()}
     out = {k: round(float(motion_fid_from_features(feats["ref"], feats[k])["ave"]), 2) for k in sets}
     return {"part": "anchors", "bundle": bundle_path, "fid_ave": out}
 
