@@ -313,7 +313,7 @@ def main(argv=None) -> dict:
     if not module.adversarial:
         raise SystemExit("train_flops: the model has no critics (an adversarial ablation is needed)")
     opts = module.configure_optimizers()
-    from sgm.metrics.erd import bf16_is_fast
+    from sgm.precision import bf16_is_fast
 
     # on a CPU without native bf16 the bf16 matmul is a scalar fallback (minutes for this size),
     # and no part of the step runs in bf16 there (trunk_bf16: auto): not measured

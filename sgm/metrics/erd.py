@@ -72,6 +72,7 @@ import torch
 from torch import nn
 
 from sgm.atomic import CorruptFileError
+from sgm.precision import bf16_is_fast
 from sgm.safe_load import load as safe_load
 
 __all__ = [
@@ -356,16 +357,6 @@ def _noise_levels(schedule, epochs: int) -> list[float]:
     if not vals:
         return [0.0] * epochs
     return [vals[min(e, len(vals) - 1)] for e in range(epochs)]
-
-
-def bf16_is_fast() -> bool:
-    """Whether this CPU runs bf16 matmuls natively (oneDNN's own check: AVX512 or better); an
-    AVX2-only CPU falls back to a scalar bf16 dot product, 11x slower than float32 for the ERD
-    features (2-core AMD EPYC), and its oneDNN LSTM refuses bf16 outright."""
-    try:
-        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-    except Exception:  # pragma: no cover - a build without oneDNN
-        return False
 
 
 def _bf16_supported(device: torch.device) -> bool:

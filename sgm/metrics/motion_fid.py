@@ -34,7 +34,8 @@ from typing import Any, Iterable, Mapping, Sequence
 import torch
 from torchmetrics import Metric
 
-from sgm.metrics.erd import ERDBundle, bf16_is_fast, motion_frame_features, torch_threads
+from sgm.metrics.erd import ERDBundle, motion_frame_features, torch_threads
+from sgm.precision import bf16_is_fast
 from sgm.metrics.frechet import frechet_distance, gaussian_from_features, gaussian_from_sums
 from sgm.safe_load import load as safe_load
 

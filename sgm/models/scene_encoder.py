@@ -17,6 +17,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from sgm.models.resnet import IMAGENET_MEAN, IMAGENET_STD, ResNet18, load_pretrained
+from sgm.precision import bf16_is_fast
 
 
 class SceneEncoding(NamedTuple):
@@ -117,8 +118,6 @@ class SceneEncoder(nn.Module):
     def trunk_in_bf16(self, device_type: str) -> bool:
         """Whether the trunk runs under bf16 autocast on this device (``trunk_bf16`` resolved)."""
         if self.trunk_bf16 == "auto":
-            from sgm.metrics.erd import bf16_is_fast
-
             return device_type != "cpu" or bf16_is_fast()
         return bool(self.trunk_bf16)
 
