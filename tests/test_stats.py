@@ -223,3 +223,29 @@ def test_report_quality_table_averages_seeds_scales_units_and_adds_reference_row
     assert not any(ln.startswith("| random yaw") for ln in lines)  # no data, no row
     bare = [{"number": 0, "params": {"ablation": "md", "seed": 0}, "metrics": {"test/fid_ave": 3.0}}]
     assert quality_markdown(bare, group_rows(bare, ["ablation"], "test"), "test") == []
+
+
+def test_seed_groups_table_pairs_two_configurations_by_seed(tmp_path):
+    """benchmarks/seed_groups_table.py (the tuned-vs-defaults comparison on test): group means
+    with the per-seed points, and the paired difference that cancels the windows both share."""
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import seed_groups_table
+
+    w = list(range(20))
+    tuned = [_results(tmp_path, "tuned", s, 20.0 + s, 0.95, 0.85, w)["run_dir"] for s in range(3)]
+    defaults = [_results(tmp_path, "defaults", s, 30.0 + s, 0.90, 0.85, w)["run_dir"] for s in range(3)]
+    text = seed_groups_table.main([f"tuned={','.join(tuned)}", f"defaults={','.join(defaults)}", "--base", "defaults"])
+    lines = text.splitlines()
+    tuned_row = next(ln for ln in lines if ln.startswith("| tuned |"))
+    assert "| 3 | 21.000 [" in tuned_row and "(20, 21, 22)" in tuned_row
+    diff = next(ln for ln in lines if ln.startswith("| tuned - defaults |"))
+    # the same noise per seed in both groups: the difference is exactly -10 in every draw
+    assert "-10.000 [-10.000, -10.000]" in diff and "+0.050 [+0.050, +0.050]" in diff and diff.endswith("| 3 |")
+    # one seed evaluated on other windows does not pair: two seeds left
+    other = _results(tmp_path / "o", "defaults", 0, 30.0, 0.90, 0.85, list(range(1, 21)))["run_dir"]
+    text = seed_groups_table.main([f"tuned={','.join(tuned)}", f"defaults={','.join([other] + defaults[1:])}",
+                                   "--base", "defaults"])
+    assert next(ln for ln in text.splitlines() if ln.startswith("| tuned - defaults |")).endswith("| 2 |")
+    with pytest.raises(SystemExit, match="nowhere/eval/results.json"):
+        seed_groups_table.main([f"tuned={tmp_path / 'nowhere'}"])
