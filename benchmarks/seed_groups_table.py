@@ -88,6 +88,8 @@ def main(argv: list[str] | None = None) -> str:
         groups[name] = load_group(name, paths, seeds, a.split)
     out = [markdown(group_rows(groups)),
            f"\nsplit {a.split}; mean over seeds, 95 % two-stage bootstrap (seeds, then sequence replicates)"]
+    if min(len(u) for u in groups.values()) < 2:
+        out.append("a group with one seed: its interval covers the test windows only, not how seeds spread")
     if a.base:
         out += ["", markdown(paired_rows(groups, a.base)),
                 f"\ngroup - {a.base}, paired by seed over the replicates both evaluations drew"]

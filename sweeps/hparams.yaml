@@ -5,8 +5,12 @@
 # ave of the final checkpoint's evaluation on the val split, subject to a non-collision ratio of at
 # least 0.8 there (TPE's constraint handling: infeasible trials are never "best"). Pruning: the
 # median rule on the quick validation's Motion FID (val/fid_ave) after 60 batches. Then evaluate
-# the chosen trial and a run at the defaults once on test, side by side:
-#   sgm-eval ckpt=runs/sweeps/hparams/trials/<best>/checkpoints/final.ckpt splits=[test]
+# the chosen trial and a run at the defaults once on test, side by side, over >= 3 seeds each
+# (one draw per setting ranks seeds, not settings: docs/results/synth_hparams_notes.md):
+#   sgm-eval ckpt=runs/sweeps/hparams/trials/<best>/checkpoints/final.ckpt splits=[test] bootstrap.replicates=200
+#   python benchmarks/seed_groups_table.py tuned=<run dirs by seed> defaults=<run dirs by seed> --base defaults
+# Measured (2026-12-21, 24 trials, 48.6 min on 2 cores): at 150 batches seeds of one setting spread
+# by ~20 val Motion FID, more than these parameters move it; the tuned values did not beat the defaults.
 name: hparams
 description: alpha, sigma_c bounds and context crop size of M+D+P+C
 base:

@@ -247,5 +247,6 @@ def test_seed_groups_table_pairs_two_configurations_by_seed(tmp_path):
     text = seed_groups_table.main([f"tuned={','.join(tuned)}", f"defaults={','.join([other] + defaults[1:])}",
                                    "--base", "defaults"])
     assert next(ln for ln in text.splitlines() if ln.startswith("| tuned - defaults |")).endswith("| 2 |")
+    assert "one seed" not in text and "one seed" in seed_groups_table.main([f"tuned={tuned[0]}"])
     with pytest.raises(SystemExit, match="nowhere/eval/results.json"):
         seed_groups_table.main([f"tuned={tmp_path / 'nowhere'}"])
