@@ -118,12 +118,15 @@ def paired_rows(named: list[tuple[str, Path]], base: str, split: str) -> list[di
     return out
 
 
-def _print(rows: list[dict[str, str]]) -> None:
+def markdown(rows: list[dict[str, str]]) -> str:
+    """Rows of equal keys as a markdown table (the keys are the header)."""
     cols = list(rows[0])
-    print("| " + " | ".join(cols) + " |")
-    print("|" + "---|" * len(cols))
-    for r in rows:
-        print("| " + " | ".join(r[c] for c in cols) + " |")
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    return "\n".join(lines + ["| " + " | ".join(r[c] for c in cols) + " |" for r in rows])
+
+
+def _print(rows: list[dict[str, str]]) -> None:
+    print(markdown(rows))
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import argparse
 
+from scene_probes_table import markdown  # benchmarks/ is on sys.path when a script here runs
+
 from sgm.eval.columns import COLUMNS
 from sgm.sweep.stats import Unit, load_unit, paired_interval, row_interval
 
@@ -62,13 +64,6 @@ def paired_rows(groups: dict[str, list[Unit]], base: str) -> list[dict[str, str]
         row["paired seeds"] = str(paired)
         rows.append(row)
     return rows
-
-
-def markdown(rows: list[dict[str, str]]) -> str:
-    cols = list(rows[0])
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(r[c] for c in cols) + " |" for r in rows]
-    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> str:
