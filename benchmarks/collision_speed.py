@@ -6,6 +6,11 @@ A synthetic room (floor, ceiling, three walls, a few furniture boxes) is ray-cas
 so some walk into furniture or walls. Prints one JSON object.
 
     python benchmarks/collision_speed.py [--motions 10000] [--frames 64] [--dense-motions 4] [--workers 2]
+        [--old REV]
+
+``--old REV`` also times that revision's ``NonCollisionRatio`` (its sgm/metrics/collision.py, read
+with ``git show``) on the same motions and clouds in the same process, right before this
+checkout's, and checks that both count the same.
 """
 
 from __future__ import annotations
@@ -14,7 +19,10 @@ import argparse
 import json
 import os
 import platform
+import subprocess
 import time
+import types
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -28,6 +36,7 @@ from sgm.metrics.collision import (
 )
 from sgm.skeleton import GTA19
 
+REPO = Path(__file__).resolve().parents[1]
 CAM_HEIGHT = 1.5  # metres above the floor; OpenCV camera frame (y down): floor at y = +1.5
 
 # GTA19 standing template in a body frame (x right, y up, z forward), metres.
@@ -118,6 +127,15 @@ def walkers(n: int, frames: int, fps: float = 30.0, seed: int = 0) -> np.ndarray
     return np.stack([x_cam, y_cam, z_cam], -1).astype(np.float32)
 
 
+def old_metric_class(rev: str) -> type:
+    """``NonCollisionRatio`` as revision ``rev`` wrote it (its module run against today's package)."""
+    src = subprocess.run(["git", "show", f"{rev}:sgm/metrics/collision.py"], cwd=REPO, capture_output=True,
+                         text=True, check=True).stdout
+    mod = types.ModuleType(f"collision_at_{rev}")
+    exec(compile(src, f"{rev}:sgm/metrics/collision.py", "exec"), mod.__dict__)
+    return mod.NonCollisionRatio
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--motions", type=int, default=10_000)
@@ -129,6 +147,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--threads", type=int, default=2, help="torch threads")
     ap.add_argument("--workers", type=int, default=2, help="NonCollisionRatio(workers=...); also timed with 1")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--old", default=None, help="also time this revision's NonCollisionRatio (same workers)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
 
@@ -137,8 +156,8 @@ def main(argv=None) -> dict:
     motions = walkers(args.motions, args.frames, seed=args.seed)
     radii = np.array([0.03, 0.045, 0.06])
 
-    def count_all(workers: int) -> tuple[float, dict, list[np.ndarray]]:
-        metric = NonCollisionRatio(workers=workers)
+    def count_all(workers: int, metric_class: type = NonCollisionRatio) -> tuple[float, dict, list[np.ndarray]]:
+        metric = metric_class(workers=workers)
         found = []
         t0 = time.perf_counter()
         for lo in range(0, args.motions, args.batch):
@@ -153,8 +172,14 @@ def main(argv=None) -> dict:
         res = metric.compute()
         return time.perf_counter() - t0, res, found
 
+    old = None
+    if args.old:
+        old_s, _, old_counts = count_all(args.workers, old_metric_class(args.old))
     serial_s, _, serial_counts = count_all(1)
     fast_s, res, counts = count_all(args.workers)
+    if args.old:
+        old = {"old_revision": args.old, "old_total_s": round(old_s, 2), "speedup_vs_old": round(old_s / fast_s, 2),
+               "counts_identical_to_old": all(np.array_equal(a, b) for a, b in zip(old_counts, counts))}
     same_across_workers = all(np.array_equal(a, b) for a, b in zip(serial_counts, counts))
 
     # dense reference on a small subset, compared with the fast path on the same subset
@@ -186,6 +211,7 @@ def main(argv=None) -> dict:
         "non_collision_ave": round(float(res["mean"]), 4),
         "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
         "python": platform.python_version(),
+        **(old or {}),
     }
     print(json.dumps(out, indent=1))
     return out

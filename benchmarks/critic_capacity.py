@@ -89,6 +89,10 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--windows", type=int, default=256, help="windows of the critic check")
     p.add_argument("--check-split", default="val", help="the split the critic check reads (never test for choices)")
     p.add_argument("--true-depth", action="store_true")
+    p.add_argument("--context-window-m", type=float, default=None,
+                   help="the context critic's window as a physical width at the person's depth (metres), "
+                        "instead of the checkpoint's; the weights keep their shapes")
+    p.add_argument("--reinit", action="store_true", help="start the scene critics from fresh weights")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="docs/results/critic_capacity")
     a = p.parse_args(argv)
@@ -99,6 +103,15 @@ def main(argv: list[str] | None = None) -> dict:
     names = [n for n in SCENE_CRITICS if n in model.critics]
     if not names:
         sys.exit(f"{a.ckpt}: the model has no scene critic (projection or context)")
+    if a.context_window_m is not None:
+        if "context" not in model.critics or a.context_window_m <= 0:
+            sys.exit(f"--context-window-m {a.context_window_m}: needs a context critic and a width > 0")
+        model.critics["context"].window_m = float(a.context_window_m)
+    if a.reinit:
+        for n in names:
+            for mod in model.critics[n].modules():
+                if hasattr(mod, "reset_parameters"):
+                    mod.reset_parameters()
     spec = WindowSpec(int(hp.window_length), int(hp.data["window_step"]), hp.data["crop_px"], int(hp.crop_size))
     bev = model.bev_spec if needs_bev(hp.model) else None
     train, val = (WindowDataset(a.data_root, s, spec, bev=bev) for s in ("train", a.check_split))
@@ -120,7 +133,9 @@ def main(argv: list[str] | None = None) -> dict:
     last = gaps[-20:]
     res = {"command": "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])]),
            "revision": git_revision(), "machine": f"{platform.node()} ({platform.machine()})", "ckpt": a.ckpt,
-           "lr": lr, "true_depth": a.true_depth, "check_split": a.check_split, "history": history,
+           "lr": lr, "true_depth": a.true_depth,
+           "context_window_m": getattr(model.critics["context"], "window_m", None) if "context" in model.critics else None,
+           "reinit": a.reinit, "check_split": a.check_split, "history": history,
            "seconds": round(time.time() - t0, 1),
            "train_gap_last20": {n: sum(g[n] for g in last) / max(1, len(last)) for n in names}}
     out = Path(a.out)
@@ -128,7 +143,8 @@ def main(argv: list[str] | None = None) -> dict:
     out.with_suffix(".json").write_text(json.dumps(res, indent=1))
     lines = [f"# Scene critics trained alone on real vs turned ({'stored' if a.true_depth else 'estimated'} depth)",
              "", f"- command: `{res['command']}`", f"- revision {res['revision']}, machine {res['machine']}, "
-             f"{res['seconds']} s, critic lr {lr:g}", "",
+             f"{res['seconds']} s, critic lr {lr:g}, context window "
+             f"{res['context_window_m'] or 'as trained'} m, {'fresh' if a.reinit else 'trained'} critics", "",
              f"Critic check on {a.check_split} (share of pairs where the real path scores higher; "
              "colliding pairs in brackets):", "",
              "| step | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]

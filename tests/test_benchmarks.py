@@ -55,6 +55,18 @@ def test_train_flops_parts_add_up_to_a_real_step(tiny_synth, tmp_path):
     assert "| **step**" in md.read_text()
 
 
+def test_collision_speed_compares_with_an_old_revision_on_the_same_motions():
+    """benchmarks/collision_speed.py --old: the old revision's metric runs on the same inputs and
+    the counts are compared (HEAD's: the same counts by construction, so any mismatch is the
+    benchmark's own)."""
+    import collision_speed
+
+    out = collision_speed.main(["--motions", "6", "--frames", "8", "--batch", "4", "--dense-motions", "1",
+                                "--threads", "1", "--old", "HEAD"])
+    assert out["counts_identical_to_old"] and out["subset_counts_identical"] and out["old_revision"] == "HEAD"
+    assert out["old_total_s"] > 0 and out["speedup_vs_old"] > 0
+
+
 def test_non_collision_counts_do_not_depend_on_the_workers():
     from collision_speed import room_depth, walkers
 

@@ -7,6 +7,7 @@ from sgm.metrics.collision import (
     NonCollisionRatio,
     cylinder_point_counts,
     dense_reference_counts,
+    grouped_point_counts,
     scene_points_from_depth,
 )
 from sgm.skeleton import GTA19
@@ -58,6 +59,36 @@ def test_fast_counts_identical_to_dense(seed):
     # scalar radius, unbatched motion, small search chunks
     one = cylinder_point_counts(motions[0], cloud, "GTA19", 0.045, max_samples=50)
     np.testing.assert_array_equal(one, dense[1, 0])
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_clouds_of_their_own_share_one_search_and_count_as_alone(seed):
+    """grouped_point_counts moves every cloud to a slot of its own for one KD-tree search: the
+    counts must be each motion's against its own cloud, whatever the order of the groups, with
+    clouds of different sizes and dtypes, an empty cloud, and the same place in every room (the
+    case where a pair across clouds would be found if the slots overlapped)."""
+    rng = np.random.default_rng(seed)
+    motions = random_motions(rng, n=7, T=4)
+    clouds = []
+    for k in range(4):
+        c = np.concatenate([rng.uniform(motions.min() - 0.1, motions.max() + 0.1, (800 + 300 * k, 3)),
+                            boundary_points(rng, motions, GTA19.bones, RADII, 300)])
+        clouds.append(c.astype(np.float32) if k % 2 else c)
+    clouds.append(np.zeros((0, 3)))
+    group = np.array([3, 0, 4, 0, 2, 1, 3])
+    dense = np.stack([dense_reference_counts(motions[i], clouds[g], GTA19.bones, RADII) for i, g in enumerate(group)], 1)
+    assert dense[:, 2].sum() == 0 and (dense[:, [0, 6]] != dense[:, [1, 3]]).any()
+    for max_samples, workers in ((400_000, 1), (300, 1), (300, 2)):
+        got = grouped_point_counts(motions, clouds, group, GTA19.bones, RADII, max_samples=max_samples, workers=workers)
+        np.testing.assert_array_equal(got, dense)
+    np.testing.assert_array_equal(grouped_point_counts(motions, clouds, group, "GTA19", 0.045), dense[1])
+    # NonCollisionRatio groups its clouds by object: the same counts
+    per_motion = [clouds[g] for g in group]
+    np.testing.assert_array_equal(NonCollisionRatio().per_frame_counts(motions, per_motion), dense)
+    with pytest.raises(ValueError, match="group"):
+        grouped_point_counts(motions, clouds, group[:-1], GTA19.bones, RADII)
+    with pytest.raises(ValueError, match="group"):
+        grouped_point_counts(motions, clouds, group + 1, GTA19.bones, RADII)
 
 
 def test_degenerate_bones_and_nan():

@@ -10,14 +10,17 @@ scene points inside the union of that frame's cylinders: a point inside two bone
 
 Fast path
 ---------
-``cylinder_point_counts`` samples every bone at a spacing ``h <= spacing * r_max`` (endpoints
-included). A point inside a cylinder of radius ``r <= r_max`` lies within
-``sqrt(r_max^2 + (h/2)^2)`` of some sample, so a dual KD-tree range search
-(``scipy.spatial.cKDTree.sparse_distance_matrix``) between the bone samples and the scene points
+``cylinder_point_counts`` cuts every bone into intervals of length ``h <= spacing * r_max`` and
+takes their midpoints. A point inside a cylinder of radius ``r <= r_max`` lies within
+``sqrt(r_max^2 + (h/2)^2)`` of one of them, so a dual KD-tree range search
+(``scipy.spatial.cKDTree.sparse_distance_matrix``) between the midpoints and the scene points
 (pruned first to the motions' bounding box grown by that radius) returns a superset of the
 inside pairs. The exact test above is then applied to the candidates with the *same* float64
 expression as ``dense_reference_counts``, so the counts are identical to the dense reference, and
 several radii share one pass (search with the largest radius, exact test per radius).
+``grouped_point_counts`` does the same for motions that each have a cloud of their own (one
+depth map per window): the clouds are moved apart to disjoint slots for one shared search, and
+the exact test reads the unmoved coordinates.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from sgm.skeleton import JointSet, get_joint_set
 
 __all__ = [
     "cylinder_point_counts",
+    "grouped_point_counts",
     "dense_reference_counts",
     "NonCollisionRatio",
     "scene_points_from_depth",
@@ -142,13 +146,29 @@ def dense_reference_counts(motions, points, bones, radius, chunk: int = 4096) ->
 
 
 # ---------------------------------------------------------------------------------- fast path
-def _fast_chunk(a, ab, ab2, p, radii, spacing):
-    """Counts (R, M, T) for segments a, ab, ab2 (M, T, B, ...) against points p (N, 3)."""
+def _prune(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Indices of the points of p (N, 3) inside the box [lo, hi]: one axis over all points, the
+    other two over its survivors (column by column: ~10x faster than ``.all(axis=1)``)."""
+    keep = np.flatnonzero((p[:, 0] >= lo[0]) & (p[:, 0] <= hi[0]))
+    for c in (2, 1):
+        col = p[keep, c]
+        keep = keep[(col >= lo[c]) & (col <= hi[c])]
+    return keep
+
+
+def _fast_chunk(a, ab, ab2, gid, clouds, radii, spacing):
+    """Counts (R, M, T) for segments a, ab, ab2 (M, T, B, ...); motion m is tested against
+    ``clouds[gid[m]]`` (``gid`` non-decreasing).
+
+    All clouds go through one KD-tree search: each group's samples and pruned points are moved
+    along x to a slot of their own, so no pair between groups is within the search radius, and
+    the exact test then runs on the unmoved float64 coordinates (the moves only pick candidates).
+    """
     M, T, B = ab2.shape
     R = len(radii)
     out = np.zeros((R, M * T), dtype=np.int64)
     r_max = float(radii.max())
-    if r_max <= 0.0 or len(p) == 0:
+    if r_max <= 0.0:
         return out.reshape(R, M, T)
     h = spacing * r_max
     query = math.sqrt(r_max * r_max + 0.25 * h * h) * (1.0 + 1e-9) + 1e-12
@@ -158,26 +178,40 @@ def _fast_chunk(a, ab, ab2, p, radii, spacing):
     seg = np.flatnonzero(ok)
     if len(seg) == 0:
         return out.reshape(R, M, T)
-    n = np.maximum(np.ceil(np.sqrt(ab2_f[seg]) / h), 1.0).astype(np.int64)  # intervals per bone
-    seg_of = np.repeat(seg, n + 1)
-    start = np.cumsum(n + 1) - (n + 1)
-    k = np.arange(len(seg_of)) - np.repeat(start, n + 1)
-    frac = k / np.repeat(n, n + 1).astype(np.float64)
-    samples = a_f[seg_of] + frac[:, None] * ab_f[seg_of]
+    # the midpoints of n <= h long intervals: a point within r of the axis lies within
+    # sqrt(r^2 + (h/2)^2) of one of them
+    n = np.maximum(np.ceil(np.sqrt(ab2_f[seg]) / h), 1.0).astype(np.int64)
+    seg_of = np.repeat(seg, n)
+    k = np.arange(len(seg_of)) - np.repeat(np.cumsum(n) - n, n)
+    frac = (k + 0.5) / np.repeat(n, n).astype(np.float64)
+    samples = np.repeat(a_f[seg], n, axis=0) + frac[:, None] * np.repeat(ab_f[seg], n, axis=0)
 
-    smin, smax = samples.min(axis=0), samples.max(axis=0)
-    pad = query + 1e-6 * (1.0 + max(np.abs(smin).max(), np.abs(smax).max()))  # dtype-safe slack
-    lo, hi = smin - pad, smax + pad
-    inbox = (p[:, 0] >= lo[0]) & (p[:, 0] <= hi[0])  # column-wise: ~10x faster than .all(1)
-    for c in (1, 2):
-        inbox &= (p[:, c] >= lo[c]) & (p[:, c] <= hi[c])
-    keep = np.flatnonzero(inbox)
-    if len(keep) == 0:
+    # samples are ordered by motion, so by group: one contiguous run per group
+    sgid = gid[seg_of // (T * B)]
+    groups, first = np.unique(sgid, return_index=True)
+    smin = np.minimum.reduceat(samples, first, axis=0)
+    smax = np.maximum.reduceat(samples, first, axis=0)
+    pad = query + 1e-6 * (1.0 + np.maximum(np.abs(smin), np.abs(smax)).max(axis=1))  # dtype-safe slack
+    kept, slots = [], []
+    for s, g in enumerate(groups):
+        keep = _prune(clouds[g], smin[s] - pad[s], smax[s] + pad[s])
+        if len(keep):
+            kept.append(np.asarray(clouds[g][keep], dtype=np.float64))
+            slots.append(np.full(len(keep), s))
+    if not kept:
         return out.reshape(R, M, T)
-    pk = np.asarray(p[keep], dtype=np.float64)
+    pk = np.concatenate(kept)
+    # slot s starts at s * width: boxes (grown by pad) at least 1 m apart
+    width = float((smax[:, 0] - smin[:, 0] + 2.0 * pad).max()) + 1.0
+    shift = np.arange(len(groups)) * width - smin[:, 0]
+    samples[:, 0] += np.repeat(shift, np.diff(np.r_[first, len(samples)]))
+    pk_s = pk.copy()
+    pk_s[:, 0] += shift[np.concatenate(slots)]
+    # the moves round at the scale of the moved coordinates: widen the search by that much
+    reach = query + 1e-9 * (1.0 + len(groups) * width + float(np.abs(pk).max()))
     # unbalanced, non-compact trees build ~2x faster and query as fast at these sizes
     kw = {"balanced_tree": False, "compact_nodes": False}
-    pairs = cKDTree(samples, **kw).sparse_distance_matrix(cKDTree(pk, **kw), query, output_type="ndarray")
+    pairs = cKDTree(samples, **kw).sparse_distance_matrix(cKDTree(pk_s, **kw), reach, output_type="ndarray")
     if len(pairs) == 0:
         return out.reshape(R, M, T)
     sg = seg_of[pairs["i"]]
@@ -203,6 +237,61 @@ def _fast_chunk(a, ab, ab2, p, radii, spacing):
     return out.reshape(R, M, T)
 
 
+def grouped_point_counts(
+    motions, clouds: Sequence, group, bones, radius, *, spacing: float = 1.5, max_samples: int = 400_000,
+    workers: int = 1,
+) -> np.ndarray:
+    """:func:`cylinder_point_counts` for motions with clouds of their own: motion ``m`` against
+    ``clouds[group[m]]``.
+
+    Many small clouds share one KD-tree search (see ``_fast_chunk``), so a batch of windows that
+    each bring their own depth map costs a few large array operations instead of a hundred small
+    ones per window; the large ones release the GIL, so ``workers`` threads scale.
+
+    Args:
+        motions: (M, T, J, 3) joint positions.
+        clouds: point clouds (N_g, 3), each in the frame and unit of its motions.
+        group: (M,) int, the index into ``clouds`` of each motion's cloud.
+        bones, radius, spacing, max_samples, workers: as in :func:`cylinder_point_counts`.
+    Returns:
+        int64 counts (M, T) for a scalar radius, (R, M, T) for a sequence; identical to
+        :func:`dense_reference_counts` of each motion against its cloud.
+    """
+    m = _to_numpy(motions)
+    if m.ndim != 4 or m.shape[-1] != 3:
+        raise ValueError(f"motions must be (M, T, J, 3), got shape {m.shape}")
+    clouds = [_prepare(m[:1], c, bones)[1] for c in clouds]
+    b = resolve_bones(bones)
+    gid = np.asarray(group, dtype=np.int64).reshape(-1)
+    if len(gid) != len(m):
+        raise ValueError(f"group has {len(gid)} entries for {len(m)} motions")
+    if len(gid) and (gid.min() < 0 or gid.max() >= len(clouds)):
+        raise ValueError(f"group indices must lie in [0, {len(clouds)}), got {gid.min()}..{gid.max()}")
+    radii, scalar = _radii_array(radius)
+    if spacing <= 0:
+        raise ValueError("spacing must be > 0")
+    M, T = m.shape[:2]
+    out = np.zeros((len(radii), M, T), dtype=np.int64)
+    if len(b) and M:
+        # drop empty clouds (nothing to count); sort motions by cloud so each group is one run
+        live = np.flatnonzero(np.array([len(c) > 0 for c in clouds])[gid])
+        order = live[np.argsort(gid[live], kind="stable")]
+        a, ab, ab2 = _bone_segments(m[order], b)
+        with np.errstate(invalid="ignore"):
+            L = np.sqrt(np.nan_to_num(ab2[: min(8, len(order))], nan=0.0, posinf=0.0))
+        r_max = max(float(radii.max()), 1e-12)
+        per_motion = max(1.0, float((L / (spacing * r_max) + 2).sum(axis=(1, 2)).mean())) if len(order) else 1.0
+        step = max(1, int(max_samples // per_motion))
+        if workers > 1:  # at least two searches per thread
+            step = max(1, min(step, -(-len(order) // (2 * workers))))
+        slices = [slice(lo, lo + step) for lo in range(0, len(order), step)]
+        found = _map(lambda sl: _fast_chunk(a[sl], ab[sl], ab2[sl], gid[order[sl]], clouds, radii, spacing),
+                     slices, workers)
+        for sl, counts in zip(slices, found):
+            out[:, order[sl]] = counts
+    return out[0] if scalar else out
+
+
 def cylinder_point_counts(
     motions, points, bones, radius, *, spacing: float = 1.5, max_samples: int = 400_000, workers: int = 1
 ) -> np.ndarray:
@@ -223,25 +312,10 @@ def cylinder_point_counts(
     """
     m, p, b = _prepare(motions, points, bones)
     radii, scalar = _radii_array(radius)
-    if spacing <= 0:
-        raise ValueError("spacing must be > 0")
     batch_shape, (T, J) = m.shape[:-3], m.shape[-3:-1]
     m = m.reshape(-1, T, J, 3)
-    out = np.zeros((len(radii), m.shape[0], T), dtype=np.int64)
-    if len(b) and len(p) and m.shape[0]:
-        a, ab, ab2 = _bone_segments(m, b)
-        # estimated samples per motion -> motions per KD-tree search
-        with np.errstate(invalid="ignore"):
-            L = np.sqrt(np.nan_to_num(ab2[: min(8, len(m))], nan=0.0, posinf=0.0))
-        r_max = max(float(radii.max()), 1e-12)
-        per_motion = max(1.0, float((L / (spacing * r_max) + 2).sum(axis=(1, 2)).mean()))
-        step = max(1, int(max_samples // per_motion))
-        if workers > 1:  # at least two searches per thread
-            step = max(1, min(step, -(-m.shape[0] // (2 * workers))))
-        slices = [slice(lo, lo + step) for lo in range(0, m.shape[0], step)]
-        for sl, counts in zip(slices, _map(lambda sl: _fast_chunk(a[sl], ab[sl], ab2[sl], p, radii, spacing),
-                                           slices, workers)):
-            out[:, sl] = counts
+    out = grouped_point_counts(m, [p], np.zeros(len(m), np.int64), b, radii, spacing=spacing,
+                               max_samples=max_samples, workers=workers)
     out = out.reshape(len(radii), *batch_shape, T)
     return out[0] if scalar else out
 
@@ -286,7 +360,7 @@ class NonCollisionRatio(Metric):
     passing the same object for several samples lets them share one KD-tree), or one (N, 3)
     cloud shared by the whole batch.
 
-    ``workers``: threads that count different clouds (or chunks of motions) at once; the counts do
+    ``workers``: threads that count chunks of motions (with their clouds) at once; the counts do
     not depend on it.
 
     ``compute()`` returns a dict: ``table`` (R, Tt) float64 ratios, ``per_radius`` {radius_mm:
@@ -342,16 +416,13 @@ class NonCollisionRatio(Metric):
         if len(scene_points) != B:
             raise ValueError(f"{len(scene_points)} point clouds for {B} motions")
         radii = np.asarray(self.radii_mm) / 1000.0
-        counts = np.zeros((len(radii), B, m.shape[1]), dtype=np.int64)
-        groups: dict[int, list[int]] = {}
+        index: dict[int, int] = {}  # id(cloud) -> its position in ``clouds``
+        clouds, gid = [], np.empty(B, dtype=np.int64)
         for i, pts in enumerate(scene_points):
-            groups.setdefault(id(pts), []).append(i)
-        tasks = list(groups.values())
-        inner = self.workers if len(tasks) == 1 else 1  # threads over the clouds, else over one cloud's chunks
-        found = _map(lambda idx: cylinder_point_counts(m[idx], scene_points[idx[0]], self.bones, radii, workers=inner),
-                     tasks, self.workers)
-        for idx, c in zip(tasks, found):
-            counts[:, idx] = c
+            gid[i] = index.setdefault(id(pts), len(index))
+            if gid[i] == len(clouds):
+                clouds.append(pts)
+        counts = grouped_point_counts(m, clouds, gid, self.bones, radii, workers=self.workers)
         return counts
 
     def update(self, motions, scene_points) -> None:
