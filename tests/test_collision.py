@@ -241,3 +241,26 @@ def test_stacked_clouds_and_per_frame_counts():
         np.testing.assert_array_equal(counts[:, i], dense_reference_counts(motions[i], clouds[i], GTA19.bones, RADII))
     with pytest.raises(ValueError):  # GTA21 motions against GTA19 bones
         m.update(np.zeros((1, 3, 21, 3)), [np.zeros((4, 3))])
+
+
+def test_counts_dealt_out_go_through_update():
+    """update_counts must count as an update: no "compute before update" warning, and a cached
+    compute() is dropped (before, a second compute() returned the first one's stale ratios)."""
+    import warnings
+
+    rng = np.random.default_rng(2)
+    motions = random_motions(rng, n=4, T=5)
+    cloud = rng.uniform(-1, 1, (8000, 3))
+    m = NonCollisionRatio()
+    counts = m.per_frame_counts(motions, cloud)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        m.update_counts(counts[:, :2])
+        first = m.compute()
+    m.update_counts(counts[:, 2:])
+    assert first["num_motions"] == 2 and m.compute()["num_motions"] == 4
+    ref = NonCollisionRatio()
+    ref.update(motions, cloud)
+    assert torch.equal(m.compute()["table"], ref.compute()["table"])
+    with pytest.raises(ValueError, match="counts="):
+        NonCollisionRatio().update(motions)

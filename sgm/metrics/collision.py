@@ -425,16 +425,23 @@ class NonCollisionRatio(Metric):
         counts = grouped_point_counts(m, clouds, gid, self.bones, radii, workers=self.workers)
         return counts
 
-    def update(self, motions, scene_points) -> None:
-        self.update_counts(self.per_frame_counts(motions, scene_points))
-
-    def update_counts(self, counts: np.ndarray) -> None:
-        """``update`` from the (R, B, T) output of :meth:`per_frame_counts`."""
+    def update(self, motions=None, scene_points=None, *, counts: np.ndarray | None = None) -> None:
+        """Count ``motions`` against ``scene_points``, or take ``counts``, the (R, B, T) output of
+        :meth:`per_frame_counts` (one search dealt out to several metrics)."""
+        if counts is None:
+            if motions is None or scene_points is None:
+                raise ValueError("NonCollisionRatio.update needs motions and scene_points, or counts=")
+            counts = self.per_frame_counts(motions, scene_points)
         worst = counts.max(axis=2) if counts.shape[2] else np.zeros(counts.shape[:2], np.int64)
         thr = np.asarray(self.thresholds)
         free = (worst[:, :, None] <= thr[None, None, :]).sum(axis=1)  # (R, Tt)
         self.collision_free += torch.as_tensor(free, dtype=torch.long, device=self.collision_free.device)
         self.total += counts.shape[1]
+
+    def update_counts(self, counts: np.ndarray) -> None:
+        """``update`` from the (R, B, T) output of :meth:`per_frame_counts` (through ``update``, so
+        torchmetrics counts the call and drops a cached ``compute()``)."""
+        self.update(counts=counts)
 
     def compute(self) -> dict:
         n = int(self.total)
