@@ -64,7 +64,7 @@ def test_collision_speed_compares_with_an_old_revision_on_the_same_motions():
     out = collision_speed.main(["--motions", "6", "--frames", "8", "--batch", "4", "--dense-motions", "1",
                                 "--threads", "1", "--old", "HEAD"])
     assert out["counts_identical_to_old"] and out["subset_counts_identical"] and out["old_revision"] == "HEAD"
-    assert out["old_total_s"] > 0 and out["speedup_vs_old"] > 0
+    assert out["old_total_s"] >= 0 and out["speedup_vs_old"] > 0  # times of ~ms: rounded, the old one may read 0.0
 
 
 def test_non_collision_counts_do_not_depend_on_the_workers():

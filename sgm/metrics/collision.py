@@ -280,7 +280,8 @@ def grouped_point_counts(
         with np.errstate(invalid="ignore"):
             L = np.sqrt(np.nan_to_num(ab2[: min(8, len(order))], nan=0.0, posinf=0.0))
         r_max = max(float(radii.max()), 1e-12)
-        per_motion = max(1.0, float((L / (spacing * r_max) + 2).sum(axis=(1, 2)).mean())) if len(order) else 1.0
+        # midpoints per motion (ceil(L / h) per bone, estimated on a few motions) -> motions per search
+        per_motion = max(1.0, float((L / (spacing * r_max) + 1).sum(axis=(1, 2)).mean())) if len(order) else 1.0
         step = max(1, int(max_samples // per_motion))
         if workers > 1:  # at least two searches per thread
             step = max(1, min(step, -(-len(order) // (2 * workers))))
@@ -422,8 +423,7 @@ class NonCollisionRatio(Metric):
             gid[i] = index.setdefault(id(pts), len(index))
             if gid[i] == len(clouds):
                 clouds.append(pts)
-        counts = grouped_point_counts(m, clouds, gid, self.bones, radii, workers=self.workers)
-        return counts
+        return grouped_point_counts(m, clouds, gid, self.bones, radii, workers=self.workers)
 
     def update(self, motions=None, scene_points=None, *, counts: np.ndarray | None = None) -> None:
         """Count ``motions`` against ``scene_points``, or take ``counts``, the (R, B, T) output of
