@@ -56,6 +56,8 @@ CASES = [
     Case("sgm-train", "config", "model.loss=3", "model.loss: expected a mapping", "a mapping given a number"),
     Case("sgm-train", "config", "model.optim.lr=-1e-4", "model.optim.lr must be > 0", "a negative learning rate"),
     Case("sgm-train", "config", "model.optim.lr_critic=0", "model.optim.lr_critic must be > 0", "a zero critic learning rate"),
+    Case("sgm-train", "config", "model.optim.critic_warmup=-1", "model.optim.critic_warmup must be >= 0",
+         "a negative critic warm-up"),
     Case("sgm-train", "config", "model.optim.betas=[0.5,1.5]", "model.optim.betas must be two numbers in [0, 1)", "Adam betas out of range"),
     Case("sgm-train", "config", "data.window_step=0", "data.window_step must be >= 1", "a window step of 0 (was WindowSpec.step)"),
     Case("sgm-train", "config", "data.window_length=1", "data.window_length must be >= 2", "a window of one frame (was WindowSpec.length)"),

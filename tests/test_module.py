@@ -66,6 +66,31 @@ def test_critic_steps_touch_only_critics_and_generator_steps_never_critics(tiny_
                 assert any(n.startswith("encoder.depth_decoder") for n in changed)
 
 
+@pytest.mark.parametrize("ablation", ["m", "mdpc"])
+def test_critic_warmup_trains_the_critics_alone_first(tiny_synth, tmp_path, ablation):
+    """optim.critic_warmup=2: two batches in which no generator weight moves (with D the encoder
+    takes its berHu step, without D no generator-side step at all), then the usual GAN batches."""
+    cfg = compose_cfg(tiny_synth, tmp_path, f"ablation={ablation}", "trainer.limit_val_batches=0",
+                      "model.optim.n_critic=1", "model.optim.critic_warmup=2", "model.zero_out=false")
+    dm = make_datamodule(cfg)
+    dm.setup("fit")
+    module = make_module(cfg, dm, None)
+    record_gan_steps(module)
+    warm = ["d", "g", "d", "g"] if ablation == "mdpc" else ["d", "d"]
+    expected = warm + ["d", "g", "d", "g"]  # two warm-up batches, then two GAN batches
+    trainer = L.Trainer(logger=False, enable_checkpointing=False, max_steps=len(expected),
+                        limit_val_batches=0, enable_progress_bar=False, accelerator="cpu")
+    trainer.fit(module, datamodule=dm)
+    assert [t for t, _ in _Recorder.log] == expected and module.batches_seen == 4
+    generators = {n for n, _ in module.named_parameters() if n.startswith(("traj_gen.", "pose_gen."))}
+    for i, (tag, changed) in enumerate(_Recorder.log):
+        if tag == "g" and i < len(warm):  # berHu alone: the encoder's trunk and depth decoder
+            assert changed and all(n.startswith("encoder.") for n in changed)
+            assert any(n.startswith("encoder.depth_decoder") for n in changed)
+        elif tag == "g":
+            assert changed & generators
+
+
 def test_depth_head_gets_gradient_only_from_berhu_with_d(tiny_synth, tmp_path):
     cfg = compose_cfg(tiny_synth, tmp_path, "ablation=mdpc")
     dm = make_datamodule(cfg)

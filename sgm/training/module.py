@@ -432,6 +432,17 @@ class SGMModule(L.LightningModule):
             logs["gen/berhu"] = ld.detach()
         return total + self.scene_objective(fake, batch, rows, k, logs)
 
+    def warmup_objective(self, batch: dict[str, Tensor], enc, logs: dict[str, Tensor]) -> Tensor | None:
+        """A batch of ``optim.critic_warmup``: the generators are not judged yet (so that the scene
+        critics first learn real paths against their turned copies, ``scene_terms.negatives``,
+        before their verdicts reach a generator); with D the encoder still takes its berHu step,
+        so that the scene feature the critics read is the depth-trained one. None without D."""
+        if not self.flags["depth"]:
+            return None
+        ld = berhu_loss(enc.depth.float(), batch["depth"], mask=batch["depth"] > 0)
+        logs["gen/berhu"] = ld.detach()
+        return float(self.hparams.loss["berhu_weight"]) * ld
+
     def scene_objective(self, fake: Motion, batch: dict[str, Tensor], rows: int, k: int,
                         logs: dict[str, Tensor]) -> Tensor:
         """The weighted scene terms (sgm.training.scene_terms) of ``fake``: k samples for each of
@@ -509,16 +520,21 @@ class SGMModule(L.LightningModule):
         self.untoggle_optimizer(opt_d)
 
         self.toggle_optimizer(opt_g)
-        g_total = self.generator_objective(batch, enc, cond, logs)
-        self._check_finite({"generator_loss": g_total})
-        opt_g.zero_grad(set_to_none=True)
-        self.manual_backward(g_total)
-        opt_g.step()
+        if self.batches_seen < int(self.hparams.optim.get("critic_warmup") or 0):
+            g_total = self.warmup_objective(batch, enc, logs)
+        else:
+            g_total = self.generator_objective(batch, enc, cond, logs)
+        if g_total is not None:
+            self._check_finite({"generator_loss": g_total})
+            opt_g.zero_grad(set_to_none=True)
+            self.manual_backward(g_total)
+            opt_g.step()
         self.untoggle_optimizer(opt_g)
 
         self.batches_seen += 1
         self.update_ema()
-        logs["critic/total"], logs["gen/total"] = c_total.detach(), g_total.detach()
+        logs["critic/total"] = c_total.detach()
+        logs["gen/total"] = torch.zeros(()) if g_total is None else g_total.detach()
         logs["batches_seen"] = torch.tensor(float(self.batches_seen))
         bs = batch["rgb"].shape[0]
         self.log_dict({f"train/{k}": v for k, v in logs.items()}, on_step=True, on_epoch=False, batch_size=bs)

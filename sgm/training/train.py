@@ -204,6 +204,7 @@ def validate_config(cfg: DictConfig) -> None:
     if cc is not None and not 0 < int(cc) <= int(d.crop_size):
         raise ConfigError(f"model.context.crop_size={cc} must lie in [1, data.crop_size={d.crop_size}]")
     get_checked(cfg, "model.optim.n_critic", int, 1)
+    get_checked(cfg, "model.optim.critic_warmup", int, 0)
     get_checked(cfg, "max_batches", int, 1, nullable=True)
     get_checked(cfg, "model.optim.lr", float, 0, above=True)
     get_checked(cfg, "model.optim.lr_critic", float, 0, above=True, nullable=True)
