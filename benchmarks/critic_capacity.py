@@ -14,6 +14,10 @@ the stored depth maps instead of the encoder's estimate (is the estimate what hi
     python benchmarks/critic_capacity.py --ckpt runs/probes/A_paper/checkpoints/last.ckpt \
         --data-root data/synth_default --steps 300 --every 100 [--true-depth] \
         --out docs/results/scene_probes/critic_capacity_A
+
+``--save PATH`` writes the checkpoint again with the trained scene critics in it, for a GAN run
+that starts from critics that can see a collision: ``sgm-train init_from=PATH ...`` (a
+fine-tune: init_from takes the weights, not the optimisers or counters).
 """
 
 from __future__ import annotations
@@ -27,11 +31,13 @@ from pathlib import Path
 
 import torch
 
+from sgm.atomic import save_torch
 from sgm.data.datamodule import WindowDataset, collate_windows
 from sgm.data.windows import WindowSpec
 from sgm.eval import load_model
 from sgm.eval.critic_check import critic_check
 from sgm.provenance import git_revision
+from sgm.safe_load import load as safe_load
 from sgm.training.losses import critic_loss, gradient_penalty
 from sgm.training.module import SCENE_CRITICS, SGMModule, needs_bev, real_motion
 from sgm.training.scene_terms import turned_negatives
@@ -78,6 +84,21 @@ def train_scene_critics(model: SGMModule, loader, names: list[str], steps: int, 
     return gaps
 
 
+def save_with_critics(model: SGMModule, ckpt: str | Path, names: list[str], path: str | Path) -> Path:
+    """``ckpt`` written again to ``path`` (atomically) with the weights of ``model``'s critics
+    ``names`` in place of its own; everything else (the other weights, hparams, optimiser
+    states) as it was."""
+    ck = safe_load(ckpt)
+    sd = ck["state_dict"]
+    for n in names:
+        for k, v in model.critics[n].state_dict().items():
+            key = f"critics.{n}.{k}"
+            if key not in sd:
+                raise KeyError(f"{ckpt}: no tensor {key} to replace")
+            sd[key] = v.detach().clone()
+    return save_torch(ck, path)
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--ckpt", required=True)
@@ -95,6 +116,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--reinit", action="store_true", help="start the scene critics from fresh weights")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="docs/results/critic_capacity")
+    p.add_argument("--save", default=None, help="write the checkpoint with the trained scene critics here")
     a = p.parse_args(argv)
     torch.manual_seed(a.seed)
     t0 = time.time()
@@ -130,12 +152,14 @@ def main(argv: list[str] | None = None) -> dict:
     history: list[dict] = []
     check(0)
     gaps = train_scene_critics(model, loader, names, a.steps, lr, a.true_depth, a.seed, a.every, check)
+    if a.save:
+        save_with_critics(model, a.ckpt, names, a.save)
     last = gaps[-20:]
     res = {"command": "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])]),
            "revision": git_revision(), "machine": f"{platform.node()} ({platform.machine()})", "ckpt": a.ckpt,
            "lr": lr, "true_depth": a.true_depth,
            "context_window_m": getattr(model.critics["context"], "window_m", None) if "context" in model.critics else None,
-           "reinit": a.reinit, "check_split": a.check_split, "history": history,
+           "reinit": a.reinit, "saved": a.save, "check_split": a.check_split, "history": history,
            "seconds": round(time.time() - t0, 1),
            "train_gap_last20": {n: sum(g[n] for g in last) / max(1, len(last)) for n in names}}
     out = Path(a.out)

@@ -137,6 +137,29 @@ def test_critic_only_training_moves_the_scene_critics_alone_and_widens_their_gap
         assert last > first + 1e-3, (n, first, last)
 
 
+def test_critic_capacity_saves_a_checkpoint_with_the_trained_critics(tiny_ckpts, tiny_synth, tmp_path):
+    """--save: the scene critics' trained weights in the written checkpoint, every other tensor
+    the original's, and the file loads as a model again."""
+    from critic_capacity import save_with_critics, train_scene_critics
+
+    from sgm.data.datamodule import WindowDataset, collate_windows
+    from sgm.data.windows import WindowSpec
+    from sgm.eval import load_model
+
+    src = tiny_ckpts["FullModelMG"]
+    model = load_model(src)
+    hp = model.hparams
+    ds = WindowDataset(tiny_synth, "train", WindowSpec(int(hp.window_length), int(hp.data["window_step"]),
+                                                       hp.data["crop_px"], int(hp.crop_size)))
+    train_scene_critics(model, [collate_windows([ds[i] for i in range(4)])], ["proj"], 3, lr=2e-3)
+    saved = load_model(save_with_critics(model, src, ["proj"], tmp_path / "critics.ckpt")).state_dict()
+    orig, trained = load_model(src).state_dict(), model.state_dict()
+    moved = {k for k in orig if not torch.equal(orig[k], saved[k])}
+    assert moved and all(k.startswith("critics.proj.") for k in moved)
+    for k in saved:
+        torch.testing.assert_close(saved[k], trained[k] if k.startswith("critics.proj.") else orig[k], rtol=0, atol=0)
+
+
 def _results(path: Path, fid: list[float], nc: list[float], seed: int = 0) -> Path:
     """A results.json with only what scene_probes_table reads for its paired table."""
     def metric(reps):
