@@ -168,7 +168,8 @@ def main(argv: list[str] | None = None) -> dict:
     lines = [f"# Scene critics trained alone on real vs turned ({'stored' if a.true_depth else 'estimated'} depth)",
              "", f"- command: `{res['command']}`", f"- revision {res['revision']}, machine {res['machine']}, "
              f"{res['seconds']} s, critic lr {lr:g}, context window "
-             f"{res['context_window_m'] or 'as trained'} m, {'fresh' if a.reinit else 'trained'} critics", "",
+             f"{str(res['context_window_m']) + ' m' if res['context_window_m'] else 'as trained'}, "
+             f"{'fresh' if a.reinit else 'trained'} critics", "",
              f"Critic check on {a.check_split} (share of pairs where the real path scores higher; "
              "colliding pairs in brackets):", "",
              "| step | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]

@@ -40,20 +40,24 @@ def test_critics_exist_only_when_enabled(tiny_synth, tmp_path):
         assert hasattr(m, "joint_gen") == one and hasattr(m, "traj_gen") == (not one)
 
 
-@pytest.mark.parametrize("ablation", ["m", "mdpc"])
-def test_critic_steps_touch_only_critics_and_generator_steps_never_critics(tiny_synth, tmp_path, ablation):
-    # random output heads: zero-initialised ones (the default) pass no gradient beyond themselves
-    # in the first generator step, by design
-    cfg = compose_cfg(tiny_synth, tmp_path, f"ablation={ablation}", "trainer.max_steps=3",
-                      "trainer.limit_val_batches=0", "model.optim.n_critic=2", "model.zero_out=false")
+def _fit_recorded(root, tmp_path, steps: int, *overrides):
+    """A module trained for ``steps`` optimiser steps with its GAN steps recorded (_Recorder.log).
+    Random output heads: zero-initialised ones (the default) pass no gradient beyond themselves
+    in the first generator step, by design."""
+    cfg = compose_cfg(root, tmp_path, "trainer.limit_val_batches=0", "model.zero_out=false", *overrides)
     dm = make_datamodule(cfg)
     dm.setup("fit")
     module = make_module(cfg, dm, None)
-
     record_gan_steps(module)
-    trainer = L.Trainer(logger=False, enable_checkpointing=False, max_steps=3, limit_val_batches=0,
+    trainer = L.Trainer(logger=False, enable_checkpointing=False, max_steps=steps, limit_val_batches=0,
                         enable_progress_bar=False, accelerator="cpu")
     trainer.fit(module, datamodule=dm)
+    return module
+
+
+@pytest.mark.parametrize("ablation", ["m", "mdpc"])
+def test_critic_steps_touch_only_critics_and_generator_steps_never_critics(tiny_synth, tmp_path, ablation):
+    module = _fit_recorded(tiny_synth, tmp_path, 3, f"ablation={ablation}", "model.optim.n_critic=2")
     assert [t for t, _ in _Recorder.log] == ["d", "d", "g"]  # n_critic critic steps, then the generator
     critic_names = {n for n, _ in module.named_parameters() if n.startswith("critics.")}
     for tag, changed in _Recorder.log:
@@ -70,17 +74,10 @@ def test_critic_steps_touch_only_critics_and_generator_steps_never_critics(tiny_
 def test_critic_warmup_trains_the_critics_alone_first(tiny_synth, tmp_path, ablation):
     """optim.critic_warmup=2: two batches in which no generator weight moves (with D the encoder
     takes its berHu step, without D no generator-side step at all), then the usual GAN batches."""
-    cfg = compose_cfg(tiny_synth, tmp_path, f"ablation={ablation}", "trainer.limit_val_batches=0",
-                      "model.optim.n_critic=1", "model.optim.critic_warmup=2", "model.zero_out=false")
-    dm = make_datamodule(cfg)
-    dm.setup("fit")
-    module = make_module(cfg, dm, None)
-    record_gan_steps(module)
     warm = ["d", "g", "d", "g"] if ablation == "mdpc" else ["d", "d"]
     expected = warm + ["d", "g", "d", "g"]  # two warm-up batches, then two GAN batches
-    trainer = L.Trainer(logger=False, enable_checkpointing=False, max_steps=len(expected),
-                        limit_val_batches=0, enable_progress_bar=False, accelerator="cpu")
-    trainer.fit(module, datamodule=dm)
+    module = _fit_recorded(tiny_synth, tmp_path, len(expected), f"ablation={ablation}", "model.optim.n_critic=1",
+                           "model.optim.critic_warmup=2")
     assert [t for t, _ in _Recorder.log] == expected and module.batches_seen == 4
     generators = {n for n, _ in module.named_parameters() if n.startswith(("traj_gen.", "pose_gen."))}
     for i, (tag, changed) in enumerate(_Recorder.log):
