@@ -76,4 +76,4 @@ optim:
   betas: [0.5, 0.999]
   n_critic: 2
   critic_warmup: 0         # batches at the start in which only the critics train (with D the encoder's berHu too):
-                           # beyond the paper, for the scene critics to learn scene.negatives before judging
+                           # beyond the paper, for the scene critics to learn scene_terms.negatives before judging

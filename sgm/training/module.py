@@ -34,8 +34,9 @@ mode-seeking term on two samples for each of half the batch's conditions), ``los
 of frames). Beyond the paper, off by default (``model.scene_terms``, sgm.training.scene_terms,
 probed in docs/results/scene_probes.md): the gravity-aligned trajectory frame, the floor,
 clearance and skating terms, the bird's-eye obstacle input and the scene critics' negatives
-(real motions turned away from their path, ``scene_negatives``); and ``model.critic.proj_depth``,
-the projection critic's relative-depth cue.
+(real motions turned away from their path, ``scene_negatives``); ``model.critic.proj_depth``,
+the projection critic's relative-depth cue; and ``optim.critic_warmup``, batches that train the
+critics alone (``warmup_objective``).
 
 Motion convention: T = window_length - 1 generated frames; ``traj[:, t]`` is the root of frame
 t + 1 relative to the start root (camera frame of the condition image, metres), ``velocities``
@@ -534,7 +535,7 @@ class SGMModule(L.LightningModule):
         self.batches_seen += 1
         self.update_ema()
         logs["critic/total"] = c_total.detach()
-        logs["gen/total"] = torch.zeros(()) if g_total is None else g_total.detach()
+        logs["gen/total"] = torch.zeros((), device=self.device) if g_total is None else g_total.detach()
         logs["batches_seen"] = torch.tensor(float(self.batches_seen))
         bs = batch["rgb"].shape[0]
         self.log_dict({f"train/{k}": v for k, v in logs.items()}, on_step=True, on_epoch=False, batch_size=bs)
