@@ -7,6 +7,7 @@ import sys
 import pytest
 import torch
 
+from sgm.data.summary import data_fingerprint
 from sgm.eval.columns import flat_metrics, markdown_table, metric_names, quality_table, wandb_rows
 from sgm.eval.evaluate import evaluate
 from sgm.training.train import train
@@ -33,6 +34,7 @@ def test_evaluate_writes_the_table(trained, tiny_synth, tmp_path):
     res = evaluate(ecfg)
     r = res["splits"]["test"]
     assert r["windows"] == 12
+    assert res["data_fingerprint"] == data_fingerprint(tiny_synth) and len(res["data_fingerprint"]) == 16
     # the names a sweep's objective is checked against before any trial: every produced one is known
     known = metric_names(ecfg.splits, ecfg.collision.radii_mm, ecfg.references.rows, ecfg.controls.rows)
     assert set(flat_metrics(res)) <= known, set(flat_metrics(res)) - known

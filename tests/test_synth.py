@@ -10,6 +10,7 @@ import pytest
 from sgm.data import load_sequence
 from sgm.data.format import ACTIONS, BOX_CLASSES
 from sgm.data.io import read_index
+from sgm.data.summary import data_fingerprint
 from sgm.data.synth.build import SynthConfig, build_synth
 from sgm.data.synth.motion import MotionSettings, generate_motion
 from sgm.data.synth.scenes import generate_scene, generate_views
@@ -141,6 +142,14 @@ def test_same_seed_same_bytes_and_seed_matters(tmp_path):
     assert digest(tmp_path / "a") == digest(tmp_path / "b")
     da, dc = digest(tmp_path / "a"), digest(tmp_path / "c")
     assert any(da[k] != dc.get(k) for k in da if k.endswith(".npz"))
+    # the fingerprint summary.json and sgm-eval record: equal for equal bytes, and moved by one byte
+    fa = data_fingerprint(tmp_path / "a")
+    assert fa == data_fingerprint(tmp_path / "b") != data_fingerprint(tmp_path / "c")
+    seq = sorted((tmp_path / "b").rglob("*.npz"))[-1]
+    raw = bytearray(seq.read_bytes())
+    raw[-1] ^= 1
+    seq.write_bytes(bytes(raw))
+    assert data_fingerprint(tmp_path / "b") != fa
 
 
 def test_scenes_have_non_overlapping_furniture_and_seats():

@@ -28,11 +28,26 @@ def _percentiles(x: np.ndarray) -> dict[str, float]:
             "max": float(x.max())}
 
 
+def data_fingerprint(root: str | Path) -> str:
+    """SHA-256 (first 16 hex digits) of ``index.json`` and every sequence file it lists, in index
+    order: two roots with the same fingerprint hold the same data byte for byte. Builds of one
+    seed agree on one machine (tests/test_synth.py); across CPUs the procedural build can differ,
+    which this makes visible in summary.json and in every sgm-eval results.json."""
+    root = Path(root)
+    index = read_index(root)
+    h = hashlib.sha256((root / "index.json").read_bytes())
+    for e in index["sequences"]:
+        with open(sequence_path(root, e), "rb") as f:
+            for block in iter(lambda: f.read(1 << 22), b""):
+                h.update(block)
+    return h.hexdigest()[:16]
+
+
 def summarize(root: str | Path, spec: WindowSpec = WindowSpec()) -> dict[str, Any]:
     root = Path(root)
     index = read_index(root)
-    out: dict[str, Any] = {"source": index["source"], "window": {"length": spec.length, "step": spec.step},
-                           "splits": {}}
+    out: dict[str, Any] = {"source": index["source"], "fingerprint": data_fingerprint(root),
+                           "window": {"length": spec.length, "step": spec.step}, "splits": {}}
     for split in SPLITS:
         entries = [e for e in index["sequences"] if e["split"] == split]
         if not entries:

@@ -37,6 +37,7 @@ from tqdm.auto import tqdm
 
 from sgm.data.datamodule import WindowDataset, collate_windows
 from sgm.data.root import DataRoot
+from sgm.data.summary import data_fingerprint
 from sgm.data.windows import WindowSpec, check_root
 from sgm.eval import load_model
 from sgm.eval.families import (CollisionFamily, DiversityFamily, FidFamily, QualityFamily, Timer, bootstrap, plain_fid,
@@ -215,7 +216,8 @@ def _evaluate(cfg: DictConfig) -> dict[str, Any]:
     n_ref = int(ref_info["windows"])
     name = str(cfg.name or f"{hp.ablation['name']}")
     dims = {f"erd{e}": int(bundle.feature_dim(e)) for e in bundle.lengths}
-    results: dict[str, Any] = {"ckpt": str(cfg.ckpt), "data_root": str(root), "windows": windows, "num_samples": K,
+    results: dict[str, Any] = {"ckpt": str(cfg.ckpt), "data_root": str(root), "data_fingerprint": data_fingerprint(root),
+                               "windows": windows, "num_samples": K,
                                "reference_windows": n_ref, "reference_cached": bool(ref_info["cached"]),
                                "feature_dim": dims, "settings": st, "warnings": [], "splits": {}}
     if n_ref <= max(dims.values()):
