@@ -97,6 +97,39 @@ def test_a_path_through_the_box_costs_clearance_and_its_mirror_beside_it_does_no
         assert clearance(X - 0.05 * X.grad / X.grad.abs().max(), _batch(X), spec, 0.3, 0.05) < loss
 
 
+def test_the_signed_field_pushes_a_path_deep_inside_the_box_out_and_equals_the_unsigned_outside():
+    """A path through the middle of the 1 m box: the unsigned field is 0 there, so its hinge is
+    flat (no gradient); the signed one is negative, its hinge costs more and the gradient of a
+    joint left of the box's centre points to -x (the nearer side), right of it to +x."""
+    import dataclasses
+    signed = dataclasses.replace(SPEC, signed=True)
+    basis = ground_basis(FLOOR)
+    f_u, origin = obstacle_field(_room(), FLOOR, basis, SPEC)
+    f_s, _ = obstacle_field(_room(), FLOOR, basis, signed)
+    free = f_u > 0
+    assert np.array_equal(f_s[free], f_u[free]), "outside the obstacles both fields agree"
+    assert f_s.min() < -0.2 and (f_s[~free] <= 0).all()
+
+    def batch(X, spec):
+        b = _batch(X)
+        b["bev"] = torch.tensor(obstacle_field(_room(), FLOOR, basis, spec)[0]).expand_as(b["bev"])
+        return b
+
+    grads = {}
+    for name, spec in (("unsigned", SPEC), ("signed", signed)):
+        X = _walker(0.0, 3.65, 3.85, T=8, pelvis=0.5)[:, :, :2].repeat(1, 1, 2, 1)  # ankle + pelvis, twice
+        X[:, :, 2:, 0] += 0.15  # the copies 15 cm right of the centre
+        X[:, :, :2, 0] -= 0.15
+        X.requires_grad_(True)
+        loss = clearance(X, batch(X, spec), spec, 0.1, 0.05)
+        loss.backward()
+        grads[name] = (float(loss), X.grad[..., 0])
+    assert grads["unsigned"][1].abs().max() == 0, "unsigned: no push inside the box"
+    loss, gx = grads["signed"]
+    assert loss > grads["unsigned"][0]
+    assert (gx[:, :, :2] > 0).all() and (gx[:, :, 2:] < 0).all(), "descent moves each joint to its nearer side"
+
+
 def test_sitting_on_the_seat_is_clear_and_standing_in_it_is_not():
     """A pelvis 0.55 m high over a 0.45 m seat top (the bone radius above it) is clear; at 0.3 m,
     inside the seat, it is not."""

@@ -69,7 +69,8 @@ scene_terms:               # beyond the paper (issue 20, sgm.training.scene_term
   vertical_scale: 0.1
   bev_input: false         # true: the obstacle field around the start root, through a small CNN, joins the scene feature
   bev_patch: {size: 32, span: 2.4, height: 0.3}  # cells, half side (m), the height (m) of the field it reads
-  bev: {cell: 0.1, size: 96, dz: 0.05, levels: 37, floor_tol: 0.05, ceiling: 1.9, thickness: 0.4}  # sgm.data.ground
+  bev: {cell: 0.1, size: 96, dz: 0.05, levels: 37, floor_tol: 0.05, ceiling: 1.9, thickness: 0.4,
+        signed: false}  # sgm.data.ground; signed: negative inside obstacles (a hinge then pushes deep joints out)
 optim:
   lr: 2.0e-4               # generators + encoder
   lr_critic: null          # critics (null: lr)

@@ -17,7 +17,10 @@ knowledge directly (``model.scene_terms`` in configs/model/sgm.yaml, ``sgm.train
   so at level ``z_k = k * spec.dz`` a cell is occupied when its top is at least ``z_k``, and
   the field at that level is each cell's distance (m) to the nearest occupied one. A joint at
   height h reads the level ``h - r`` (r: the bone radius), so that one sitting on a seat is
-  clear of it and one walking into it is not.
+  clear of it and one walking into it is not. With ``spec.signed`` the field is also negative
+  inside an obstacle (minus each occupied cell's distance to the obstacle's boundary cells),
+  so that a hinge on it pushes a joint that is deep inside out (unsigned, the field is 0
+  everywhere inside, and such a joint feels no gradient at all).
 
 The floor plane comes from the stored extrinsics under the synthetic benchmark's convention
 (z-up world, floor at z = 0, ``sgm.metrics.scene_geometry``); sequences without scene geometry
@@ -38,8 +41,8 @@ __all__ = ["BevSpec", "ground_basis", "obstacle_field", "mirror_floor"]
 class BevSpec:
     """The bird's-eye grids (``model.scene_terms.bev``): ``size`` x ``size`` cells of ``cell``
     metres at ``levels`` heights ``0, dz, ...``; obstacles are scene points ``floor_tol`` to
-    ``ceiling`` metres above the floor, extruded ``thickness`` metres along their rays. The
-    values live in configs/model/sgm.yaml (``scene_terms.bev``)."""
+    ``ceiling`` metres above the floor, extruded ``thickness`` metres along their rays;
+    ``signed``: negative inside obstacles (the module docstring). The values live in configs/model/sgm.yaml (``scene_terms.bev``)."""
 
     cell: float
     size: int
@@ -48,11 +51,13 @@ class BevSpec:
     floor_tol: float
     ceiling: float
     thickness: float
+    signed: bool = False
 
     @classmethod
     def from_config(cls, c) -> "BevSpec":
         spec = cls(float(c["cell"]), int(c["size"]), float(c["dz"]), int(c["levels"]), float(c["floor_tol"]),
-                   float(c["ceiling"]), float(c["thickness"]))
+                   float(c["ceiling"]), float(c["thickness"]),
+                   bool(c.get("signed", False)))  # absent in checkpoints from before it existed
         if (spec.cell <= 0 or spec.size < 8 or spec.dz <= 0 or spec.levels < 2 or spec.thickness < 0
                 or not 0 <= spec.floor_tol < spec.ceiling):
             raise ValueError(f"model.scene_terms.bev: need cell > 0, size >= 8, dz > 0, levels >= 2, thickness "
@@ -111,5 +116,11 @@ def obstacle_field(points: np.ndarray, floor: np.ndarray, basis: np.ndarray,
     field = np.empty((K, G, G), dtype=np.float16)
     for k in range(K):
         occ = top >= k * spec.dz
-        field[k] = distance_transform_edt(~occ) * c if occ.any() else G * c
+        if not occ.any():
+            field[k] = G * c
+            continue
+        field[k] = distance_transform_edt(~occ) * c
+        if spec.signed and not occ.all():
+            # 0 on the obstacle's boundary cells (as unsigned), -c one cell further in, ...
+            field[k] -= np.maximum(distance_transform_edt(occ) - 1.0, 0.0) * c
     return field, origin
