@@ -238,6 +238,8 @@ def test_the_other_view_control_swaps_the_image_and_the_obstacle_field_only():
     ("model.scene_terms.negatives=1", "model.scene_terms.negatives=1 must be below 1"),
     ("model.scene_terms.negatives=-0.1", "model.scene_terms.negatives must be >= 0"),
     ("model.scene_terms.negatives_min_yaw=200", "model.scene_terms.negatives_min_yaw=200 must be at most 180"),
+    ("model.scene_terms.bev.signed=2", "model.scene_terms.bev.signed: expected true or false, got 2"),
+    ("model.scene_terms.judge_weight=-1", "model.scene_terms.judge_weight must be >= 0"),
     ("ablation=mdp ablation.depth=false model.critic.proj_depth=true", "model.critic.proj_depth=true needs ablation.depth"),
 ])
 def test_bad_scene_terms_are_one_line(tiny_synth, tmp_path, override, message):
@@ -367,3 +369,49 @@ def test_training_with_negatives_and_the_depth_cue_logs_the_gaps(tiny_synth, tmp
     assert {"train/critic/proj/neg_gap", "train/critic/context/neg_gap"} <= set(header)
     assert not any(h.startswith(("train/critic/traj/neg", "train/critic/pose/neg")) for h in header)
     assert load_model(res["checkpoint"]).critics["proj"].depth_cue
+
+
+def test_the_scene_judge_learns_real_against_turned_and_never_reads_a_fake(tiny_synth, tmp_path, monkeypatch):
+    """model.scene_terms.judge_weight > 0 (without the projection critic): the judge's loss is
+    finite when every generated motion is NaN (it reads only real motions and their turned
+    copies), a few of its own steps teach it to score a batch's real rows above their turned
+    copies, and the generator's term reaches the trajectory generator."""
+    from helpers import compose_cfg
+
+    from sgm.training.module import real_motion
+    from sgm.training.train import make_datamodule, make_module
+
+    cfg = compose_cfg(tiny_synth, tmp_path, "ablation=md", "model.scene_terms.judge_weight=1")
+    dm = make_datamodule(cfg)
+    dm.setup("fit")
+    m = make_module(cfg, dm, None)
+    assert "proj" not in m.critics and "judge" in dict(m.named_children())
+    assert not any(p is q for p in m.configure_optimizers()[0].param_groups[0]["params"] for q in m.judge.parameters())
+    batch = next(iter(dm.train_dataloader()))
+    real = real_motion(batch)
+    enc = m.encoder(batch["rgb"])
+    ctx = m._context(batch, enc.feature.detach(), enc.depth.detach())
+    nan = lambda *a, **k: Motion(*(torch.full_like(x, float("nan")) for x in real))  # noqa: E731
+    monkeypatch.setattr(m, "generate", nan)
+    logs = {}
+    m.critic_objective(batch, ctx, real, logs)
+    assert not torch.isfinite(logs["critic/traj/loss"]) and torch.isfinite(logs["judge/loss"])
+    monkeypatch.undo()
+
+    opt = torch.optim.Adam(m.judge.parameters(), lr=2e-3)
+    first = None
+    for _ in range(150):
+        logs = {}
+        loss = m.judge_objective(batch, ctx, real, logs)
+        first = float(loss) if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(loss) < 0.5 * first and float(logs["judge/pair_acc"]) >= 0.9, (float(loss), first, float(logs["judge/pair_acc"]))
+
+    m.zero_grad()
+    fake = m.generate(enc.feature, batch["init_pose"], ground=batch.get("ground"))
+    logs = {}
+    m.scene_objective(fake, batch, fake.traj.shape[0], 1, ctx._replace(feature=enc.feature), logs).backward()
+    assert "gen/judge" in logs
+    assert sum(float(p.grad.abs().sum()) for p in m.traj_gen.parameters() if p.grad is not None) > 0

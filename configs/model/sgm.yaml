@@ -65,6 +65,9 @@ scene_terms:               # beyond the paper (issue 20, sgm.training.scene_term
   negatives: 0.0           # share of the scene critics' (proj, context) fakes replaced by real motions of the
                            # same windows turned by a yaw >= negatives_min_yaw about the start root
   negatives_min_yaw: 90.0  # degrees
+  judge_weight: 0.0        # > 0: a scene judge (a projection critic of its own) trained only on real motions against
+                           # their turned copies (logistic loss, never a generated one); the generator takes
+                           # judge_weight * softplus(-judge(fake)) (sgm.training.module.SGMModule.judge_objective)
   ground_frame: false      # true: trajectory velocities along the floor's axes, the vertical one x vertical_scale
   vertical_scale: 0.1
   bev_input: false         # true: the obstacle field around the start root, through a small CNN, joins the scene feature

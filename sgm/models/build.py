@@ -115,3 +115,11 @@ def build_critics(m: dict[str, Any], a: dict[str, Any], arch: str, js: JointSet,
                                            ref_depth=float(c["ref_depth"]), window_m=c["window_m"], hidden=ch,
                                            antialias=aa)
     return critics
+
+
+def build_judge(m: dict[str, Any], js: JointSet, crop_size: int) -> ProjectionCritic:
+    """The scene judge (``model.scene_terms.judge_weight``, beyond the paper): a projection critic
+    of the same shape as D_proj, trained apart from the WGAN game (SGMModule.judge_objective)."""
+    cc = m["critic"]
+    return ProjectionCritic(js, int(m["feat_dim"]), image_size=crop_size, hidden=int(m["critic_hidden"]),
+                            antialias=bool(cc["antialias"]), depth_cue=bool(cc.get("proj_depth", False)))

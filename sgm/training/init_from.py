@@ -187,7 +187,7 @@ def init_from_checkpoint(module: torch.nn.Module, path: str | Path) -> dict[str,
         if not same and leaf in _STRUCTURAL:
             continue
         if name not in src_sd:
-            if name.startswith("critics."):
+            if name.startswith(("critics.", "judge.")):
                 fresh.append(name)
                 continue
             raise InitFromError(f"init_from={path}: the checkpoint has no '{name}' (it was trained with "

@@ -54,6 +54,7 @@ from typing import Any
 import lightning as L
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from sgm.data.ground import BevSpec
@@ -62,7 +63,7 @@ from sgm.training.scene_terms import (BevInput, bev_patch, clearance, floor_cont
                                       turned_negatives)
 from sgm.metrics.diversity import apd
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
-from sgm.models.build import ARCH_GENERATOR, build_critics, build_encoder, build_generators, check_arch
+from sgm.models.build import ARCH_GENERATOR, build_critics, build_encoder, build_generators, build_judge, check_arch
 from sgm.models.critics import Condition, Motion
 from sgm.models.generators import make_condition, velocities_to_traj
 from sgm.skeleton import get_joint_set
@@ -116,7 +117,7 @@ def absolute(motion: Motion, start_root: Tensor) -> Tensor:
 
 #: ``model.scene_terms`` of a model that uses none of them (checkpoints from before they existed)
 SCENE_TERMS_OFF = {"clearance_weight": 0.0, "floor_weight": 0.0, "skate_weight": 0.0, "ground_frame": False,
-                   "bev_input": False, "negatives": 0.0}
+                   "bev_input": False, "negatives": 0.0, "judge_weight": 0.0}
 
 #: The critics that judge a motion against its scene, the ones that read scene negatives
 SCENE_CRITICS = ("proj", "context")
@@ -159,6 +160,11 @@ class SGMModule(L.LightningModule):
                      if float(self.scene_terms["skate_weight"]) > 0 else [])
         if self.scene_terms.get("bev_input"):
             self.bev_net = BevInput(int(m["feat_dim"]), int(self.scene_terms["bev_patch"]["size"]))
+        if float(self.scene_terms["judge_weight"]) > 0:  # a projection critic of its own (scene_objective)
+            if self.arch == "deterministic":
+                raise ValueError("model.scene_terms.judge_weight > 0 needs an adversarial model (the judge trains "
+                                 "in the critic step, which the deterministic predictor has not)")
+            self.judge = build_judge(m, self.js, crop_size)
         # EMA copy of everything that generates (Karras et al. 2018): sampled outside training
         # (generator_names, which reads bev_net: built above)
         self.ema_decay = float(m["ema"]["decay"])
@@ -324,12 +330,13 @@ class SGMModule(L.LightningModule):
     def configure_optimizers(self):
         o = self.hparams.optim
         betas = tuple(o["betas"])
-        gen_params = [p for n, p in self.named_parameters() if not n.startswith(("critics.", "ema."))]
+        gen_params = [p for n, p in self.named_parameters() if not n.startswith(("critics.", "judge.", "ema."))]
         lr_c = o["lr_critic"]
         opt_g = torch.optim.Adam(gen_params, lr=float(o["lr"]), betas=betas)
         if not self.adversarial:
             return opt_g
-        opt_d = torch.optim.Adam(self.critics.parameters(), lr=float(o["lr"] if lr_c is None else lr_c), betas=betas)
+        critic_params = [*self.critics.parameters(), *(self.judge.parameters() if hasattr(self, "judge") else ())]
+        opt_d = torch.optim.Adam(critic_params, lr=float(o["lr"] if lr_c is None else lr_c), betas=betas)
         return [opt_g, opt_d]
 
     def _context(self, batch, feature: Tensor, depth: Tensor | None) -> Condition:
@@ -386,7 +393,24 @@ class SGMModule(L.LightningModule):
             if n:  # how far the real rows score above their own turned copies
                 logs[f"critic/{name}/neg_gap"] = (s_real[-n:] - s_fake[-n:]).mean().detach().float()
             logs[f"critic/{name}/loss"] = lc.detach()
+        if hasattr(self, "judge"):
+            total = total + self.judge_objective(batch, cond, real, logs)
         return total
+
+    def judge_objective(self, batch: dict[str, Tensor], cond: Condition, real: Motion,
+                        logs: dict[str, Tensor]) -> Tensor:
+        """With ``scene_terms.judge_weight`` > 0: the judge's logistic loss, every real motion of
+        the batch against its own copy turned by a yaw >= ``negatives_min_yaw`` (never a generated
+        one, so that the WGAN game cannot make it forget the scene; round 5 of
+        docs/results/scene_probes.md). ``judge/pair_acc`` is the share of rows scored above their
+        turned copy (the critic check of sgm.eval.critic_check, on training windows)."""
+        turned = turned_negatives(real, batch["floor"], self.js.name, float(self.scene_terms["negatives_min_yaw"]),
+                                  self.noise)
+        s_real, s_turned = self.judge.score(real, cond).float(), self.judge.score(turned, cond).float()
+        loss = F.softplus(-s_real).mean() + F.softplus(s_turned).mean()
+        logs["judge/loss"] = loss.detach()
+        logs["judge/pair_acc"] = (s_real > s_turned).float().mean().detach()
+        return loss
 
     def scene_negatives(self, batch: dict[str, Tensor], real: Motion) -> Motion | None:
         """With ``scene_terms.negatives`` = w > 0: the real motions of the last round(w B) rows
@@ -431,7 +455,7 @@ class SGMModule(L.LightningModule):
             ld = berhu_loss(enc.depth.float(), batch["depth"], mask=batch["depth"] > 0)
             total = total + float(lcfg["berhu_weight"]) * ld
             logs["gen/berhu"] = ld.detach()
-        return total + self.scene_objective(fake, batch, rows, k, logs)
+        return total + self.scene_objective(fake, batch, rows, k, gcond, logs)
 
     def warmup_objective(self, batch: dict[str, Tensor], enc, logs: dict[str, Tensor]) -> Tensor | None:
         """A batch of ``optim.critic_warmup``: the generators are not judged yet (so that the scene
@@ -444,13 +468,18 @@ class SGMModule(L.LightningModule):
         logs["gen/berhu"] = ld.detach()
         return float(self.hparams.loss["berhu_weight"]) * ld
 
-    def scene_objective(self, fake: Motion, batch: dict[str, Tensor], rows: int, k: int,
+    def scene_objective(self, fake: Motion, batch: dict[str, Tensor], rows: int, k: int, gcond: Condition,
                         logs: dict[str, Tensor]) -> Tensor:
         """The weighted scene terms (sgm.training.scene_terms) of ``fake``: k samples for each of
-        the first ``rows`` windows of ``batch``."""
+        the first ``rows`` windows of ``batch`` (``gcond`` their critics' condition); with the
+        judge, ``judge_weight * softplus(-judge(fake))`` (the non-saturating generator loss)."""
         st = self.scene_terms
         cw, fw, sw = float(st["clearance_weight"]), float(st["floor_weight"]), float(st["skate_weight"])
         total = torch.zeros((), device=self.device)
+        if hasattr(self, "judge"):
+            lj = F.softplus(-self.judge.score(fake, gcond).float()).mean()
+            total = total + float(st["judge_weight"]) * lj
+            logs["gen/judge"] = lj.detach()
         if cw <= 0 and fw <= 0 and sw <= 0:
             return total
         if cw > 0 and "bev" not in batch:
@@ -613,5 +642,7 @@ def count_parameters(module: nn.Module) -> int:
 def describe(module: SGMModule) -> dict[str, int]:
     parts = {n: getattr(module, n) for n in module.generator_names}
     parts.update({f"critic_{k}": v for k, v in module.critics.items()})
+    if hasattr(module, "judge"):
+        parts["judge"] = module.judge
     return {k: count_parameters(v) for k, v in parts.items()}
 
