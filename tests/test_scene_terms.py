@@ -354,9 +354,9 @@ def test_scene_negatives_replace_the_last_fakes_of_the_scene_critics_only(tiny_s
 
 
 def test_training_with_negatives_and_the_depth_cue_logs_the_gaps(tiny_synth, tmp_path):
-    """Two mdpc batches with scene negatives and the projection critic's depth cue: both scene
-    critics log the real rows' score above their turned copies, and the checkpoint's projection
-    critic reads depth."""
+    """Two mdpc batches with scene negatives, the projection critic's depth cue and the scene
+    judge: both scene critics log the real rows' score above their turned copies, the judge logs
+    its loss and pair accuracy, and the checkpoint's projection critic and judge read depth."""
     from helpers import compose_cfg
 
     from sgm.eval import load_model
@@ -364,11 +364,14 @@ def test_training_with_negatives_and_the_depth_cue_logs_the_gaps(tiny_synth, tmp
 
     res = train(compose_cfg(tiny_synth, tmp_path, "ablation=mdpc", "max_batches=2", "trainer.limit_val_batches=0",
                             "sample_sheet=false", "quick_eval.windows=0", "logger=csv",
-                            "model.scene_terms.negatives=0.5", "model.critic.proj_depth=true"))
+                            "model.scene_terms.negatives=0.5", "model.critic.proj_depth=true",
+                            "model.scene_terms.judge_weight=0.5"))
     header = next((tmp_path / "run").rglob("metrics.csv")).read_text().splitlines()[0].split(",")
     assert {"train/critic/proj/neg_gap", "train/critic/context/neg_gap"} <= set(header)
+    assert {"train/judge/loss", "train/judge/pair_acc", "train/gen/judge"} <= set(header)
     assert not any(h.startswith(("train/critic/traj/neg", "train/critic/pose/neg")) for h in header)
-    assert load_model(res["checkpoint"]).critics["proj"].depth_cue
+    model = load_model(res["checkpoint"])
+    assert model.critics["proj"].depth_cue and model.judge.depth_cue, "the judge reads what D_proj reads"
 
 
 def test_the_scene_judge_learns_real_against_turned_and_never_reads_a_fake(tiny_synth, tmp_path, monkeypatch):
