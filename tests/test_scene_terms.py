@@ -372,6 +372,14 @@ def test_training_with_negatives_and_the_depth_cue_logs_the_gaps(tiny_synth, tmp
     assert not any(h.startswith(("train/critic/traj/neg", "train/critic/pose/neg")) for h in header)
     model = load_model(res["checkpoint"])
     assert model.critics["proj"].depth_cue and model.judge.depth_cue, "the judge reads what D_proj reads"
+    from sgm.data.datamodule import WindowDataset
+    from sgm.data.windows import WindowSpec
+    from sgm.eval.critic_check import critic_check
+
+    hp = model.hparams
+    spec = WindowSpec(int(hp.window_length), int(hp.data["window_step"]), hp.data["crop_px"], int(hp.crop_size))
+    check = critic_check(model, WindowDataset(tiny_synth, "train", spec), windows=6)
+    assert set(check["critics"]) == {"traj", "pose", "proj", "context", "judge"}
 
 
 def test_the_scene_judge_learns_real_against_turned_and_never_reads_a_fake(tiny_synth, tmp_path, monkeypatch):

@@ -38,15 +38,18 @@ def motion_from_absolute(joints: torch.Tensor, start_root: torch.Tensor, root: i
 @torch.no_grad()
 def critic_check(model: SGMModule, ds: WindowDataset, windows: int = 256, seed: int = 0,
                  batch_size: int = 32, radius_m: float = BONE_RADIUS_M, true_depth: bool = False) -> dict[str, Any]:
-    """Per critic: the share of (real, turned) pairs where the real motion scores higher, over
-    all pairs, the pairs whose turned motion collides and the others; with the counts.
+    """Per critic (and the scene judge, where the model has one): the share of (real, turned)
+    pairs where the real motion scores higher, over all pairs, the pairs whose turned motion collides and the others; with the counts.
     ``true_depth``: the critics read the window's stored depth map instead of the encoder's
     estimate (an oracle: is the estimate what hides the scene?)."""
     model.eval()
     js = model.js
     idx = pick_windows(len(ds), windows, torch.Generator().manual_seed(int(seed)))
     geom = WindowGeometry.from_dataset(ds, idx)
-    wins: dict[str, list[np.ndarray]] = {n: [] for n in model.critics}
+    scorers = dict(model.critics)
+    if hasattr(model, "judge"):  # scene_terms.judge_weight: the scene judge is checked beside them
+        scorers["judge"] = model.judge
+    wins: dict[str, list[np.ndarray]] = {n: [] for n in scorers}
     collides: list[np.ndarray] = []
     for s in range(0, len(idx), batch_size):
         batch = collate_windows([ds[i] for i in idx[s:s + batch_size]])
@@ -59,7 +62,7 @@ def critic_check(model: SGMModule, ds: WindowDataset, windows: int = 256, seed: 
         fake = motion_from_absolute(turn, batch["start_root"].float(), js.root)
         enc = model.encoder(batch["rgb"])
         cond = model._context(batch, model.scene_feature(enc.feature, batch), batch["depth"] if true_depth else enc.depth)
-        for name, D in model.critics.items():
+        for name, D in scorers.items():
             wins[name].append((D.score(real, cond) > D.score(fake, cond)).float().numpy())
     c = np.concatenate(collides) if collides else np.zeros(0)
     hit = c == 1.0
