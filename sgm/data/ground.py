@@ -42,7 +42,8 @@ class BevSpec:
     """The bird's-eye grids (``model.scene_terms.bev``): ``size`` x ``size`` cells of ``cell``
     metres at ``levels`` heights ``0, dz, ...``; obstacles are scene points ``floor_tol`` to
     ``ceiling`` metres above the floor, extruded ``thickness`` metres along their rays;
-    ``signed``: negative inside obstacles (the module docstring). The values live in configs/model/sgm.yaml (``scene_terms.bev``)."""
+    ``signed``: negative inside obstacles (the module docstring). The values live in
+    configs/model/sgm.yaml (``scene_terms.bev``)."""
 
     cell: float
     size: int

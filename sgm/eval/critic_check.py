@@ -39,7 +39,8 @@ def motion_from_absolute(joints: torch.Tensor, start_root: torch.Tensor, root: i
 def critic_check(model: SGMModule, ds: WindowDataset, windows: int = 256, seed: int = 0,
                  batch_size: int = 32, radius_m: float = BONE_RADIUS_M, true_depth: bool = False) -> dict[str, Any]:
     """Per critic (and the scene judge, where the model has one): the share of (real, turned)
-    pairs where the real motion scores higher, over all pairs, the pairs whose turned motion collides and the others; with the counts.
+    pairs where the real motion scores higher, over all pairs, the pairs whose turned motion
+    collides and the others; with the counts.
     ``true_depth``: the critics read the window's stored depth map instead of the encoder's
     estimate (an oracle: is the estimate what hides the scene?)."""
     model.eval()
