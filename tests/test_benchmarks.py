@@ -185,3 +185,20 @@ def test_paired_table_differences_replicates_only_of_evaluations_that_drew_the_s
     assert set(rows[1].values()) == {"C - A", "-"}, "another seed's draws do not pair"
     with pytest.raises(SystemExit, match="--base Z"):
         paired_rows([("A", base)], "Z", "test")
+
+
+def test_the_field_check_counts_collisions_the_obstacle_field_sees(tiny_synth, tmp_path):
+    """benchmarks/field_sees_collisions.py on the tiny benchmark: every turned window is counted
+    once, colliding or free; a margin that no distance reaches flags nothing and one that every
+    distance is below flags everything (the flags come from the field, not a constant)."""
+    from field_sees_collisions import main
+
+    base = ["--data-root", str(tiny_synth), "--split", "train", "--windows", "12"]
+    res = main(base + ["--out", str(tmp_path / "field")])
+    assert res["colliding"] + res["free"] == res["windows"] == 12
+    assert json.loads((tmp_path / "field.json").read_text())["margin"] == 0.1
+    none, every = main(base + ["--margin", "-100"]), main(base + ["--margin", "100"])
+    for key in ("flagged_given_colliding", "flagged_given_free"):
+        if res[key] == res[key]:  # not NaN: the split has such windows
+            assert none[key] == 0.0 and every[key] == 1.0 and 0.0 <= res[key] <= 1.0
+    assert res["free"] > 0
