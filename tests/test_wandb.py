@@ -51,8 +51,18 @@ def run_file(tmp_path_factory):
     for i in range(50):
         run.log({"loss": float(i)})
     run.finish()
-    (path,) = find_runs(tmp)
-    return path
+    # on a loaded machine wandb's service process was seen (once, in CI beside a training) to
+    # write the run's last piece after finish() returned: wait for a whole file, at most a minute
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            (path,) = find_runs(tmp)
+            read_run(path)
+            return path
+        except ValueError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.5)
 
 
 def _records(data: bytes):
