@@ -4,11 +4,11 @@ Real motions of a split's windows, each turned by a random yaw about its start r
 (``sgm.metrics.controls.turned``: about 40 % then enter a box or a wall), are checked twice: by
 the exact capsule test against the stored boxes and walls (``sgm.metrics.exact_collision``) and
 by the obstacle field of the window's condition depth map that the clearance term reads
-(``sgm.data.ground``, ``sgm.training.scene_terms.field_distance``; a joint is "in" when its
-distance is below ``--margin``, the clearance hinge's, at its height minus the bone radius:
-where the hinge is active). The share of colliding motions that the
-field flags is the most the clearance term can act on; the share of free ones it flags is how
-often it pushes a motion that the metric would call clear.
+(``sgm.data.ground``, ``sgm.training.scene_terms.field_distance``): a motion is flagged when
+some joint, read at its height minus the bone radius, is closer than ``--margin`` (the
+clearance hinge's) to an obstacle cell, i.e. where the hinge is active. The share of colliding
+motions that the field flags is the most the clearance term can act on; the share of free ones
+it flags is how often it pushes a motion that the metric would call clear.
 
     python benchmarks/field_sees_collisions.py --data-root data/synth_views [--split val]
         [--windows 256] [--seed 0] [--margin M] [--out PATH]
