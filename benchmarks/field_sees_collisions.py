@@ -34,7 +34,6 @@ from sgm.metrics.exact_collision import BONE_RADIUS_M, exact_collisions
 from sgm.metrics.protocol import pick_windows
 from sgm.metrics.scene_geometry import WindowGeometry
 from sgm.provenance import git_revision
-from sgm.skeleton import get_joint_set
 from sgm.training.module import absolute, real_motion
 from sgm.training.scene_terms import field_distance
 
@@ -62,7 +61,7 @@ def main(argv: list[str] | None = None) -> dict:
     spec = BevSpec.from_config(st["bev"])
     radius, a.margin = float(st["radius"]), float(st["margin"] if a.margin is None else a.margin)
     ds = WindowDataset(a.data_root, a.split, bev=spec)
-    js = get_joint_set(ds.joint_set).name
+    js = ds.joint_set
     idx = pick_windows(len(ds), a.windows, torch.Generator().manual_seed(int(a.seed)))
     geom = WindowGeometry.from_dataset(ds, idx)
     hits, flags = [], []

@@ -107,8 +107,7 @@ def build_critics(m: dict[str, Any], a: dict[str, Any], arch: str, js: JointSet,
     if cc.get("frame", False):
         critics["frame"] = FrameCritic(js, feat, hidden=int(cc.get("frame_hidden") or 2 * ch))
     if a["projection"]:
-        critics["proj"] = ProjectionCritic(js, feat, image_size=crop_size, hidden=ch, antialias=aa,
-                                           depth_cue=bool(cc.get("proj_depth", False)))
+        critics["proj"] = build_projection_critic(m, js, crop_size)
     if a["context"]:
         c = m["context"]
         critics["context"] = ContextCritic(feat, image_size=crop_size, crop_size=c["crop_size"],
@@ -117,9 +116,10 @@ def build_critics(m: dict[str, Any], a: dict[str, Any], arch: str, js: JointSet,
     return critics
 
 
-def build_judge(m: dict[str, Any], js: JointSet, crop_size: int) -> ProjectionCritic:
-    """The scene judge (``model.scene_terms.judge_weight``, beyond the paper): a projection critic
-    of the same shape as D_proj, trained apart from the WGAN game (SGMModule.judge_objective)."""
+def build_projection_critic(m: dict[str, Any], js: JointSet, crop_size: int) -> ProjectionCritic:
+    """D_proj of a model config; also the scene judge (``model.scene_terms.judge_weight``, beyond
+    the paper), a projection critic of the same shape trained apart from the WGAN game
+    (SGMModule.judge_objective)."""
     cc = m["critic"]
     return ProjectionCritic(js, int(m["feat_dim"]), image_size=crop_size, hidden=int(m["critic_hidden"]),
                             antialias=bool(cc["antialias"]), depth_cue=bool(cc.get("proj_depth", False)))

@@ -63,7 +63,8 @@ from sgm.training.scene_terms import (BevInput, bev_patch, clearance, floor_cont
                                       turned_negatives)
 from sgm.metrics.diversity import apd
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
-from sgm.models.build import ARCH_GENERATOR, build_critics, build_encoder, build_generators, build_judge, check_arch
+from sgm.models.build import (ARCH_GENERATOR, build_critics, build_encoder, build_generators,
+                              build_projection_critic, check_arch)
 from sgm.models.critics import Condition, Motion
 from sgm.models.generators import make_condition, velocities_to_traj
 from sgm.skeleton import get_joint_set
@@ -164,7 +165,7 @@ class SGMModule(L.LightningModule):
             if self.arch == "deterministic":
                 raise ValueError("model.scene_terms.judge_weight > 0 needs an adversarial model (the judge trains "
                                  "in the critic step, which the deterministic predictor has not)")
-            self.judge = build_judge(m, self.js, crop_size)
+            self.judge = build_projection_critic(m, self.js, crop_size)
         # EMA copy of everything that generates (Karras et al. 2018): sampled outside training
         # (generator_names, which reads bev_net: built above)
         self.ema_decay = float(m["ema"]["decay"])
