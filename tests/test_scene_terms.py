@@ -395,6 +395,7 @@ def test_the_scene_judge_learns_real_against_turned_and_never_reads_a_fake(tiny_
     cfg = compose_cfg(tiny_synth, tmp_path, "ablation=md", "model.scene_terms.judge_weight=1")
     dm = make_datamodule(cfg)
     dm.setup("fit")
+    torch.manual_seed(0)  # the judge's initial weights: not whatever earlier tests left in the global generator
     m = make_module(cfg, dm, None)
     assert "proj" not in m.critics and "judge" in dict(m.named_children())
     assert not any(p is q for p in m.configure_optimizers()[0].param_groups[0]["params"] for q in m.judge.parameters())
