@@ -202,3 +202,33 @@ def test_the_field_check_counts_collisions_the_obstacle_field_sees(tiny_synth, t
         if res[key] == res[key]:  # not NaN: the split has such windows
             assert none[key] == 0.0 and every[key] == 1.0 and 0.0 <= res[key] <= 1.0
     assert res["free"] > 0
+
+
+def test_fid_parts_puts_each_body_on_the_other_path_and_scores_gt_closest(tiny_ckpts, tiny_synth, tiny_erd, tmp_path):
+    """benchmarks/fid_parts.py: the hybrid rows are the generated poses on the real root path
+    and the real poses on the generated one (checked joint by joint on one batch), and on an
+    untrained model the real motions score a lower Motion FID than its samples."""
+    from fid_parts import hybrids, main
+
+    from sgm.data.datamodule import WindowDataset, collate_windows
+    from sgm.data.windows import WindowSpec
+    from sgm.eval import load_model
+    from sgm.training.module import real_motion
+
+    model = load_model(tiny_ckpts["FullModelMG"])
+    ds = WindowDataset(tiny_synth, "val", WindowSpec(65, 5, None, int(model.hparams.crop_size)))
+    batch = collate_windows([ds[i] for i in range(3)])
+    out = model.sample(batch, 2, seed=0, depth=False)
+    rows, real = hybrids(out, batch, 2), real_motion(batch)
+    root = model.js.root
+    start = batch["start_root"].repeat_interleave(2, 0)[:, None]
+    assert torch.allclose(rows["gen_body_real_path"][:, :, root] - start, real.traj.repeat_interleave(2, 0), atol=1e-5)
+    assert torch.allclose(rows["gen_body_real_path"] - rows["gen_body_real_path"][:, :, root:root + 1],
+                          out["poses"].flatten(0, 1) - out["poses"].flatten(0, 1)[:, :, root:root + 1], atol=1e-5)
+    assert torch.allclose(rows["real_body_gen_path"][:, :, root] - start, out["traj"].flatten(0, 1), atol=1e-5)
+    assert torch.allclose(rows["gen"], out["motion"].flatten(0, 1))
+    res = main(["--ckpt", tiny_ckpts["FullModelMG"], "--data-root", str(tiny_synth), "--windows", "12",
+                "--reference-windows", "40", "--erd", str(tiny_erd), "--out", str(tmp_path / "parts")])
+    fid = {k: r["fid_ave"] for k, r in res["rows"].items()}
+    assert all(v == v for v in fid.values()) and fid["gt"] < fid["gen"], fid
+    assert json.loads((tmp_path / "parts.json").read_text())["windows"] == 12

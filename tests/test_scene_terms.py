@@ -13,7 +13,7 @@ from sgm.metrics.controls import with_scene_of
 from sgm.models.critics import Motion
 from sgm.skeleton import GTA19
 from sgm.training.scene_terms import BevInput, bev_patch, clearance, field_distance, floor_contact, foot_skating, \
-    ground_velocities, heights, turned_negatives
+    ground_velocities, heights, pace, turned_negatives
 
 FLOOR = np.array([0.0, -1.0, 0.0, 1.5], dtype=np.float32)
 SPEC = BevSpec.from_config(yaml.safe_load((Path(__file__).parents[1] / "configs/model/sgm.yaml").read_text())
@@ -228,6 +228,63 @@ def test_the_other_view_control_swaps_the_image_and_the_obstacle_field_only():
     assert set(with_scene_of({"rgb": a["rgb"]}, p)) == {"rgb"}, "a model without the bird's-eye input: the image only"
 
 
+def _line(speed: float, T: int = 16, fps: float = 30.0, climb: float = 0.0) -> torch.Tensor:
+    """(T, 3) a straight root path along +x at ``speed`` m/s, rising ``climb`` m/s (up is -y)."""
+    t = torch.arange(1, T + 1, dtype=torch.float32) / fps
+    return torch.stack([speed * t, -climb * t, torch.zeros(T)], -1)
+
+
+def test_pace_is_the_distance_between_sorted_floor_speeds_and_ignores_climbing():
+    floor = torch.tensor(FLOOR).expand(3, 4).clone()
+    paths = lambda speeds, climb=0.0: torch.stack([_line(v, climb=climb) for v in speeds])  # noqa: E731
+    real = paths((0.5, 0.3, 0.1))
+    assert float(pace(paths((0.1, 0.3, 0.5)), real, floor, 30.0)) < 1e-3, "the same speeds in another order"
+    assert float(pace(paths((0.1, 0.3, 0.5), climb=0.2), real, floor, 30.0)) < 1e-3, "climbing is not pace"
+    slow = paths((0.05, 0.15, 0.25)).requires_grad_(True)
+    loss = pace(slow, real, floor, 30.0)
+    assert abs(float(loss.detach()) - 0.15) < 1e-3
+    loss.backward()
+    assert float(slow.grad[:, -1, 0].max()) < 0 < float(slow.grad[:, 0, 0].min()), "pushed to cover more ground"
+    floor[0] = float("nan")  # unknown floor: the row is left out (fakes 0.15, 0.25 against reals 0.3, 0.1)
+    assert abs(float(pace(slow.detach(), real, floor, 30.0)) - 0.05) < 1e-3
+    assert float(pace(slow.detach(), real, torch.full_like(floor, float("nan")), 30.0)) == 0.0
+
+
+def test_clearance_on_the_path_moves_the_path_not_the_body_and_pace_is_logged(tiny_synth, tmp_path):
+    """SGMModule.scene_objective: with clearance_moves=all the hinge's gradient reaches the poses
+    and the path; with path only the path (the poses are held); pace_weight adds pace() of the
+    fakes against the batch's real paths."""
+    from helpers import compose_cfg
+
+    from sgm.training.module import real_motion
+    from sgm.training.train import make_datamodule, make_module
+
+    cfg = compose_cfg(tiny_synth, tmp_path, "ablation=m", "model.scene_terms.clearance_weight=1",
+                      "model.scene_terms.margin=5")  # 5 m: every joint is within the margin of some obstacle
+    dm = make_datamodule(cfg)
+    dm.setup("fit")
+    m = make_module(cfg, dm, None)
+    batch = next(iter(dm.train_dataloader()))
+    assert bool(torch.isfinite(batch["floor"]).all())
+    real = real_motion(batch)
+    grads = {}
+    for moves in ("all", "path"):
+        m.scene_terms["clearance_moves"] = moves
+        traj, poses = real.traj.clone().requires_grad_(True), real.poses.clone().requires_grad_(True)
+        logs = {}
+        m.scene_objective(Motion(real.velocities, traj, poses), batch, traj.shape[0], 1, None, logs).backward()
+        assert float(logs["gen/clearance"]) > 0
+        grads[moves] = (float(traj.grad.abs().sum()), 0.0 if poses.grad is None else float(poses.grad.abs().sum()))
+    assert grads["all"][0] > 0 and grads["all"][1] > 0
+    assert grads["path"][0] > 0 and grads["path"][1] == 0.0
+    m.scene_terms.update(clearance_weight=0.0, pace_weight=2.0)
+    slow = real._replace(traj=real.traj * 0.5)
+    logs = {}
+    total = m.scene_objective(slow, batch, slow.traj.shape[0], 1, None, logs)
+    expected = pace(slow.traj, real.traj, batch["floor"], m.fps)
+    assert float(expected) > 0 and torch.allclose(logs["gen/pace"], expected) and torch.allclose(total, 2 * expected)
+
+
 @pytest.mark.parametrize("override, message", [
     ("model.scene_terms.floor_low=0.2", "model.scene_terms.floor_low=0.2 must be below floor_high=0.1"),
     ("model.scene_terms.margin=0", "model.scene_terms.margin"),
@@ -240,6 +297,8 @@ def test_the_other_view_control_swaps_the_image_and_the_obstacle_field_only():
     ("model.scene_terms.negatives_min_yaw=200", "model.scene_terms.negatives_min_yaw=200 must be at most 180"),
     ("model.scene_terms.bev.signed=2", "model.scene_terms.bev.signed: expected true or false, got 2"),
     ("model.scene_terms.judge_weight=-1", "model.scene_terms.judge_weight must be >= 0"),
+    ("model.scene_terms.pace_weight=-1", "model.scene_terms.pace_weight must be >= 0"),
+    ("model.scene_terms.clearance_moves=hands", "model.scene_terms.clearance_moves: expected all or path, got 'hands'"),
     ("ablation=mdp ablation.depth=false model.critic.proj_depth=true", "model.critic.proj_depth=true needs ablation.depth"),
 ])
 def test_bad_scene_terms_are_one_line(tiny_synth, tmp_path, override, message):

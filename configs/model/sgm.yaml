@@ -56,12 +56,14 @@ scene_terms:               # beyond the paper (issue 20, sgm.training.scene_term
   clearance_weight: 0.0    # > 0: hinge on joints closer than `margin` to an obstacle of the condition depth map
   margin: 0.1              # metres
   radius: 0.05             # a joint at height h reads the obstacles that reach h - radius (the bone radius)
+  clearance_moves: all     # all: the hinge moves every joint; path: the poses are held (detached), it moves the path
   floor_weight: 0.0        # > 0: the lowest joint of each frame between floor_low and floor_high above the floor
   floor_low: 0.06          # metres (the data's lowest joints: 0.073-0.088 m in 98 % of the synthetic frames)
   floor_high: 0.10
   skate_weight: 0.0        # > 0: hinge on the horizontal speed of ankles in contact with the floor (foot skating)
   skate_height: 0.13       # metres: an ankle lower than this is in contact (the data's ankles stand 0.073-0.088 m high)
   skate_speed: 0.25        # m/s a foot in contact may slide before it costs (sgm-eval's skating threshold)
+  pace_weight: 0.0         # > 0: 1-D Wasserstein distance between generated and real mean root speeds along the floor
   negatives: 0.0           # share of the scene critics' (proj, context) fakes replaced by real motions of the
                            # same windows turned by a yaw >= negatives_min_yaw about the start root
   negatives_min_yaw: 90.0  # degrees

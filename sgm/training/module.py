@@ -59,7 +59,7 @@ from torch import Tensor, nn
 
 from sgm.data.ground import BevSpec
 from sgm.training.losses import berhu_loss, critic_loss, generator_loss, gradient_penalty
-from sgm.training.scene_terms import (BevInput, bev_patch, clearance, floor_contact, foot_skating, ground_velocities,
+from sgm.training.scene_terms import (BevInput, bev_patch, clearance, floor_contact, foot_skating, ground_velocities, pace,
                                       turned_negatives)
 from sgm.metrics.diversity import apd
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
@@ -118,7 +118,8 @@ def absolute(motion: Motion, start_root: Tensor) -> Tensor:
 
 #: ``model.scene_terms`` of a model that uses none of them (checkpoints from before they existed)
 SCENE_TERMS_OFF = {"clearance_weight": 0.0, "floor_weight": 0.0, "skate_weight": 0.0, "ground_frame": False,
-                   "bev_input": False, "negatives": 0.0, "judge_weight": 0.0}
+                   "bev_input": False, "negatives": 0.0, "judge_weight": 0.0, "pace_weight": 0.0,
+                   "clearance_moves": "all"}
 
 #: The critics that judge a motion against its scene, the ones that read scene negatives
 SCENE_CRITICS = ("proj", "context")
@@ -476,21 +477,25 @@ class SGMModule(L.LightningModule):
         judge, ``judge_weight * softplus(-judge(fake))`` (the non-saturating generator loss)."""
         st = self.scene_terms
         cw, fw, sw = float(st["clearance_weight"]), float(st["floor_weight"]), float(st["skate_weight"])
+        pw = float(st["pace_weight"])
         total = torch.zeros((), device=self.device)
         if hasattr(self, "judge"):
             lj = F.softplus(-self.judge.score(fake, gcond).float()).mean()
             total = total + float(st["judge_weight"]) * lj
             logs["gen/judge"] = lj.detach()
-        if cw <= 0 and fw <= 0 and sw <= 0:
+        if cw <= 0 and fw <= 0 and sw <= 0 and pw <= 0:
             return total
         if cw > 0 and "bev" not in batch:
             raise ValueError("model.scene_terms.clearance_weight > 0 needs the windows' obstacle fields "
                              "(batch['bev']: WindowDataset(bev=...), which sgm-train sets up for it)")
-        keys = ("start_root", "floor", "ground", "bev", "bev_origin")
+        keys = ("start_root", "floor", "ground", "bev", "bev_origin", "traj")
         sub = {n: batch[n][:rows].repeat_interleave(k, 0) for n in keys if n in batch}
         X = absolute(fake, sub["start_root"]).float()
         if cw > 0:
-            lc = clearance(X, sub, self.bev_spec, float(st["margin"]), float(st["radius"]))
+            # "path": the body is held where the pose generator put it, so the hinge moves the path
+            Xc = X if st["clearance_moves"] == "all" else absolute(fake._replace(poses=fake.poses.detach()),
+                                                                      sub["start_root"]).float()
+            lc = clearance(Xc, sub, self.bev_spec, float(st["margin"]), float(st["radius"]))
             total = total + cw * lc
             logs["gen/clearance"] = lc.detach()
         if fw > 0:
@@ -501,6 +506,11 @@ class SGMModule(L.LightningModule):
             ls = foot_skating(X, sub["floor"], self.feet, self.fps, float(st["skate_height"]), float(st["skate_speed"]))
             total = total + sw * ls
             logs["gen/skate"] = ls.detach()
+        if pw > 0:
+            # batch["traj"] holds frames 0..T (frame 0 at the start root), a fake's frames 1..T
+            lpace = pace(fake.traj.float(), sub["traj"][:, 1:].float(), sub["floor"], self.fps)
+            total = total + pw * lpace
+            logs["gen/pace"] = lpace.detach()
         return total
 
     def regression_step(self, batch: dict[str, Tensor]) -> None:

@@ -5,7 +5,13 @@ condition depth map (``sgm.data.ground``), and the gravity-aligned trajectory fr
 * **clearance**: each joint reads the bird's-eye distance field of its height (trilinear, so
   the term is differentiable in the joint's position); ``relu(margin - d)`` averaged over
   joints and frames. Zero for a motion that keeps ``margin`` metres from every obstacle the
-  depth map shows; its gradient points away from the nearest one.
+  depth map shows; its gradient points away from the nearest one. With ``clearance_moves:
+  path`` the root-relative poses are held fixed in it (detached), so the hinge moves the path
+  around an obstacle instead of lifting the hands over it (the body is left to the pose critic).
+* **pace** (``pace``): the 1-D Wasserstein distance between the generated motions' mean root
+  speeds along the floor and the real ones' of the same windows (sorted, averaged absolute
+  difference): the clearance hinge is cheapest to meet by walking less, and the trajectory
+  critic is too weak a voice to keep the data's pace on its own.
 * **floor**: the lowest joint of each frame should sit ``[low, high]`` metres above the floor
   (the data's ankles: 0.073-0.088 m for 98 % of the synthetic benchmark's frames);
   ``relu(low - h_min) + relu(h_min - high)`` averaged over frames: below the floor and floating
@@ -44,7 +50,7 @@ from sgm.metrics.reference_rows import estimate_up, rotate
 from sgm.models.critics import Motion
 
 __all__ = ["BevInput", "bev_patch", "clearance", "floor_contact", "foot_skating", "ground_velocities", "heights",
-           "turned_negatives"]
+           "pace", "turned_negatives"]
 
 
 def heights(X: Tensor, floor: Tensor) -> Tensor:
@@ -108,6 +114,26 @@ def foot_skating(X: Tensor, floor: Tensor, feet: list[int], fps: float, height: 
     h = heights(A, fl)
     contact = torch.sigmoid((float(height) - 0.5 * (h[:, 1:] + h[:, :-1])) / float(width))
     return (contact * F.relu(s - float(speed))).mean()
+
+
+def floor_speeds(traj: Tensor, floor: Tensor, fps: float) -> Tensor:
+    """(N,) mean speed (m/s) along the floor of root paths ``traj`` (N, T, 3), floors (N, 4)."""
+    v = (traj[:, 1:] - traj[:, :-1]) * float(fps)
+    n = floor[:, None, :3]
+    vh = v - (v * n).sum(-1, keepdim=True) * n
+    return torch.sqrt((vh * vh).sum(-1) + 1e-8).mean(-1)
+
+
+def pace(fake_traj: Tensor, real_traj: Tensor, floor: Tensor, fps: float) -> Tensor:
+    """1-D Wasserstein-1 distance (m/s) between the mean floor speeds of ``fake_traj`` (N, T, 3)
+    and ``real_traj`` (N, T, 3, the same windows' real paths, one per fake row), over the rows
+    whose floor is known (0 without any)."""
+    ok = _known(floor)
+    if not ok.any() or fake_traj.shape[1] < 2:
+        return fake_traj.sum() * 0.0
+    f = floor_speeds(fake_traj[ok], floor[ok], fps).sort().values
+    r = floor_speeds(real_traj[ok].to(fake_traj.dtype), floor[ok], fps).sort().values
+    return (f - r).abs().mean()
 
 
 def turned_negatives(real: Motion, floor: Tensor, joint_set: str, min_yaw_deg: float,

@@ -304,7 +304,7 @@ def check_scene_terms(cfg: DictConfig) -> None:
     """model.scene_terms (beyond the paper; absent from the baselines' model configs)."""
     if OmegaConf.select(cfg, "model.scene_terms") is None:
         return
-    for key in ("clearance_weight", "floor_weight", "skate_weight", "radius", "judge_weight"):
+    for key in ("clearance_weight", "floor_weight", "skate_weight", "radius", "judge_weight", "pace_weight"):
         get_checked(cfg, f"model.scene_terms.{key}", float, 0)
     get_checked(cfg, "model.scene_terms.margin", float, 0, above=True)
     get_checked(cfg, "model.scene_terms.vertical_scale", float, 0)
@@ -323,6 +323,9 @@ def check_scene_terms(cfg: DictConfig) -> None:
     for key in ("ground_frame", "bev_input"):
         if not isinstance(st[key], bool):
             raise ConfigError(f"model.scene_terms.{key}: expected true or false, got {st[key]!r}")
+    moves = OmegaConf.select(cfg, "model.scene_terms.clearance_moves", default="all")
+    if moves not in ("all", "path"):
+        raise ConfigError(f"model.scene_terms.clearance_moves: expected all or path, got {moves!r}")
     signed = OmegaConf.select(cfg, "model.scene_terms.bev.signed", default=False)
     if not isinstance(signed, bool):
         raise ConfigError(f"model.scene_terms.bev.signed: expected true or false, got {signed!r}")

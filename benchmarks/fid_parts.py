@@ -1,0 +1,136 @@
+"""Which part of a generated motion does Motion FID charge: the path or the body?
+
+A trained checkpoint's samples for a split's windows are scored by sgm-eval's Motion FID
+(the data's ERD bundle, the cached reference of training windows) four ways, each on the same
+windows and latents:
+
+* ``generated``: the samples as they are;
+* ``generated body on the real path``: the samples' root-relative poses placed on each window's
+  real trajectory;
+* ``real body on the generated path``: each window's real root-relative poses placed on the
+  samples' trajectories;
+* ``GT``: the real motions.
+
+Motion FID's frame features are the root-relative pose and the root velocity
+(``sgm.metrics.erd``), so the two hybrids say how much of the gap to GT each part carries.
+Beside them, a few body and path statistics against the data's (mean root speed along the
+floor, hand distance from the root, lowest joint height above the floor).
+
+    python benchmarks/fid_parts.py --ckpt runs/.../final.ckpt --data-root data/synth_views
+        [--split val] [--windows 300] [--samples 1] [--seed 0] [--erd BUNDLE] [--out PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from sgm.data.datamodule import WindowDataset, collate_windows
+from sgm.data.root import DataRoot
+from sgm.data.windows import WindowSpec
+from sgm.eval import load_model
+from sgm.metrics.erd import default_bundle_path, load_erd_bundle
+from sgm.metrics.motion_fid import reference_fid
+from sgm.metrics.protocol import pick_windows
+from sgm.provenance import git_revision
+from sgm.training.module import absolute, needs_bev, real_motion
+
+ROWS = {"gen": "generated", "gen_body_real_path": "generated body on the real path",
+        "real_body_gen_path": "real body on the generated path", "gt": "GT"}
+
+
+def hybrids(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], K: int) -> dict[str, torch.Tensor]:
+    """The four rows (``ROWS``) as (B * K, T, J, 3) camera-frame motions (GT: (B, T, J, 3)) from
+    ``out`` = ``SGMModule.sample(batch, K)``: sample-major within a window, like sgm-eval."""
+    real = real_motion(batch)
+    start = batch["start_root"].repeat_interleave(K, 0)[:, None]
+    traj, poses = out["traj"].flatten(0, 1), out["poses"].flatten(0, 1)
+    rt, rp = real.traj.repeat_interleave(K, 0), real.poses.repeat_interleave(K, 0)
+    return {"gen": out["motion"].flatten(0, 1),
+            "gen_body_real_path": poses + (start + rt)[:, :, None],
+            "real_body_gen_path": rp + (start + traj)[:, :, None],
+            "gt": absolute(real, batch["start_root"])}
+
+
+def _stats(X: torch.Tensor, floor: torch.Tensor, root: int, hands: list[int], fps: float) -> dict[str, float]:
+    """Mean horizontal root speed (m/s), hand-root distance (m), lowest joint above the floor (m)."""
+    n = floor[:, None, :3]
+    r = X[:, :, root]
+    v = (r[:, 1:] - r[:, :-1]) * fps
+    vh = v - (v * n).sum(-1, keepdim=True) * n
+    h = (X * floor[:, None, None, :3]).sum(-1) + floor[:, None, None, 3]
+    return {"speed_m_s": float(vh.norm(dim=-1).mean()),
+            "hand_root_m": float((X[:, :, hands] - r[:, :, None]).norm(dim=-1).mean()),
+            "hand_height_m": float(h[:, :, hands].mean()),
+            "lowest_joint_m": float(h.amin(-1).mean())}
+
+
+@torch.no_grad()
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--ckpt", required=True)
+    p.add_argument("--data-root", required=True)
+    p.add_argument("--split", default="val")
+    p.add_argument("--windows", type=int, default=300)
+    p.add_argument("--samples", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--reference-windows", type=int, default=4000, help="sgm-eval's reference_windows")
+    p.add_argument("--erd", default=None, help="ERD bundle (default: the data root's, as sgm-eval)")
+    p.add_argument("--out", default=None, help="write <out>.json")
+    a = p.parse_args(argv)
+    torch.set_num_threads(1)
+    t0 = time.time()
+    model = load_model(a.ckpt)
+    hp = model.hparams
+    root = DataRoot.open(a.data_root)
+    path = Path(a.erd) if a.erd else default_bundle_path(root)
+    if not path.is_file():
+        raise SystemExit(f"no ERD bundle at {path}: sgm-eval task=train_erd data.root={a.data_root}")
+    bundle = load_erd_bundle(path, joint_set=model.js.name)
+    trained = hp.get("data") or {}
+    spec = WindowSpec(int(hp.window_length), int(trained.get("window_step", 5)), trained.get("crop_px"),
+                      int(hp.crop_size))
+    base, _ = reference_fid(bundle, path, root, spec, a.reference_windows, 0)  # sgm-eval's cached reference
+    fids = {k: base.clone() for k in ROWS}
+    ds = WindowDataset(root, a.split, spec, bev=model.bev_spec if needs_bev(hp.model) else None)
+    idx = pick_windows(len(ds), a.windows, torch.Generator().manual_seed(a.seed))
+    js = model.js
+    hands = [js.names.index(n) for n in js.names if "hand" in n.lower() or "wrist" in n.lower()]
+    K, stats = a.samples, {k: [] for k in ("gen", "gt")}
+    for s in range(0, len(idx), 32):
+        batch = collate_windows([ds[i] for i in idx[s:s + 32]])
+        out = model.sample(batch, K, seed=a.seed + s, depth=False)
+        rows = hybrids(out, batch, K)
+        for k, X in rows.items():
+            fids[k].update(X.float(), real=False)
+        floor = batch["floor"]
+        ok = torch.isfinite(floor).all(-1)
+        stats["gen"].append((rows["gen"][ok.repeat_interleave(K)], floor[ok].repeat_interleave(K, 0)))
+        stats["gt"].append((rows["gt"][ok], floor[ok]))
+    res: dict = {"rows": {}}
+    for k, name in ROWS.items():
+        res["rows"][k] = {"name": name, "fid_ave": float(fids[k].compute()["ave"])}
+    for k in ("gen", "gt"):
+        X = torch.cat([x for x, _ in stats[k]]).float()
+        fl = torch.cat([f for _, f in stats[k]]).float()
+        res["rows"][k].update({m: round(v, 3) for m, v in _stats(X, fl, js.root, hands, float(model.fps)).items()})
+    res.update({"ckpt": a.ckpt, "split": a.split, "windows": len(idx), "samples": K, "seed": a.seed,
+                "hand_joints": [js.names[i] for i in hands],
+                "command": "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])]),
+                "revision": git_revision(), "machine": f"{platform.node()} ({platform.machine()})",
+                "seconds": round(time.time() - t0, 1)})
+    print(json.dumps(res, indent=1))
+    if a.out:
+        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.out).with_suffix(".json").write_text(json.dumps(res, indent=1))
+    return res
+
+
+if __name__ == "__main__":
+    main()
