@@ -13,7 +13,7 @@ from sgm.metrics.controls import with_scene_of
 from sgm.models.critics import Motion
 from sgm.skeleton import GTA19
 from sgm.training.scene_terms import BevInput, bev_patch, clearance, field_distance, floor_contact, foot_skating, \
-    ground_velocities, heights, pace, turned_negatives
+    ground_velocities, heights, pace, reach, turned_negatives
 
 FLOOR = np.array([0.0, -1.0, 0.0, 1.5], dtype=np.float32)
 SPEC = BevSpec.from_config(yaml.safe_load((Path(__file__).parents[1] / "configs/model/sgm.yaml").read_text())
@@ -250,6 +250,19 @@ def test_pace_is_the_distance_between_sorted_floor_speeds_and_ignores_climbing()
     assert float(pace(slow.detach(), real, torch.full_like(floor, float("nan")), 30.0)) == 0.0
 
 
+def test_reach_is_the_distance_between_sorted_net_displacements_not_path_lengths():
+    floor = torch.tensor(FLOOR).expand(2, 4)
+    real = torch.stack([_line(0.3), _line(0.6)])  # 16 frames at 30 fps: 0.16 m and 0.32 m from the start
+    there_and_back = torch.cat([_line(0.6)[:8], _line(0.6)[:8].flip(0)])  # as fast, ends near the start
+    fake = torch.stack([_line(0.6), there_and_back]).requires_grad_(True)
+    assert float(reach(torch.stack([_line(0.6), _line(0.3)]), real, floor)) < 1e-3, "another order"
+    loss = reach(fake, real, floor)
+    assert abs(float(loss.detach()) - (0.16 - 0.02) / 2) < 2e-3, float(loss.detach())
+    assert float(pace(fake.detach(), real, floor, 30.0)) > 0.1, "pace sees only the speed"
+    loss.backward()
+    assert float(fake.grad[1, -1, 0]) < 0 and float(fake.grad[:, :-1].abs().sum()) == 0.0, "only the end point pulls"
+
+
 def test_clearance_on_the_path_moves_the_path_not_the_body_and_pace_is_logged(tiny_synth, tmp_path):
     """SGMModule.scene_objective: with clearance_moves=all the hinge's gradient reaches the poses
     and the path; with path only the path (the poses are held); pace_weight adds pace() of the
@@ -277,12 +290,14 @@ def test_clearance_on_the_path_moves_the_path_not_the_body_and_pace_is_logged(ti
         grads[moves] = (float(traj.grad.abs().sum()), 0.0 if poses.grad is None else float(poses.grad.abs().sum()))
     assert grads["all"][0] > 0 and grads["all"][1] > 0
     assert grads["path"][0] > 0 and grads["path"][1] == 0.0
-    m.scene_terms.update(clearance_weight=0.0, pace_weight=2.0)
+    m.scene_terms.update(clearance_weight=0.0, pace_weight=2.0, reach_weight=3.0)
     slow = real._replace(traj=real.traj * 0.5)
     logs = {}
     total = m.scene_objective(slow, batch, slow.traj.shape[0], 1, None, logs)
     expected = pace(slow.traj, real.traj, batch["floor"], m.fps)
-    assert float(expected) > 0 and torch.allclose(logs["gen/pace"], expected) and torch.allclose(total, 2 * expected)
+    far = reach(slow.traj, real.traj, batch["floor"])
+    assert float(expected) > 0 and torch.allclose(logs["gen/pace"], expected) and torch.allclose(logs["gen/reach"], far)
+    assert torch.allclose(total, 2 * expected + 3 * far)
 
 
 @pytest.mark.parametrize("override, message", [
@@ -298,6 +313,7 @@ def test_clearance_on_the_path_moves_the_path_not_the_body_and_pace_is_logged(ti
     ("model.scene_terms.bev.signed=2", "model.scene_terms.bev.signed: expected true or false, got 2"),
     ("model.scene_terms.judge_weight=-1", "model.scene_terms.judge_weight must be >= 0"),
     ("model.scene_terms.pace_weight=-1", "model.scene_terms.pace_weight must be >= 0"),
+    ("model.scene_terms.reach_weight=-1", "model.scene_terms.reach_weight must be >= 0"),
     ("model.scene_terms.clearance_moves=hands", "model.scene_terms.clearance_moves: expected all or path, got 'hands'"),
     ("ablation=mdp ablation.depth=false model.critic.proj_depth=true", "model.critic.proj_depth=true needs ablation.depth"),
 ])

@@ -64,6 +64,7 @@ scene_terms:               # beyond the paper (issue 20, sgm.training.scene_term
   skate_height: 0.13       # metres: an ankle lower than this is in contact (the data's ankles stand 0.073-0.088 m high)
   skate_speed: 0.25        # m/s a foot in contact may slide before it costs (sgm-eval's skating threshold)
   pace_weight: 0.0         # > 0: 1-D Wasserstein distance between generated and real mean root speeds along the floor
+  reach_weight: 0.0        # > 0: the same between generated and real net displacements along the floor
   negatives: 0.0           # share of the scene critics' (proj, context) fakes replaced by real motions of the
                            # same windows turned by a yaw >= negatives_min_yaw about the start root
   negatives_min_yaw: 90.0  # degrees

@@ -59,7 +59,7 @@ from torch import Tensor, nn
 
 from sgm.data.ground import BevSpec
 from sgm.training.losses import berhu_loss, critic_loss, generator_loss, gradient_penalty
-from sgm.training.scene_terms import (BevInput, bev_patch, clearance, floor_contact, foot_skating, ground_velocities, pace,
+from sgm.training.scene_terms import (BevInput, bev_patch, clearance, floor_contact, foot_skating, ground_velocities, pace, reach,
                                       turned_negatives)
 from sgm.metrics.diversity import apd
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
@@ -119,7 +119,7 @@ def absolute(motion: Motion, start_root: Tensor) -> Tensor:
 #: ``model.scene_terms`` of a model that uses none of them (checkpoints from before they existed)
 SCENE_TERMS_OFF = {"clearance_weight": 0.0, "floor_weight": 0.0, "skate_weight": 0.0, "ground_frame": False,
                    "bev_input": False, "negatives": 0.0, "judge_weight": 0.0, "pace_weight": 0.0,
-                   "clearance_moves": "all"}
+                   "reach_weight": 0.0, "clearance_moves": "all"}
 
 #: The critics that judge a motion against its scene, the ones that read scene negatives
 SCENE_CRITICS = ("proj", "context")
@@ -477,13 +477,13 @@ class SGMModule(L.LightningModule):
         judge, ``judge_weight * softplus(-judge(fake))`` (the non-saturating generator loss)."""
         st = self.scene_terms
         cw, fw, sw = float(st["clearance_weight"]), float(st["floor_weight"]), float(st["skate_weight"])
-        pw = float(st["pace_weight"])
+        pw, rw = float(st["pace_weight"]), float(st["reach_weight"])
         total = torch.zeros((), device=self.device)
         if hasattr(self, "judge"):
             lj = F.softplus(-self.judge.score(fake, gcond).float()).mean()
             total = total + float(st["judge_weight"]) * lj
             logs["gen/judge"] = lj.detach()
-        if cw <= 0 and fw <= 0 and sw <= 0 and pw <= 0:
+        if cw <= 0 and fw <= 0 and sw <= 0 and pw <= 0 and rw <= 0:
             return total
         if cw > 0 and "bev" not in batch:
             raise ValueError("model.scene_terms.clearance_weight > 0 needs the windows' obstacle fields "
@@ -511,6 +511,10 @@ class SGMModule(L.LightningModule):
             lpace = pace(fake.traj.float(), sub["traj"][:, 1:].float(), sub["floor"], self.fps)
             total = total + pw * lpace
             logs["gen/pace"] = lpace.detach()
+        if rw > 0:
+            lreach = reach(fake.traj.float(), sub["traj"][:, 1:].float(), sub["floor"])
+            total = total + rw * lreach
+            logs["gen/reach"] = lreach.detach()
         return total
 
     def regression_step(self, batch: dict[str, Tensor]) -> None:

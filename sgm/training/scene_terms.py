@@ -12,6 +12,10 @@ condition depth map (``sgm.data.ground``), and the gravity-aligned trajectory fr
   speeds along the floor and the real ones' of the same windows (sorted, averaged absolute
   difference): the clearance hinge is cheapest to meet by walking less, and the trajectory
   critic is too weak a voice to keep the data's pace on its own.
+* **reach** (``reach``): the same distance between the generated and real net displacements
+  along the floor (start root to the last frame's root): a path can keep the data's speed and
+  still go nowhere by turning back (round 7: speed 0.39 m/s as the data's, displacement 0.46 m
+  against 0.82).
 * **floor**: the lowest joint of each frame should sit ``[low, high]`` metres above the floor
   (the data's ankles: 0.073-0.088 m for 98 % of the synthetic benchmark's frames);
   ``relu(low - h_min) + relu(h_min - high)`` averaged over frames: below the floor and floating
@@ -50,7 +54,7 @@ from sgm.metrics.reference_rows import estimate_up, rotate
 from sgm.models.critics import Motion
 
 __all__ = ["BevInput", "bev_patch", "clearance", "floor_contact", "foot_skating", "ground_velocities", "heights",
-           "pace", "turned_negatives"]
+           "pace", "reach", "turned_negatives"]
 
 
 def heights(X: Tensor, floor: Tensor) -> Tensor:
@@ -124,6 +128,20 @@ def floor_speeds(traj: Tensor, floor: Tensor, fps: float) -> Tensor:
     return torch.sqrt((vh * vh).sum(-1) + 1e-8).mean(-1)
 
 
+def floor_reach(traj: Tensor, floor: Tensor) -> Tensor:
+    """(N,) distance (m) along the floor from the start root to the last frame's root of root
+    paths ``traj`` (N, T, 3; relative to the start root), floors (N, 4)."""
+    d = traj[:, -1]
+    n = floor[:, :3]
+    dh = d - (d * n).sum(-1, keepdim=True) * n
+    return torch.sqrt((dh * dh).sum(-1) + 1e-8)
+
+
+def _w1(f: Tensor, r: Tensor) -> Tensor:
+    """1-D Wasserstein-1 distance between two equal-size samples: sorted, paired, mean |diff|."""
+    return (f.sort().values - r.sort().values).abs().mean()
+
+
 def pace(fake_traj: Tensor, real_traj: Tensor, floor: Tensor, fps: float) -> Tensor:
     """1-D Wasserstein-1 distance (m/s) between the mean floor speeds of ``fake_traj`` (N, T, 3)
     and ``real_traj`` (N, T, 3, the same windows' real paths, one per fake row), over the rows
@@ -131,9 +149,16 @@ def pace(fake_traj: Tensor, real_traj: Tensor, floor: Tensor, fps: float) -> Ten
     ok = _known(floor)
     if not ok.any() or fake_traj.shape[1] < 2:
         return fake_traj.sum() * 0.0
-    f = floor_speeds(fake_traj[ok], floor[ok], fps).sort().values
-    r = floor_speeds(real_traj[ok].to(fake_traj.dtype), floor[ok], fps).sort().values
-    return (f - r).abs().mean()
+    return _w1(floor_speeds(fake_traj[ok], floor[ok], fps), floor_speeds(real_traj[ok].to(fake_traj.dtype), floor[ok], fps))
+
+
+def reach(fake_traj: Tensor, real_traj: Tensor, floor: Tensor) -> Tensor:
+    """1-D Wasserstein-1 distance (m) between the net floor displacements (``floor_reach``) of
+    ``fake_traj`` and ``real_traj`` (as for ``pace``), over the rows whose floor is known."""
+    ok = _known(floor)
+    if not ok.any():
+        return fake_traj.sum() * 0.0
+    return _w1(floor_reach(fake_traj[ok], floor[ok]), floor_reach(real_traj[ok].to(fake_traj.dtype), floor[ok]))
 
 
 def turned_negatives(real: Motion, floor: Tensor, joint_set: str, min_yaw_deg: float,
