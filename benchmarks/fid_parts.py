@@ -18,6 +18,7 @@ floor, hand distance from the root, lowest joint height above the floor).
 
     python benchmarks/fid_parts.py --ckpt runs/.../final.ckpt --data-root data/synth_views
         [--split val] [--windows 300] [--samples 1] [--seed 0] [--erd BUNDLE] [--out PATH]
+    python benchmarks/fid_parts.py --table "NAME=PATH.json" ...    # one markdown table of saved runs
 """
 
 from __future__ import annotations
@@ -71,11 +72,34 @@ def _stats(X: torch.Tensor, floor: torch.Tensor, root: int, hands: list[int], fp
             "lowest_joint_m": float(h.amin(-1).mean())}
 
 
+STATS = {"speed_m_s": "speed m/s", "hand_height_m": "wrist height m", "hand_root_m": "wrist - root m"}
+
+
+def table(named: list[str]) -> str:
+    """A markdown table of saved runs (``NAME=PATH.json``), one row each, GT's values in brackets."""
+    lines = ["| row | " + " | ".join(f"FID ave: {n}" for n in list(ROWS.values())[:3]) + " | FID ave GT | "
+             + " | ".join(f"{v} (GT)" for v in STATS.values()) + " |"]
+    lines.append("|---" * (5 + len(STATS)) + "|")
+    for item in named:
+        name, sep, path = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--table wants NAME=PATH.json, got {item!r}")
+        try:
+            r = json.loads(Path(path).read_text())["rows"]
+        except (OSError, ValueError, KeyError) as e:
+            raise SystemExit(f"{path}: not a fid_parts result ({e})") from None
+        fid = [f"{r[k]['fid_ave']:.1f}" for k in ROWS]
+        st = [f"{r['gen'][k]:.2f} ({r['gt'][k]:.2f})" for k in STATS]
+        lines.append(f"| {name} | " + " | ".join(fid + st) + " |")
+    return "\n".join(lines)
+
+
 @torch.no_grad()
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--ckpt", required=True)
-    p.add_argument("--data-root", required=True)
+    p.add_argument("--table", nargs="+", metavar="NAME=PATH.json", help="print saved runs as one table; no model")
+    p.add_argument("--ckpt")
+    p.add_argument("--data-root")
     p.add_argument("--split", default="val")
     p.add_argument("--windows", type=int, default=300)
     p.add_argument("--samples", type=int, default=1)
@@ -84,6 +108,11 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--erd", default=None, help="ERD bundle (default: the data root's, as sgm-eval)")
     p.add_argument("--out", default=None, help="write <out>.json")
     a = p.parse_args(argv)
+    if a.table:
+        print(table(a.table))
+        return {}
+    if not (a.ckpt and a.data_root):
+        p.error("--ckpt and --data-root are required (or --table)")
     torch.set_num_threads(1)
     t0 = time.time()
     model = load_model(a.ckpt)

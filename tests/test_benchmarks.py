@@ -208,7 +208,7 @@ def test_fid_parts_puts_each_body_on_the_other_path_and_scores_gt_closest(tiny_c
     """benchmarks/fid_parts.py: the hybrid rows are the generated poses on the real root path
     and the real poses on the generated one (checked joint by joint on one batch), and on an
     untrained model the real motions score a lower Motion FID than its samples."""
-    from fid_parts import hybrids, main
+    from fid_parts import hybrids, main, table
 
     from sgm.data.datamodule import WindowDataset, collate_windows
     from sgm.data.windows import WindowSpec
@@ -232,3 +232,9 @@ def test_fid_parts_puts_each_body_on_the_other_path_and_scores_gt_closest(tiny_c
     fid = {k: r["fid_ave"] for k, r in res["rows"].items()}
     assert all(v == v for v in fid.values()) and fid["gt"] < fid["gen"], fid
     assert json.loads((tmp_path / "parts.json").read_text())["windows"] == 12
+    row = table([f"tiny={tmp_path / 'parts.json'}"]).splitlines()[2].split(" | ")
+    assert row[0] == "| tiny" and float(row[1]) == round(fid["gen"], 1) and float(row[4]) == round(fid["gt"], 1)
+    with pytest.raises(SystemExit, match="NAME=PATH"):
+        table([str(tmp_path / "parts.json")])
+    with pytest.raises(SystemExit, match="not a fid_parts result"):
+        table([f"x={tmp_path / 'missing.json'}"])
