@@ -24,19 +24,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import sys
 import time
 from pathlib import Path
 
 import torch
 
-from sgm.atomic import save_torch
+from sgm.atomic import save_torch, write_json, write_text
 from sgm.data.datamodule import WindowDataset, collate_windows
 from sgm.data.windows import WindowSpec
 from sgm.eval import load_model
 from sgm.eval.critic_check import critic_check
-from sgm.provenance import git_revision
+from sgm.provenance import run_record
 from sgm.safe_load import load as safe_load
 from sgm.training.losses import critic_loss, gradient_penalty
 from sgm.training.module import SCENE_CRITICS, SGMModule, needs_bev, real_motion
@@ -155,16 +154,14 @@ def main(argv: list[str] | None = None) -> dict:
     if a.save:
         save_with_critics(model, a.ckpt, names, a.save)
     last = gaps[-20:]
-    res = {"command": "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])]),
-           "revision": git_revision(), "machine": f"{platform.node()} ({platform.machine()})", "ckpt": a.ckpt,
+    res = {**run_record(argv, t0), "ckpt": a.ckpt,
            "lr": lr, "true_depth": a.true_depth,
            "context_window_m": getattr(model.critics["context"], "window_m", None) if "context" in model.critics else None,
            "reinit": a.reinit, "saved": a.save, "check_split": a.check_split, "history": history,
-           "seconds": round(time.time() - t0, 1),
            "train_gap_last20": {n: sum(g[n] for g in last) / max(1, len(last)) for n in names}}
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(res, indent=1))
+    write_json(out.with_suffix(".json"), res, indent=1)
     lines = [f"# Scene critics trained alone on real vs turned ({'stored' if a.true_depth else 'estimated'} depth)",
              "", f"- command: `{res['command']}`", f"- revision {res['revision']}, machine {res['machine']}, "
              f"{res['seconds']} s, critic lr {lr:g}, context window "
@@ -176,7 +173,7 @@ def main(argv: list[str] | None = None) -> dict:
     for h in history:
         lines.append(f"| {h['step']} | " + " | ".join(f"{h[n]['real_higher']:.2f} ({h[n]['real_higher_colliding']:.2f})"
                                                     for n in names) + " |")
-    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    write_text(out.with_suffix(".md"), "\n".join(lines) + "\n")
     print("\n".join(lines))
     return res
 

@@ -9,19 +9,17 @@
 from __future__ import annotations
 
 import argparse
-import json
-import platform
-import sys
 import time
 from pathlib import Path
 
 import torch
 
+from sgm.atomic import write_json, write_text
 from sgm.data.datamodule import WindowDataset
 from sgm.data.windows import WindowSpec
 from sgm.eval import load_model
 from sgm.eval.critic_check import critic_check
-from sgm.provenance import git_revision
+from sgm.provenance import run_record
 from sgm.training.module import needs_bev
 
 
@@ -41,12 +39,10 @@ def main(argv: list[str] | None = None) -> dict:
     spec = WindowSpec(int(hp.window_length), int(hp.data["window_step"]), hp.data["crop_px"], int(hp.crop_size))
     ds = WindowDataset(a.data_root, a.split, spec, bev=model.bev_spec if needs_bev(model.hparams.model) else None)
     res = critic_check(model, ds, a.windows, a.seed)
-    res.update({"command": "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])]),
-                "revision": git_revision(), "machine": f"{platform.node()} ({platform.machine()})",
-                "ckpt": a.ckpt, "split": a.split, "seconds": round(time.time() - t0, 1)})
+    res.update({**run_record(argv, t0), "ckpt": a.ckpt, "split": a.split})
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(res, indent=1))
+    write_json(out.with_suffix(".json"), res, indent=1)
     lines = [f"# Can the critics see a collision? ({a.split}, {res['windows']} windows)", "",
              f"- command: `{res['command']}`", f"- revision {res['revision']}, machine {res['machine']}, "
              f"{res['seconds']} s", f"- the turned copy enters a box or a wall in {res['turned_colliding']} of "
@@ -56,7 +52,7 @@ def main(argv: list[str] | None = None) -> dict:
     for name, c in res["critics"].items():
         lines.append(f"| {name} | {c['real_higher']:.2f} | {c['real_higher_colliding']:.2f} | "
                      f"{c['real_higher_free']:.2f} |")
-    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    write_text(out.with_suffix(".md"), "\n".join(lines) + "\n")
     print("\n".join(lines))
     return res
 

@@ -25,8 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
-import sys
 import time
 from pathlib import Path
 
@@ -39,7 +37,8 @@ from sgm.eval import load_model
 from sgm.metrics.erd import default_bundle_path, load_erd_bundle
 from sgm.metrics.motion_fid import reference_fid
 from sgm.metrics.protocol import pick_windows
-from sgm.provenance import git_revision
+from sgm.atomic import write_json
+from sgm.provenance import run_record
 from sgm.training.module import absolute, needs_bev, real_motion
 
 ROWS = {"gen": "generated", "gen_body_real_path": "generated body on the real path",
@@ -150,14 +149,11 @@ def main(argv: list[str] | None = None) -> dict:
         fl = torch.cat([f for _, f in stats[k]]).float()
         res["rows"][k].update({m: round(v, 3) for m, v in _stats(X, fl, js.root, hands, float(model.fps)).items()})
     res.update({"ckpt": a.ckpt, "split": a.split, "windows": len(idx), "samples": K, "seed": a.seed,
-                "hand_joints": [js.names[i] for i in hands],
-                "command": "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])]),
-                "revision": git_revision(), "machine": f"{platform.node()} ({platform.machine()})",
-                "seconds": round(time.time() - t0, 1)})
+                "hand_joints": [js.names[i] for i in hands], **run_record(argv, t0)})
     print(json.dumps(res, indent=1))
     if a.out:
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.out).with_suffix(".json").write_text(json.dumps(res, indent=1))
+        write_json(Path(a.out).with_suffix(".json"), res, indent=1)
     return res
 
 

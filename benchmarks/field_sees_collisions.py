@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
-import sys
 import time
 from pathlib import Path
 
@@ -27,13 +25,14 @@ import numpy as np
 import torch
 import yaml
 
+from sgm.atomic import write_json
 from sgm.data.datamodule import WindowDataset, collate_windows
 from sgm.data.ground import BevSpec
 from sgm.metrics.controls import turned
 from sgm.metrics.exact_collision import BONE_RADIUS_M, exact_collisions
 from sgm.metrics.protocol import pick_windows
 from sgm.metrics.scene_geometry import WindowGeometry
-from sgm.provenance import git_revision
+from sgm.provenance import run_record
 from sgm.training.module import absolute, real_motion
 from sgm.training.scene_terms import field_distance
 
@@ -78,13 +77,11 @@ def main(argv: list[str] | None = None) -> dict:
            "flagged_given_colliding": float(flag[hit].mean()) if hit.any() else float("nan"),
            "flagged_given_free": float(flag[~hit].mean()) if (~hit).any() else float("nan"),
            "margin": a.margin, "split": a.split, "seed": a.seed,
-           "command": "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])]),
-           "revision": git_revision(), "machine": f"{platform.node()} ({platform.machine()})",
-           "seconds": round(time.time() - t0, 1)}
+           **run_record(argv, t0)}
     print(json.dumps(res, indent=1))
     if a.out:
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.out).with_suffix(".json").write_text(json.dumps(res, indent=1))
+        write_json(Path(a.out).with_suffix(".json"), res, indent=1)
     return res
 
 

@@ -1,7 +1,10 @@
-"""Where a number came from: the code revision it was produced with."""
+"""Where a number came from: the code revision, command and machine it was produced with."""
 
 from __future__ import annotations
 
+import platform
+import sys
+import time
 from pathlib import Path
 
 
@@ -20,3 +23,11 @@ def git_revision() -> str:
     if rev.returncode != 0:
         return "unknown"
     return rev.stdout.strip() + ("+uncommitted" if dirty.stdout.strip() else "")
+
+
+def run_record(argv: list[str] | None, started: float) -> dict[str, object]:
+    """The command line (``argv`` as a script's ``main`` received it; None: ``sys.argv``),
+    revision, machine and seconds since ``started`` (``time.time()``) of a benchmark's result."""
+    args = argv if argv is not None else sys.argv[1:]
+    return {"command": "python " + " ".join([sys.argv[0], *args]), "revision": git_revision(),
+            "machine": f"{platform.node()} ({platform.machine()})", "seconds": round(time.time() - started, 1)}

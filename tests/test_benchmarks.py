@@ -231,7 +231,8 @@ def test_fid_parts_puts_each_body_on_the_other_path_and_scores_gt_closest(tiny_c
                 "--reference-windows", "40", "--erd", str(tiny_erd), "--out", str(tmp_path / "parts")])
     fid = {k: r["fid_ave"] for k, r in res["rows"].items()}
     assert all(v == v for v in fid.values()) and fid["gt"] < fid["gen"], fid
-    assert json.loads((tmp_path / "parts.json").read_text())["windows"] == 12
+    saved = json.loads((tmp_path / "parts.json").read_text())
+    assert saved["windows"] == 12 and "--windows 12 --reference-windows 40" in saved["command"]
     row = table([f"tiny={tmp_path / 'parts.json'}"]).splitlines()[2].split(" | ")
     assert row[0] == "| tiny" and float(row[1]) == round(fid["gen"], 1) and float(row[4]) == round(fid["gt"], 1)
     with pytest.raises(SystemExit, match="NAME=PATH"):

@@ -124,6 +124,9 @@ def test_critic_check_pairs_each_real_window_with_its_turned_copy(tiny_ckpts, ti
     for c in res["critics"].values():
         assert 0.0 <= c["real_higher"] <= 1.0
     assert "| proj |" in out.with_suffix(".md").read_text()
+    # the provenance of the number: the script's own command line, a revision, a duration
+    assert res["command"].endswith(f"--windows 12 --out {out}") and "critic_sees_collisions.py" in res["command"]
+    assert res["revision"] and res["seconds"] >= 0
 
 
 def test_absolute_joints_back_to_the_generator_convention(tiny_synth):
