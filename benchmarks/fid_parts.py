@@ -37,8 +37,7 @@ from sgm.eval import load_model
 from sgm.metrics.erd import default_bundle_path, load_erd_bundle
 from sgm.metrics.motion_fid import reference_fid
 from sgm.metrics.protocol import pick_windows
-from sgm.atomic import write_json
-from sgm.provenance import run_record
+from sgm.provenance import publish, run_record
 from sgm.training.module import absolute, needs_bev, real_motion
 
 ROWS = {"gen": "generated", "gen_body_real_path": "generated body on the real path",
@@ -150,10 +149,7 @@ def main(argv: list[str] | None = None) -> dict:
         res["rows"][k].update({m: round(v, 3) for m, v in _stats(X, fl, js.root, hands, float(model.fps)).items()})
     res.update({"ckpt": a.ckpt, "split": a.split, "windows": len(idx), "samples": K, "seed": a.seed,
                 "hand_joints": [js.names[i] for i in hands], **run_record(argv, t0)})
-    print(json.dumps(res, indent=1))
-    if a.out:
-        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        write_json(Path(a.out).with_suffix(".json"), res, indent=1)
+    publish(res, a.out)
     return res
 
 

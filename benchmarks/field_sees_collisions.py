@@ -17,7 +17,6 @@ it flags is how often it pushes a motion that the metric would call clear.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -25,14 +24,13 @@ import numpy as np
 import torch
 import yaml
 
-from sgm.atomic import write_json
 from sgm.data.datamodule import WindowDataset, collate_windows
 from sgm.data.ground import BevSpec
 from sgm.metrics.controls import turned
 from sgm.metrics.exact_collision import BONE_RADIUS_M, exact_collisions
 from sgm.metrics.protocol import pick_windows
 from sgm.metrics.scene_geometry import WindowGeometry
-from sgm.provenance import run_record
+from sgm.provenance import publish, run_record
 from sgm.training.module import absolute, real_motion
 from sgm.training.scene_terms import field_distance
 
@@ -78,10 +76,7 @@ def main(argv: list[str] | None = None) -> dict:
            "flagged_given_free": float(flag[~hit].mean()) if (~hit).any() else float("nan"),
            "margin": a.margin, "split": a.split, "seed": a.seed,
            **run_record(argv, t0)}
-    print(json.dumps(res, indent=1))
-    if a.out:
-        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        write_json(Path(a.out).with_suffix(".json"), res, indent=1)
+    publish(res, a.out)
     return res
 
 

@@ -31,3 +31,15 @@ def run_record(argv: list[str] | None, started: float) -> dict[str, object]:
     args = argv if argv is not None else sys.argv[1:]
     return {"command": "python " + " ".join([sys.argv[0], *args]), "revision": git_revision(),
             "machine": f"{platform.node()} ({platform.machine()})", "seconds": round(time.time() - started, 1)}
+
+
+def publish(res: dict, out: str | Path | None) -> None:
+    """Print a benchmark's result as JSON and, given ``out``, write it to ``<out>.json`` whole or not at all."""
+    import json
+
+    from sgm.atomic import write_json
+
+    print(json.dumps(res, indent=1))
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        write_json(Path(out).with_suffix(".json"), res, indent=1)
