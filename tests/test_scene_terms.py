@@ -508,3 +508,22 @@ def test_the_scene_judge_learns_real_against_turned_and_never_reads_a_fake(tiny_
     m.scene_objective(fake, batch, fake.traj.shape[0], 1, ctx._replace(feature=enc.feature), logs).backward()
     assert "gen/judge" in logs
     assert sum(float(p.grad.abs().sum()) for p in m.traj_gen.parameters() if p.grad is not None) > 0
+
+
+def test_the_scene_experiment_is_the_scene_probes_recipe():
+    """experiment=cpu_budget_scene is the main job's recipe plus round 8's scene terms, exactly the
+    command line docs/results/scene_probes.md records for V_path100_pace, and it passes sgm-train's checks."""
+    from omegaconf import OmegaConf
+
+    from sgm.config import compose
+    from sgm.training.train import check_scene_terms
+
+    named = compose("train", ["experiment=cpu_budget_scene"])
+    spelled = compose("train", ["experiment=cpu_budget", "model.scene_terms.ground_frame=true",
+                                "model.scene_terms.floor_weight=10", "model.scene_terms.bev_input=true",
+                                "model.scene_terms.skate_weight=2", "model.scene_terms.bev.signed=true",
+                                "model.scene_terms.clearance_moves=path", "model.scene_terms.pace_weight=5",
+                                "model.scene_terms.clearance_weight=100"])
+    assert OmegaConf.to_container(named) == OmegaConf.to_container(spelled)
+    assert named.model.scene_terms != compose("train", ["experiment=cpu_budget"]).model.scene_terms
+    check_scene_terms(named)

@@ -1,0 +1,21 @@
+# @package _global_
+# The main job's recipe with the scene terms of the scene probes' best trade so far (beyond the
+# paper; docs/results/scene_probes.md, round 8, V_path100_pace: on the `views` benchmark at 800
+# batches, two seeds, the same paths turned enter boxes 2.11x / 1.85x as often as its own, exact
+# collision 0.14 / 0.16, Motion FID 13.2 / 16.9 against GT's 2.2; the hinge on every joint:
+# 17-20). The paper's rows keep every scene term off; this is the recipe to start from when the
+# paths should use the scene (it misses the FID target, so it is not the default):
+#   sgm-train experiment=cpu_budget_scene data.root=data/synth_views max_batches=800 trainer.max_time=00:01:45:00
+defaults:
+  - cpu_budget
+model:
+  scene_terms:
+    ground_frame: true       # trajectory velocities along the floor
+    bev_input: true          # the obstacle field around the start root joins the scene feature
+    floor_weight: 10.0
+    skate_weight: 2.0
+    clearance_weight: 100.0
+    clearance_moves: path    # the hinge moves the path around a box, the body is left to the pose critic
+    pace_weight: 5.0         # keeps the data's walking speed (the hinge is cheapest met by walking less)
+    bev:
+      signed: true           # the hinge pushes a joint deep inside a box out
