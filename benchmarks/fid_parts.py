@@ -39,6 +39,7 @@ from sgm.metrics.motion_fid import reference_fid
 from sgm.metrics.protocol import pick_windows
 from sgm.provenance import publish, run_record
 from sgm.training.module import absolute, needs_bev, real_motion
+from sgm.training.scene_terms import floor_speeds
 
 ROWS = {"gen": "generated", "gen_body_real_path": "generated body on the real path",
         "real_body_gen_path": "real body on the generated path", "gt": "GT"}
@@ -59,12 +60,9 @@ def hybrids(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], K: int
 
 def _stats(X: torch.Tensor, floor: torch.Tensor, root: int, hands: list[int], fps: float) -> dict[str, float]:
     """Mean horizontal root speed (m/s), hand-root distance (m), lowest joint above the floor (m)."""
-    n = floor[:, None, :3]
     r = X[:, :, root]
-    v = (r[:, 1:] - r[:, :-1]) * fps
-    vh = v - (v * n).sum(-1, keepdim=True) * n
     h = (X * floor[:, None, None, :3]).sum(-1) + floor[:, None, None, 3]
-    return {"speed_m_s": float(vh.norm(dim=-1).mean()),
+    return {"speed_m_s": float(floor_speeds(r, floor, fps).mean()),
             "hand_root_m": float((X[:, :, hands] - r[:, :, None]).norm(dim=-1).mean()),
             "hand_height_m": float(h[:, :, hands].mean()),
             "lowest_joint_m": float(h.amin(-1).mean())}

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import platform
 import sys
 import time
 from pathlib import Path
+
+from sgm.atomic import write_json
 
 
 def git_revision() -> str:
@@ -35,10 +38,6 @@ def run_record(argv: list[str] | None, started: float) -> dict[str, object]:
 
 def publish(res: dict, out: str | Path | None) -> None:
     """Print a benchmark's result as JSON and, given ``out``, write it to ``<out>.json`` whole or not at all."""
-    import json
-
-    from sgm.atomic import write_json
-
     print(json.dumps(res, indent=1))
     if out:
         Path(out).parent.mkdir(parents=True, exist_ok=True)

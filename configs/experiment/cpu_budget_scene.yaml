@@ -4,7 +4,9 @@
 # batches, two seeds, the same paths turned enter boxes 2.11x / 1.85x as often as its own, exact
 # collision 0.14 / 0.16, Motion FID 13.2 / 16.9 against GT's 2.2; the hinge on every joint:
 # 17-20). The paper's rows keep every scene term off; this is the recipe to start from when the
-# paths should use the scene (it misses the FID target, so it is not the default):
+# paths should use the scene (it misses the FID target, so it is not the default). Chosen on val:
+# FID 13.4 (fid_parts, 300 windows) against 19-25 for weight 300 and the all-joint rows, and
+# quick-val exact collision 0.17 against 0.34 with the reach term; the test numbers above report it:
 #   sgm-train experiment=cpu_budget_scene data.root=data/synth_views max_batches=800 trainer.max_time=00:01:45:00
 defaults:
   - cpu_budget

@@ -488,7 +488,7 @@ class SGMModule(L.LightningModule):
         if cw > 0 and "bev" not in batch:
             raise ValueError("model.scene_terms.clearance_weight > 0 needs the windows' obstacle fields "
                              "(batch['bev']: WindowDataset(bev=...), which sgm-train sets up for it)")
-        keys = ("start_root", "floor", "ground", "bev", "bev_origin", "traj")
+        keys = ("start_root", "floor", "ground", "bev", "bev_origin") + (("traj",) if pw > 0 or rw > 0 else ())
         sub = {n: batch[n][:rows].repeat_interleave(k, 0) for n in keys if n in batch}
         X = absolute(fake, sub["start_root"]).float()
         if cw > 0:

@@ -54,7 +54,7 @@ from sgm.metrics.reference_rows import estimate_up, rotate
 from sgm.models.critics import Motion
 
 __all__ = ["BevInput", "bev_patch", "clearance", "floor_contact", "foot_skating", "ground_velocities", "heights",
-           "pace", "reach", "turned_negatives"]
+           "floor_speeds", "pace", "reach", "turned_negatives"]
 
 
 def heights(X: Tensor, floor: Tensor) -> Tensor:
