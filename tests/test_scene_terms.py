@@ -300,7 +300,54 @@ def test_clearance_on_the_path_moves_the_path_not_the_body_and_pace_is_logged(ti
     assert torch.allclose(total, 2 * expected + 3 * far)
 
 
+def test_path_terms_on_the_trajectory_generator_stop_before_the_shared_features(tiny_synth, tmp_path):
+    """path_terms_train=trajectory_generator: own_path is generate's path for the same latent,
+    and the path-only clearance and pace on it train the trajectory generator's own weights and
+    none of the scene encoder, the bird's-eye CNN or the pose generator; with ``all`` (path None)
+    the same terms reach the encoder and the CNN."""
+    from helpers import compose_cfg
+
+    from sgm.training.train import make_datamodule, make_module
+
+    cfg = compose_cfg(tiny_synth, tmp_path, "ablation=m", "model.scene_terms.clearance_weight=1",
+                      "model.scene_terms.margin=5", "model.scene_terms.clearance_moves=path",
+                      "model.scene_terms.pace_weight=1", "model.scene_terms.ground_frame=true",
+                      "model.scene_terms.bev_input=true", "model.scene_terms.path_terms_train=trajectory_generator")
+    dm = make_datamodule(cfg)
+    dm.setup("fit")
+    m = make_module(cfg, dm, None)
+    with torch.no_grad():  # zero-initialised heads would pass no gradient to what lies before them
+        m.bev_net.out.weight.normal_(0, 0.1)
+        m.traj_gen.out.weight.normal_(0, 0.1)
+    batch = next(iter(dm.train_dataloader()))
+    B = batch["rgb"].shape[0]
+    parts = {"traj_gen": m.traj_gen, "pose_gen": m.pose_gen, "encoder": m.encoder, "bev_net": m.bev_net}
+    norms = {}
+    for mode in ("trajectory_generator", "all"):
+        m.zero_grad(set_to_none=True)
+        feature = m.scene_feature(m.encoder(batch["rgb"]).feature, batch)
+        z = m.traj_gen.sample_latent(B, torch.Generator().manual_seed(0))
+        fake = m.generate(feature, batch["init_pose"], ground=batch["ground"], traj_latent=z)
+        path = m.own_path(feature, batch["init_pose"], 1, z, batch["ground"]) if mode != "all" else None
+        if path is not None:
+            assert torch.allclose(path[1], fake.traj, atol=1e-6) and torch.allclose(path[0], fake.velocities, atol=1e-6)
+        logs = {}
+        m.scene_objective(fake, batch, B, 1, None, logs, path).backward()
+        assert float(logs["gen/clearance"]) > 0 and float(logs["gen/pace"]) > 0
+        norms[mode] = {n: sum(float(p.grad.abs().sum()) for p in part.parameters() if p.grad is not None)
+                       for n, part in parts.items()}
+    own, shared = norms["trajectory_generator"], norms["all"]
+    assert own["traj_gen"] > 0 and own["encoder"] == own["bev_net"] == own["pose_gen"] == 0.0, own
+    assert shared["traj_gen"] > 0 and shared["encoder"] > 0 and shared["bev_net"] > 0 and shared["pose_gen"] == 0.0, shared
+
+
 @pytest.mark.parametrize("override, message", [
+    ("model.scene_terms.path_terms_train=critics",
+     "model.scene_terms.path_terms_train: expected all or trajectory_generator, got 'critics'"),
+    ("ablation=csgn_split model.scene_terms.path_terms_train=trajectory_generator",
+     "path_terms_train=trajectory_generator needs a trajectory generator of its own"),
+    ("model.scene_terms.path_terms_train=trajectory_generator model.scene_terms.clearance_weight=1",
+     "the clearance hinge needs clearance_moves=path \\(got 'all'\\)"),
     ("model.scene_terms.floor_low=0.2", "model.scene_terms.floor_low=0.2 must be below floor_high=0.1"),
     ("model.scene_terms.margin=0", "model.scene_terms.margin"),
     ("model.scene_terms.bev.levels=1", "model.scene_terms.bev: need"),

@@ -59,7 +59,7 @@ from torch import Tensor, nn
 
 from sgm.data.ground import BevSpec
 from sgm.training.losses import berhu_loss, critic_loss, generator_loss, gradient_penalty
-from sgm.training.scene_terms import (BevInput, bev_patch, clearance, floor_contact, foot_skating, ground_velocities,
+from sgm.training.scene_terms import (BevInput, bev_patch, check_path_terms_train, clearance, floor_contact, foot_skating, ground_velocities,
                                       pace, reach, turned_negatives)
 from sgm.metrics.diversity import apd
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
@@ -119,7 +119,7 @@ def absolute(motion: Motion, start_root: Tensor) -> Tensor:
 #: ``model.scene_terms`` of a model that uses none of them (checkpoints from before they existed)
 SCENE_TERMS_OFF = {"clearance_weight": 0.0, "floor_weight": 0.0, "skate_weight": 0.0, "ground_frame": False,
                    "bev_input": False, "negatives": 0.0, "judge_weight": 0.0, "pace_weight": 0.0,
-                   "reach_weight": 0.0, "clearance_moves": "all"}
+                   "reach_weight": 0.0, "clearance_moves": "all", "path_terms_train": "all"}
 
 #: The critics that judge a motion against its scene, the ones that read scene negatives
 SCENE_CRITICS = ("proj", "context")
@@ -160,6 +160,7 @@ class SGMModule(L.LightningModule):
         self.bev_spec = BevSpec.from_config(self.scene_terms["bev"]) if self.scene_terms.get("bev") else None
         self.feet = ([self.js.index(n) for n in ("left_ankle", "right_ankle")]  # the skating term's joints
                      if float(self.scene_terms["skate_weight"]) > 0 else [])
+        check_path_terms_train(self.scene_terms, self.arch == "sgm" and self.flags["separate"])
         if self.scene_terms.get("bev_input"):
             self.bev_net = BevInput(int(m["feat_dim"]), int(self.scene_terms["bev_patch"]["size"]))
         if float(self.scene_terms["judge_weight"]) > 0:  # a projection critic of its own (scene_objective)
@@ -255,36 +256,47 @@ class SGMModule(L.LightningModule):
         patch = bev_patch(batch, self.bev_spec, int(p["size"]), float(p["span"]), float(p["height"]))
         return feature + self._part("bev_net", use_ema)(patch.to(feature.dtype))
 
+    def _level(self, v: Tensor, traj: Tensor, ground: Tensor | None, num_samples: int) -> tuple[Tensor, Tensor]:
+        """With ``scene_terms.ground_frame``: the generator's velocities ``v`` read in the windows'
+        gravity-aligned frames ``ground`` (B, 3, 3), and their path; else ``(v, traj)`` as given."""
+        st = self.scene_terms
+        if not st["ground_frame"]:
+            return v, traj
+        if ground is None:
+            raise ValueError("model.scene_terms.ground_frame=true needs the windows' ground frames "
+                             "(batch['ground'], given by sgm.data.datamodule.WindowDataset)")
+        v = ground_velocities(v, ground.to(v.dtype).repeat_interleave(num_samples, 0), float(st["vertical_scale"]))
+        return v, velocities_to_traj(v)
+
     def generate(self, feature: Tensor, init_pose: Tensor, num_samples: int = 1,
                  generator: torch.Generator | None = None, use_ema: bool = False,
-                 ground: Tensor | None = None) -> Motion:
+                 ground: Tensor | None = None, traj_latent: Tensor | None = None) -> Motion:
         """Sample motions for each condition; rows are grouped per condition (repeat_interleave).
         ``use_ema`` samples the EMA generators (when the model keeps them). ``ground`` (B, 3, 3):
         the windows' gravity-aligned frames (``batch["ground"]``), read with
-        ``scene_terms.ground_frame``."""
+        ``scene_terms.ground_frame``. ``traj_latent`` fixes the trajectory generator's latent."""
         generator = self.noise if generator is None else generator
         cond = make_condition(feature, init_pose)
-        st = self.scene_terms
-        frame = None
-        if st["ground_frame"]:
-            if ground is None:
-                raise ValueError("model.scene_terms.ground_frame=true needs the windows' ground frames "
-                                 "(batch['ground'], given by sgm.data.datamodule.WindowDataset)")
-            frame = ground.to(feature.dtype).repeat_interleave(num_samples, 0)
-
-        def level(v: Tensor) -> tuple[Tensor, Tensor]:
-            v = ground_velocities(v, frame, float(st["vertical_scale"]))
-            return v, velocities_to_traj(v)
-
         if self.arch == "sgm" and self.flags["separate"]:
-            t = self._part("traj_gen", use_ema)(cond, num_samples=num_samples, generator=generator)
-            v, traj = (t.velocities, t.traj) if frame is None else level(t.velocities)
+            t = self._part("traj_gen", use_ema)(cond, num_samples=num_samples, latent=traj_latent, generator=generator)
+            v, traj = self._level(t.velocities, t.traj, ground, num_samples)
             p = self._part("pose_gen", use_ema)(cond, traj, init_pose, num_samples=num_samples, generator=generator,
                                                 velocities=v)
             return Motion(v, traj, p.poses)
         s = self._part(self.generator_names[1], use_ema)(cond, init_pose, num_samples=num_samples, generator=generator)
-        v, traj = (s.velocities, s.traj) if frame is None else level(s.velocities)
+        v, traj = self._level(s.velocities, s.traj, ground, num_samples)
         return Motion(v, traj, s.poses)
+
+    def own_path(self, feature: Tensor, init_pose: Tensor, num_samples: int, traj_latent: Tensor,
+                 ground: Tensor | None) -> tuple[Tensor, Tensor]:
+        """``scene_terms.path_terms_train=trajectory_generator``: the live trajectory generator's
+        path (velocities, traj) for ``traj_latent`` from the condition with the scene feature
+        detached, so that a loss on it trains the trajectory generator's own weights and reaches
+        neither the scene encoder nor the bird's-eye CNN that the pose generator and the critics
+        also read (the same path as ``generate``'s for that latent, in value)."""
+        cond = make_condition(feature.detach(), init_pose)
+        t = self.traj_gen(cond, num_samples=num_samples, latent=traj_latent)
+        return self._level(t.velocities, t.traj, ground, num_samples)
 
     @torch.no_grad()
     def sample(self, batch: dict[str, Tensor], num_samples: int = 1, seed: int | None = None,
@@ -441,8 +453,11 @@ class SGMModule(L.LightningModule):
         else:
             rows, k = enc.feature.shape[0], 1
         ground = batch.get("ground")
-        fake = self.generate(enc.feature[:rows], batch["init_pose"][:rows], num_samples=k,
-                             ground=None if ground is None else ground[:rows])
+        ground = None if ground is None else ground[:rows]
+        own = self.scene_terms["path_terms_train"] == "trajectory_generator"
+        z = self.traj_gen.sample_latent(rows * k, self.noise) if own else None
+        fake = self.generate(enc.feature[:rows], batch["init_pose"][:rows], num_samples=k, ground=ground,
+                             traj_latent=z)
         scores = self.critic_scores(fake, gcond)
         total = torch.zeros((), device=self.device)
         for name, s in scores.items():
@@ -457,7 +472,8 @@ class SGMModule(L.LightningModule):
             ld = berhu_loss(enc.depth.float(), batch["depth"], mask=batch["depth"] > 0)
             total = total + float(lcfg["berhu_weight"]) * ld
             logs["gen/berhu"] = ld.detach()
-        return total + self.scene_objective(fake, batch, rows, k, gcond, logs)
+        path = self.own_path(enc.feature[:rows], batch["init_pose"][:rows], k, z, ground) if own else None
+        return total + self.scene_objective(fake, batch, rows, k, gcond, logs, path)
 
     def warmup_objective(self, batch: dict[str, Tensor], enc, logs: dict[str, Tensor]) -> Tensor | None:
         """A batch of ``optim.critic_warmup``: the generators are not judged yet (so that the scene
@@ -471,10 +487,12 @@ class SGMModule(L.LightningModule):
         return float(self.hparams.loss["berhu_weight"]) * ld
 
     def scene_objective(self, fake: Motion, batch: dict[str, Tensor], rows: int, k: int, gcond: Condition,
-                        logs: dict[str, Tensor]) -> Tensor:
+                        logs: dict[str, Tensor], path: tuple[Tensor, Tensor] | None = None) -> Tensor:
         """The weighted scene terms (sgm.training.scene_terms) of ``fake``: k samples for each of
         the first ``rows`` windows of ``batch`` (``gcond`` their critics' condition); with the
-        judge, ``judge_weight * softplus(-judge(fake))`` (the non-saturating generator loss)."""
+        judge, ``judge_weight * softplus(-judge(fake))`` (the non-saturating generator loss).
+        ``path`` (``own_path``'s velocities and traj of the same samples): the path terms
+        (clearance, pace, reach) read it instead of ``fake``'s, with ``fake``'s poses held."""
         st = self.scene_terms
         cw, fw, sw = float(st["clearance_weight"]), float(st["floor_weight"]), float(st["skate_weight"])
         pw, rw = float(st["pace_weight"]), float(st["reach_weight"])
@@ -491,9 +509,10 @@ class SGMModule(L.LightningModule):
         keys = ("start_root", "floor", "ground", "bev", "bev_origin") + (("traj",) if pw > 0 or rw > 0 else ())
         sub = {n: batch[n][:rows].repeat_interleave(k, 0) for n in keys if n in batch}
         X = absolute(fake, sub["start_root"]).float()
+        walk = fake if path is None else fake._replace(velocities=path[0], traj=path[1])
         if cw > 0:
             # "path": the body is held where the pose generator put it, so the hinge moves the path
-            Xc = X if st["clearance_moves"] == "all" else absolute(fake._replace(poses=fake.poses.detach()),
+            Xc = X if st["clearance_moves"] == "all" else absolute(walk._replace(poses=fake.poses.detach()),
                                                                       sub["start_root"]).float()
             lc = clearance(Xc, sub, self.bev_spec, float(st["margin"]), float(st["radius"]))
             total = total + cw * lc
@@ -508,11 +527,11 @@ class SGMModule(L.LightningModule):
             logs["gen/skate"] = ls.detach()
         if pw > 0:
             # batch["traj"] holds frames 0..T (frame 0 at the start root), a fake's frames 1..T
-            lpace = pace(fake.traj.float(), sub["traj"][:, 1:].float(), sub["floor"], self.fps)
+            lpace = pace(walk.traj.float(), sub["traj"][:, 1:].float(), sub["floor"], self.fps)
             total = total + pw * lpace
             logs["gen/pace"] = lpace.detach()
         if rw > 0:
-            lreach = reach(fake.traj.float(), sub["traj"][:, 1:].float(), sub["floor"])
+            lreach = reach(walk.traj.float(), sub["traj"][:, 1:].float(), sub["floor"])
             total = total + rw * lreach
             logs["gen/reach"] = lreach.detach()
         return total

@@ -8,6 +8,11 @@ condition depth map (``sgm.data.ground``), and the gravity-aligned trajectory fr
   depth map shows; its gradient points away from the nearest one. With ``clearance_moves:
   path`` the root-relative poses are held fixed in it (detached), so the hinge moves the path
   around an obstacle instead of lifting the hands over it (the body is left to the pose critic).
+* **path terms' reach** (``path_terms_train``): with ``trajectory_generator`` the path terms
+  (clearance with ``clearance_moves: path``, pace, reach) read a second pass of the trajectory
+  generator on the same latents from the condition with the scene feature detached
+  (``SGMModule.own_path``): their gradient trains that generator's own weights and stops before
+  the scene encoder and the bird's-eye CNN, which the pose generator and the critics read too.
 * **pace** (``pace``): the 1-D Wasserstein distance between the generated motions' mean root
   speeds along the floor and the real ones' of the same windows (sorted, averaged absolute
   difference): the clearance hinge is cheapest to meet by walking less, and the trajectory
@@ -53,7 +58,7 @@ from sgm.data.ground import BevSpec
 from sgm.metrics.reference_rows import estimate_up, rotate
 from sgm.models.critics import Motion
 
-__all__ = ["BevInput", "bev_patch", "clearance", "floor_contact", "foot_skating", "ground_velocities", "heights",
+__all__ = ["BevInput", "bev_patch", "check_path_terms_train", "clearance", "floor_contact", "foot_skating", "ground_velocities", "heights",
            "floor_speeds", "pace", "reach", "turned_negatives"]
 
 
@@ -159,6 +164,23 @@ def reach(fake_traj: Tensor, real_traj: Tensor, floor: Tensor) -> Tensor:
     if not ok.any():
         return fake_traj.sum() * 0.0
     return _w1(floor_reach(fake_traj[ok], floor[ok]), floor_reach(real_traj[ok].to(fake_traj.dtype), floor[ok]))
+
+
+def check_path_terms_train(scene_terms: dict, trajectory_generator: bool) -> None:
+    """ValueError (one line) unless ``path_terms_train`` is ``all`` or ``trajectory_generator``
+    and, for the latter, the model has a trajectory generator of its own
+    (``trajectory_generator``) and the clearance hinge, if on, moves the path only."""
+    own = scene_terms.get("path_terms_train", "all")
+    if own not in ("all", "trajectory_generator"):
+        raise ValueError(f"model.scene_terms.path_terms_train: expected all or trajectory_generator, got {own!r}")
+    if own == "all":
+        return
+    if not trajectory_generator:
+        raise ValueError("model.scene_terms.path_terms_train=trajectory_generator needs a trajectory generator of "
+                         "its own (model.arch=sgm with ablation.separate=true)")
+    if float(scene_terms.get("clearance_weight") or 0.0) > 0 and scene_terms.get("clearance_moves", "all") != "path":
+        raise ValueError("model.scene_terms.path_terms_train=trajectory_generator trains the path only: the clearance "
+                         f"hinge needs clearance_moves=path (got {scene_terms.get('clearance_moves', 'all')!r})")
 
 
 def turned_negatives(real: Motion, floor: Tensor, joint_set: str, min_yaw_deg: float,

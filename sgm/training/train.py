@@ -18,23 +18,23 @@ from lightning.fabric.utilities.exceptions import MisconfigurationException
 from omegaconf import DictConfig, OmegaConf
 
 from sgm.ablation import check_name as check_ablation_name
+from sgm.atomic import CorruptFileError, record_written, share_if_identical, write_json
 from sgm.data.datamodule import SceneMotionDataModule
 from sgm.data.ground import BevSpec
 from sgm.data.io import read_index
 from sgm.data.windows import check_root, sequence_path
-from sgm.training.callbacks import make_callbacks
-from sgm.training.checks import check_creatable, check_finite, get_checked
-from sgm.training.checkpoint_io import AtomicCheckpointIO
-from sgm.training.interrupt import LastCheckpoint, StopSignals, TrainingInterrupted, _Stop
-from sgm.atomic import CorruptFileError, record_written, share_if_identical, write_json
 from sgm.errors import ConfigError, first_line
-from sgm.safe_load import load as safe_load
-from sgm.safe_load import safe_globals
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
 from sgm.models.build import check_arch
+from sgm.safe_load import load as safe_load
+from sgm.safe_load import safe_globals
+from sgm.training.callbacks import make_callbacks
+from sgm.training.checkpoint_io import AtomicCheckpointIO
+from sgm.training.checks import check_creatable, check_finite, get_checked
+from sgm.training.interrupt import LastCheckpoint, StopSignals, TrainingInterrupted, _Stop
 from sgm.training.module import SGMModule, absolute, describe, needs_bev, real_motion
-from sgm.training.run_dir import (check_not_busy, check_replaceable_run, previous_run, replace_previous_run,
-                                   resume_hint)
+from sgm.training.run_dir import check_not_busy, check_replaceable_run, previous_run, replace_previous_run, resume_hint
+from sgm.training.scene_terms import check_path_terms_train
 
 log = logging.getLogger("sgm.training.train")
 
@@ -327,6 +327,12 @@ def check_scene_terms(cfg: DictConfig) -> None:
     moves = OmegaConf.select(cfg, "model.scene_terms.clearance_moves", default="all")
     if moves not in ("all", "path"):
         raise ConfigError(f"model.scene_terms.clearance_moves: expected all or path, got {moves!r}")
+    separate = bool(OmegaConf.select(cfg, "ablation.separate", default=True))
+    arch = OmegaConf.select(cfg, "model.arch", default="sgm")
+    try:
+        check_path_terms_train(OmegaConf.to_container(st, resolve=True), arch == "sgm" and separate)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     signed = OmegaConf.select(cfg, "model.scene_terms.bev.signed", default=False)
     if not isinstance(signed, bool):
         raise ConfigError(f"model.scene_terms.bev.signed: expected true or false, got {signed!r}")
