@@ -14,7 +14,8 @@ windows and latents:
 Motion FID's frame features are the root-relative pose and the root velocity
 (``sgm.metrics.erd``), so the two hybrids say how much of the gap to GT each part carries.
 Beside them, a few body and path statistics against the data's (mean root speed along the
-floor, hand distance from the root, lowest joint height above the floor).
+floor, hand distance from the root, lowest joint height above the floor) and where the jitter
+sits (mean acceleration of the root path, of the root-relative ankles and of the hands).
 
     python benchmarks/fid_parts.py --ckpt runs/.../final.ckpt --data-root data/synth_views
         [--split val] [--windows 300] [--samples 1] [--seed 0] [--erd BUNDLE] [--out PATH]
@@ -36,6 +37,7 @@ from sgm.data.windows import WindowSpec
 from sgm.eval import load_model
 from sgm.metrics.erd import default_bundle_path, load_erd_bundle
 from sgm.metrics.motion_fid import reference_fid
+from sgm.metrics.motion_stats import acceleration
 from sgm.metrics.protocol import pick_windows
 from sgm.provenance import publish, run_record
 from sgm.training.module import absolute, needs_bev, real_motion
@@ -58,17 +60,26 @@ def hybrids(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], K: int
             "gt": absolute(real, batch["start_root"])}
 
 
-def _stats(X: torch.Tensor, floor: torch.Tensor, root: int, hands: list[int], fps: float) -> dict[str, float]:
-    """Mean horizontal root speed (m/s), hand-root distance (m), lowest joint above the floor (m)."""
+def _stats(X: torch.Tensor, floor: torch.Tensor, root: int, hands: list[int], ankles: list[int],
+           fps: float) -> dict[str, float]:
+    """Mean horizontal root speed (m/s), hand-root distance (m), lowest joint above the floor (m),
+    and where the jitter sits: the mean acceleration (m/s^2, ``sgm.metrics.motion_stats``) of the
+    root path and of the root-relative ankles and hands (their mean over every joint is sgm-eval's
+    ``jitter``)."""
     r = X[:, :, root]
+    rel = X - r[:, :, None]
     h = (X * floor[:, None, None, :3]).sum(-1) + floor[:, None, None, 3]
     return {"speed_m_s": float(floor_speeds(r, floor, fps).mean()),
-            "hand_root_m": float((X[:, :, hands] - r[:, :, None]).norm(dim=-1).mean()),
+            "hand_root_m": float(rel[:, :, hands].norm(dim=-1).mean()),
             "hand_height_m": float(h[:, :, hands].mean()),
-            "lowest_joint_m": float(h.amin(-1).mean())}
+            "lowest_joint_m": float(h.amin(-1).mean()),
+            "jitter_root": float(acceleration(r, fps).mean()),
+            "jitter_ankles": float(acceleration(rel[:, :, ankles], fps).mean()),
+            "jitter_hands": float(acceleration(rel[:, :, hands], fps).mean())}
 
 
-STATS = {"speed_m_s": "speed m/s", "hand_height_m": "wrist height m", "hand_root_m": "wrist - root m"}
+STATS = {"speed_m_s": "speed m/s", "hand_height_m": "wrist height m", "hand_root_m": "wrist - root m",
+         "jitter_root": "jitter root m/s^2", "jitter_ankles": "jitter ankles", "jitter_hands": "jitter wrists"}
 
 
 def table(named: list[str]) -> str:
@@ -85,7 +96,7 @@ def table(named: list[str]) -> str:
         except (OSError, ValueError, KeyError) as e:
             raise SystemExit(f"{path}: not a fid_parts result ({e})") from None
         fid = [f"{r[k]['fid_ave']:.1f}" for k in ROWS]
-        st = [f"{r['gen'][k]:.2f} ({r['gt'][k]:.2f})" for k in STATS]
+        st = [f"{r['gen'][k]:.2f} ({r['gt'][k]:.2f})" if k in r["gen"] else "-" for k in STATS]  # older runs lack some
         lines.append(f"| {name} | " + " | ".join(fid + st) + " |")
     return "\n".join(lines)
 
@@ -127,6 +138,7 @@ def main(argv: list[str] | None = None) -> dict:
     idx = pick_windows(len(ds), a.windows, torch.Generator().manual_seed(a.seed))
     js = model.js
     hands = [js.names.index(n) for n in js.names if "hand" in n.lower() or "wrist" in n.lower()]
+    ankles = [js.names.index(n) for n in js.names if "ankle" in n.lower()]
     K, stats = a.samples, {k: [] for k in ("gen", "gt")}
     for s in range(0, len(idx), 32):
         batch = collate_windows([ds[i] for i in idx[s:s + 32]])
@@ -144,9 +156,9 @@ def main(argv: list[str] | None = None) -> dict:
     for k in ("gen", "gt"):
         X = torch.cat([x for x, _ in stats[k]]).float()
         fl = torch.cat([f for _, f in stats[k]]).float()
-        res["rows"][k].update({m: round(v, 3) for m, v in _stats(X, fl, js.root, hands, float(model.fps)).items()})
+        res["rows"][k].update({m: round(v, 3) for m, v in _stats(X, fl, js.root, hands, ankles, float(model.fps)).items()})
     res.update({"ckpt": a.ckpt, "split": a.split, "windows": len(idx), "samples": K, "seed": a.seed,
-                "hand_joints": [js.names[i] for i in hands], **run_record(argv, t0)})
+                "hand_joints": [js.names[i] for i in hands], "ankle_joints": [js.names[i] for i in ankles], **run_record(argv, t0)})
     publish(res, a.out)
     return res
 

@@ -239,3 +239,22 @@ def test_fid_parts_puts_each_body_on_the_other_path_and_scores_gt_closest(tiny_c
         table([str(tmp_path / "parts.json")])
     with pytest.raises(SystemExit, match="not a fid_parts result"):
         table([f"x={tmp_path / 'missing.json'}"])
+    assert "jitter wrists" in table([f"tiny={tmp_path / 'parts.json'}"]).splitlines()[0]
+    assert all(saved["rows"][k]["jitter_hands"] > 0 for k in ("gen", "gt"))
+
+
+def test_fid_parts_puts_the_jitter_where_it_is():
+    """fid_parts._stats: a root path of constant acceleration a reads a as its root jitter and
+    leaves the body's at 0; ankles flickering by +-d every frame read 4 d fps^2, the hands still."""
+    from fid_parts import _stats
+
+    T, J, fps, a, d = 20, 5, 30.0, 2.0, 0.001
+    t = torch.arange(T, dtype=torch.float64) / fps
+    X = torch.zeros(1, T, J, 3, dtype=torch.float64)
+    X[0, :, :, 0] = 0.5 * a * t[:, None] ** 2  # every joint rides the root
+    X[0, :, 1:3, 1] += 1.0  # the hands, held 1 m off the root
+    X[0, :, 3:, 2] += d * (-1.0) ** torch.arange(T, dtype=torch.float64)[:, None]  # the ankles flicker
+    floor = torch.tensor([[0.0, 1.0, 0.0, 0.0]], dtype=torch.float64)
+    st = _stats(X, floor, 0, [1, 2], [3, 4], fps)
+    assert abs(st["jitter_root"] - a) < 1e-6 and st["jitter_hands"] < 1e-9, st
+    assert abs(st["jitter_ankles"] - 4 * d * fps ** 2) < 1e-6 and abs(st["hand_root_m"] - 1.0) < 1e-9, st

@@ -15,6 +15,12 @@ from sgm.skeleton import get_joint_set
 STAT_KEYS = ("speed", "speed_std", "turn_rate", "displacement", "bone_len", "bone_len_std", "jitter")
 
 
+def acceleration(x: Tensor, fps: float) -> Tensor:
+    """|second difference| (m/s^2) of positions ``x`` (B, T, ...,  3) along time: (B, T - 2, ...).
+    Its mean over root-relative joints is the ``jitter`` statistic."""
+    return (x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]).norm(dim=-1) * fps ** 2
+
+
 def motion_statistics(motions: Tensor, joint_set: str, fps: float) -> dict[str, Tensor]:
     """Per-motion statistics (each (B,)): mean root speed (m/s), its std over time, mean turning
     rate (rad/s, frames moving faster than 0.3 m/s), final displacement (m), mean bone length
@@ -31,8 +37,7 @@ def motion_statistics(motions: Tensor, joint_set: str, fps: float) -> dict[str, 
     turn = (ang * moving).sum(1) / moving.sum(1).clamp(min=1)
     b = torch.as_tensor(js.bones, device=m.device)
     lengths = (m[:, :, b[:, 1]] - m[:, :, b[:, 0]]).norm(dim=-1)  # (B, T, nb)
-    rel = m - root[:, :, None]
-    acc = (rel[:, 2:] - 2 * rel[:, 1:-1] + rel[:, :-2]).norm(dim=-1).mean(dim=(1, 2)) * fps ** 2
+    acc = acceleration(m - root[:, :, None], fps).mean(dim=(1, 2))
     return {
         "speed": speed.mean(1), "speed_std": speed.std(1), "turn_rate": turn,
         "displacement": (root[:, -1] - root[:, 0]).norm(dim=-1), "bone_len": lengths.mean(dim=(1, 2)),
