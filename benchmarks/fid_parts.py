@@ -156,9 +156,11 @@ def main(argv: list[str] | None = None) -> dict:
     for k in ("gen", "gt"):
         X = torch.cat([x for x, _ in stats[k]]).float()
         fl = torch.cat([f for _, f in stats[k]]).float()
-        res["rows"][k].update({m: round(v, 3) for m, v in _stats(X, fl, js.root, hands, ankles, float(model.fps)).items()})
+        st = _stats(X, fl, js.root, hands, ankles, float(model.fps))
+        res["rows"][k].update({m: round(v, 3) for m, v in st.items()})
     res.update({"ckpt": a.ckpt, "split": a.split, "windows": len(idx), "samples": K, "seed": a.seed,
-                "hand_joints": [js.names[i] for i in hands], "ankle_joints": [js.names[i] for i in ankles], **run_record(argv, t0)})
+                "hand_joints": [js.names[i] for i in hands], "ankle_joints": [js.names[i] for i in ankles],
+                **run_record(argv, t0)})
     publish(res, a.out)
     return res
 

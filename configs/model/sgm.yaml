@@ -58,7 +58,8 @@ scene_terms:               # beyond the paper (issue 20, sgm.training.scene_term
   radius: 0.05             # a joint at height h reads the obstacles that reach h - radius (the bone radius)
   clearance_moves: all     # all: the hinge moves every joint; path: the poses are held (detached), it moves the path
   path_terms_train: all    # trajectory_generator: clearance (path), pace and reach train that generator's own weights,
-                           # not the scene encoder / bird's-eye CNN it shares with the pose generator (a second pass)
+                           # not the scene encoder / bird's-eye CNN it shares with the pose generator (a second pass;
+                           # a probe: round 9 of docs/results/scene_probes.md, worse bodies and more collisions)
   floor_weight: 0.0        # > 0: the lowest joint of each frame between floor_low and floor_high above the floor
   floor_low: 0.06          # metres (the data's lowest joints: 0.073-0.088 m in 98 % of the synthetic frames)
   floor_high: 0.10

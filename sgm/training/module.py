@@ -59,8 +59,8 @@ from torch import Tensor, nn
 
 from sgm.data.ground import BevSpec
 from sgm.training.losses import berhu_loss, critic_loss, generator_loss, gradient_penalty
-from sgm.training.scene_terms import (BevInput, bev_patch, check_path_terms_train, clearance, floor_contact, foot_skating, ground_velocities,
-                                      pace, reach, turned_negatives)
+from sgm.training.scene_terms import (BevInput, bev_patch, check_path_terms_train, clearance, floor_contact,
+                                      foot_skating, ground_velocities, pace, reach, turned_negatives)
 from sgm.metrics.diversity import apd
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
 from sgm.models.build import (ARCH_GENERATOR, build_critics, build_encoder, build_generators,

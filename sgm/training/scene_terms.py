@@ -8,11 +8,12 @@ condition depth map (``sgm.data.ground``), and the gravity-aligned trajectory fr
   depth map shows; its gradient points away from the nearest one. With ``clearance_moves:
   path`` the root-relative poses are held fixed in it (detached), so the hinge moves the path
   around an obstacle instead of lifting the hands over it (the body is left to the pose critic).
-* **path terms' reach** (``path_terms_train``): with ``trajectory_generator`` the path terms
-  (clearance with ``clearance_moves: path``, pace, reach) read a second pass of the trajectory
-  generator on the same latents from the condition with the scene feature detached
+* **what the path terms train** (``path_terms_train``): with ``trajectory_generator`` the path
+  terms (clearance with ``clearance_moves: path``, pace, reach) read a second pass of the
+  trajectory generator on the same latents from the condition with the scene feature detached
   (``SGMModule.own_path``): their gradient trains that generator's own weights and stops before
   the scene encoder and the bird's-eye CNN, which the pose generator and the critics read too.
+  A probe (docs/results/scene_probes.md, round 9): bodies and collisions both got worse.
 * **pace** (``pace``): the 1-D Wasserstein distance between the generated motions' mean root
   speeds along the floor and the real ones' of the same windows (sorted, averaged absolute
   difference): the clearance hinge is cheapest to meet by walking less, and the trajectory
