@@ -79,6 +79,10 @@ SAFETY = [
     Row("kills", "a SIGKILL with the default settings", "at most `last_checkpoint_minutes` (5, train.yaml) of training "
         "lost: last.ckpt is written on that clock; a run_dir without last.ckpt is told to resume from a checkpoint "
         "that exists", "test_last_ckpt_follows_the_clock_and_the_hint_names_a_checkpoint_that_exists"),
+    Row("kills", "a `logger=csv` run resumed (`ckpt_path=last`) into its own run_dir",
+        "`csv/metrics.csv` keeps every row logged before the checkpoint's batch (Lightning's CSVLogger deleted the "
+        "file); rows logged after it, which the resumed run logs again, are dropped",
+        "test_a_resumed_csv_run_keeps_the_rows_logged_before_its_checkpoint"),
     Row("corruption", "64 KB of `last.ckpt` overwritten, then `ckpt_path=` / `init_from=` / `sgm-eval ckpt=`",
         "one line naming the file: `corrupted (its record ... fails its CRC-32 check ...)`",
         "test_bad_input: the cases of kind corrupted file"),
@@ -700,3 +704,24 @@ def test_the_catalogue_names_tests_that_exist():
         names = re.findall(r"test_\w+", row.test)
         assert names and all(n in here or n == "test_bad_input" for n in names), row
     assert {r.family for r in SAFETY} == {"kills", "corruption", "overwrite", "concurrency", "resource limits"}
+
+
+def test_a_resumed_csv_run_keeps_the_rows_logged_before_its_checkpoint(tiny_synth, tmp_path):
+    """logger=csv: resuming keeps the first process's rows of csv/metrics.csv (Lightning's
+    CSVLogger deleted them) and drops a row logged after the checkpoint's batch (it is logged
+    again): one row per batch, 1..4, in the file after 2 + 2 batches."""
+    import csv
+
+    common = ["ablation=m", "logger=csv", "trainer.limit_train_batches=2", "trainer.limit_val_batches=0",
+              "trainer.log_every_n_steps=1", "sample_sheet=false", "quick_eval.windows=0", "checkpoint_every=null"]
+    assert train(compose_cfg(tiny_synth, tmp_path, *common, "trainer.max_epochs=1"))["batches_seen"] == 2
+    path = tmp_path / "run" / "csv" / "metrics.csv"
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert sorted(float(r["train/batches_seen"]) for r in rows if r["train/batches_seen"]) == [1.0, 2.0]
+    with path.open("a", newline="") as f:  # as if logged by a process killed after its checkpoint
+        csv.DictWriter(f, fieldnames=list(rows[0])).writerow({**rows[-1], "step": "2", "train/batches_seen": "99"})
+    assert train(compose_cfg(tiny_synth, tmp_path, *common, "trainer.max_epochs=2", "ckpt_path=last"))["batches_seen"] == 4
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert sorted(float(r["train/batches_seen"]) for r in rows if r["train/batches_seen"]) == [1.0, 2.0, 3.0, 4.0]

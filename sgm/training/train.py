@@ -366,27 +366,27 @@ def make_module(cfg: DictConfig, dm: SceneMotionDataModule, sample_dir: Path | N
         data={"window_step": int(cfg.data.window_step), "crop_px": None if cfg.data.crop_px is None else int(cfg.data.crop_px)})
 
 
-def wandb_id_of(ckpt: str | Path | None) -> str | None:
-    """The wandb run id a checkpoint was logged under (None: no checkpoint, or none recorded)."""
+def _sgm_state(ckpt: str | Path | None) -> dict:
+    """A checkpoint's ``sgm_state`` ({} without a checkpoint or an unreadable one)."""
     if ckpt is None or not Path(str(ckpt)).is_file():
-        return None
+        return {}
     try:
-        state = safe_load(str(ckpt), mmap=True).get("sgm_state") or {}
+        return safe_load(str(ckpt), mmap=True).get("sgm_state") or {}
     except Exception:  # an unreadable checkpoint fails with its own message when Lightning loads it
-        return None
-    return state.get("wandb_id")
+        return {}
 
 
-def make_loggers(cfg: DictConfig, run_dir: Path, resume_id: str | None = None):
+def make_loggers(cfg: DictConfig, run_dir: Path, resume_id: str | None = None, resume_step: int | None = None):
     """The loggers of ``cfg.logger``. A resumed run (``resume_id``: the id its checkpoint
-    recorded) continues the same wandb run (resume="allow")."""
+    recorded) continues the same wandb run (resume="allow"); with csv, ``resume_step`` (its
+    batch count) keeps the rows that the earlier processes logged before it."""
     kind = cfg.logger.kind
     if kind == "none":
         return False
     if kind == "csv":
-        from lightning.pytorch.loggers import CSVLogger
+        from sgm.training.csv_log import ResumableCSVLogger
 
-        return [CSVLogger(save_dir=str(run_dir), name="csv", version="")]
+        return [ResumableCSVLogger(save_dir=str(run_dir), name="csv", version="", resume_step=resume_step)]
     if kind == "wandb":
         os.environ.setdefault("WANDB_SILENT", "true")
         os.environ.setdefault("WANDB_DISABLE_GIT", "true")
@@ -658,7 +658,10 @@ def _recorded_loggers(cfg: DictConfig, run_dir: Path, ckpt):
         for f in ("metrics.csv", "hparams.yaml"):
             record_written(run_dir / "csv" / f)
     before = {p.name for p in (run_dir / "wandb").iterdir()} if (run_dir / "wandb").is_dir() else set()
-    loggers = make_loggers(cfg, run_dir, resume_id=wandb_id_of(ckpt) if cfg.logger.kind == "wandb" else None)
+    state = _sgm_state(ckpt)
+    resume_step = int(state["batches_seen"]) if "batches_seen" in state else None
+    loggers = make_loggers(cfg, run_dir, resume_id=state.get("wandb_id") if cfg.logger.kind == "wandb" else None,
+                           resume_step=resume_step)
     for lg in loggers or []:
         if type(lg).__name__ == "WandbLogger":
             _ = lg.experiment  # wandb creates its run folder now
