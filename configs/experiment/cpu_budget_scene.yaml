@@ -8,6 +8,8 @@
 # FID 13.4 (fid_parts, 300 windows) against 19-25 for weight 300 and the all-joint rows, and
 # quick-val exact collision 0.17 against 0.34 with the reach term; the test numbers above report it:
 #   sgm-train experiment=cpu_budget_scene data.root=data/synth_views max_batches=800 trainer.max_time=00:01:45:00
+# Round 10: trained on to 1,600 batches its FID falls to 6.6 / 9.9 but its paths collide as a
+# straight walk does (exact 0.21 / 0.28): the scene use is an 800-batch one.
 defaults:
   - cpu_budget
 model:
