@@ -47,7 +47,7 @@ class _KeepingWriter(ExperimentWriter):
         with self._fs.open(self.metrics_file_path, "r", newline="") as f:
             header, rows = kept_rows(f.read(), self._resume_step)
         out = io.StringIO()
-        writer = csv.DictWriter(out, fieldnames=header, lineterminator="\n")
+        writer = csv.DictWriter(out, fieldnames=header)  # the csv module's \r\n, as Lightning writes
         writer.writeheader()
         writer.writerows(rows)
         write_text(self.metrics_file_path, out.getvalue())
