@@ -59,8 +59,8 @@ from sgm.data.ground import BevSpec
 from sgm.metrics.reference_rows import estimate_up, rotate
 from sgm.models.critics import Motion
 
-__all__ = ["BevInput", "bev_patch", "check_path_terms_train", "clearance", "floor_contact", "foot_skating", "ground_velocities", "heights",
-           "floor_speeds", "pace", "reach", "turned_negatives"]
+__all__ = ["BevInput", "bev_patch", "check_path_terms_train", "clearance", "floor_contact", "floor_speeds",
+           "foot_skating", "ground_velocities", "heights", "pace", "reach", "turned_negatives"]
 
 
 def heights(X: Tensor, floor: Tensor) -> Tensor:

@@ -658,7 +658,7 @@ def _recorded_loggers(cfg: DictConfig, run_dir: Path, ckpt):
         for f in ("metrics.csv", "hparams.yaml"):
             record_written(run_dir / "csv" / f)
     before = {p.name for p in (run_dir / "wandb").iterdir()} if (run_dir / "wandb").is_dir() else set()
-    state = _sgm_state(ckpt)
+    state = _sgm_state(ckpt) if cfg.logger.kind in ("wandb", "csv") else {}  # only these loggers resume
     resume_step = int(state["batches_seen"]) if "batches_seen" in state else None
     loggers = make_loggers(cfg, run_dir, resume_id=state.get("wandb_id") if cfg.logger.kind == "wandb" else None,
                            resume_step=resume_step)
