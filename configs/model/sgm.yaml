@@ -80,6 +80,14 @@ scene_terms:               # beyond the paper (issue 20, sgm.training.scene_term
   bev_patch: {size: 32, span: 2.4, height: 0.3}  # cells, half side (m), the height (m) of the field it reads
   bev: {cell: 0.1, size: 96, dz: 0.05, levels: 37, floor_tol: 0.05, ceiling: 1.9, thickness: 0.4,
         signed: false}  # sgm.data.ground; signed: negative inside obstacles (a hinge then pushes deep joints out)
+weight_schedules:          # beyond the paper: [[batch, factor], ...] scales a weight by a factor piecewise linear in the
+                           # batches seen (sgm.training.schedules), e.g. clearance: [[800, 1.0], [1000, 3.0]]; null: fixed
+  diversity: null          # loss.diversity_weight
+  clearance: null          # scene_terms.clearance_weight, and so on
+  floor: null
+  skate: null
+  pace: null
+  reach: null
 optim:
   lr: 2.0e-4               # generators + encoder
   lr_critic: null          # critics (null: lr)

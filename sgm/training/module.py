@@ -59,6 +59,7 @@ from torch import Tensor, nn
 
 from sgm.data.ground import BevSpec
 from sgm.training.losses import berhu_loss, critic_loss, generator_loss, gradient_penalty
+from sgm.training.schedules import check_schedules, factor_at
 from sgm.training.scene_terms import (BevInput, bev_patch, check_path_terms_train, clearance, floor_contact,
                                       foot_skating, ground_velocities, pace, reach, turned_negatives)
 from sgm.metrics.diversity import apd
@@ -161,6 +162,7 @@ class SGMModule(L.LightningModule):
         self.feet = ([self.js.index(n) for n in ("left_ankle", "right_ankle")]  # the skating term's joints
                      if float(self.scene_terms["skate_weight"]) > 0 else [])
         check_path_terms_train(self.scene_terms, self.arch == "sgm" and self.flags["separate"])
+        self.weight_schedules = check_schedules(m)  # sgm.training.schedules
         if self.scene_terms.get("bev_input"):
             self.bev_net = BevInput(int(m["feat_dim"]), int(self.scene_terms["bev_patch"]["size"]))
         if float(self.scene_terms["judge_weight"]) > 0:  # a projection critic of its own (scene_objective)
@@ -438,13 +440,25 @@ class SGMModule(L.LightningModule):
         return turned_negatives(tail, batch["floor"][-n:], self.js.name, float(self.scene_terms["negatives_min_yaw"]),
                                 self.noise)
 
+    def weight(self, name: str, base: float, logs: dict[str, Tensor] | None = None) -> float:
+        """The configured weight ``base`` at this batch: times the factor of its schedule
+        ``model.weight_schedules.<name>`` (sgm.training.schedules) where one is set, which is
+        logged as ``schedule/<name>``."""
+        points = self.weight_schedules.get(name)
+        if points is None:
+            return base
+        f = factor_at(points, self.batches_seen)
+        if logs is not None:
+            logs[f"schedule/{name}"] = torch.tensor(f)
+        return base * f
+
     def generator_objective(self, batch: dict[str, Tensor], enc, cond: Condition,
                             logs: dict[str, Tensor]) -> Tensor:
         """Weighted -E[D(fake)] over enabled critics (+ berHu depth loss with D)."""
         lcfg = self.hparams.loss
-        div_w = float(lcfg["diversity_weight"])
+        div_on = float(lcfg["diversity_weight"]) > 0  # a schedule scales it, the config turns it on
         gcond = cond._replace(feature=enc.feature, frames=self._context_frames())  # critics detach f
-        if div_w > 0:
+        if div_on:
             # two samples for each of the first half of the conditions: as many rows (and as much
             # time) as one sample per condition, and the pairs the mode-seeking term needs
             h = max(1, enc.feature.shape[0] // 2)
@@ -464,9 +478,9 @@ class SGMModule(L.LightningModule):
             lg = generator_loss(s.float())
             total = total + float(lcfg["weights"][name]) * lg
             logs[f"gen/{name}"] = lg.detach()
-        if div_w > 0:
+        if div_on:
             ld = diversity_loss(fake, tau=float(lcfg["diversity_tau"]))
-            total = total + div_w * ld
+            total = total + self.weight("diversity", float(lcfg["diversity_weight"]), logs) * ld
             logs["gen/diversity"] = -ld.detach()
         if self.flags["depth"]:
             ld = berhu_loss(enc.depth.float(), batch["depth"], mask=batch["depth"] > 0)
@@ -494,8 +508,10 @@ class SGMModule(L.LightningModule):
         ``path`` (``own_path``'s velocities and traj of the same samples): the path terms
         (clearance, pace, reach) read it instead of ``fake``'s, with ``fake``'s poses held."""
         st = self.scene_terms
-        cw, fw, sw = float(st["clearance_weight"]), float(st["floor_weight"]), float(st["skate_weight"])
-        pw, rw = float(st["pace_weight"]), float(st["reach_weight"])
+        # which terms are on is the config's; a schedule scales their weights (sgm.training.schedules)
+        cw, fw, sw, pw, rw = (self.weight(n, float(st[f"{n}_weight"]), logs)
+                              if float(st[f"{n}_weight"]) > 0 else 0.0
+                              for n in ("clearance", "floor", "skate", "pace", "reach"))
         total = torch.zeros((), device=self.device)
         if hasattr(self, "judge"):
             lj = F.softplus(-self.judge.score(fake, gcond).float()).mean()

@@ -34,6 +34,7 @@ from sgm.training.checks import check_creatable, check_finite, get_checked
 from sgm.training.interrupt import LastCheckpoint, StopSignals, TrainingInterrupted, _Stop
 from sgm.training.module import SGMModule, absolute, describe, needs_bev, real_motion
 from sgm.training.run_dir import check_not_busy, check_replaceable_run, previous_run, replace_previous_run, resume_hint
+from sgm.training.schedules import check_schedules
 from sgm.training.scene_terms import check_path_terms_train
 
 log = logging.getLogger("sgm.training.train")
@@ -223,6 +224,7 @@ def validate_config(cfg: DictConfig) -> None:
     get_checked(cfg, "data.window_step", int, 1)
     get_checked(cfg, "data.crop_px", int, 1, nullable=True)
     check_scene_terms(cfg)
+    check_schedules(OmegaConf.to_container(cfg.model, resolve=True))  # sgm.training.schedules
     check_accelerator(cfg)
     check_trainer_keys(cfg)
     make_callbacks(cfg)  # every callbacks.* entry builds (one line naming a bad _target_)
