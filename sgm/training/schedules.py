@@ -6,10 +6,11 @@ the batches seen, held at its first and last values outside the points::
     sgm-train ... model.weight_schedules.clearance=[[800,1.0],[1000,3.0]]
 
 keeps the clearance hinge at its configured weight (``model.scene_terms.clearance_weight``) for
-800 batches, then raises it to three times that weight by batch 1,000. A factor, not a value: the configured weight still says whether the
-term is on at all (which data the windows carry, which joints the skating term reads), and a
-schedule cannot switch on a term the config leaves off. The factor is read from
-``SGMModule.batches_seen``, which checkpoints keep, so a resumed run follows the same schedule.
+800 batches, then raises it to three times that weight by batch 1,000. A factor, not a value:
+the configured weight still says whether the term is on at all (which data the windows carry,
+which joints the skating term reads), and a schedule cannot switch on a term the config leaves
+off. The factor is read from ``SGMModule.batches_seen``, which checkpoints keep, so a resumed run
+follows the same schedule.
 
 Why: round 10 of docs/results/scene_probes.md (the scene use fades between batches 800 and 1,600
 while the walk is learned) asks for terms whose weight grows or decays with training; the issue
