@@ -258,3 +258,45 @@ def test_fid_parts_puts_the_jitter_where_it_is():
     st = _stats(X, floor, 0, [1, 2], [3, 4], fps)
     assert abs(st["jitter_root"] - a) < 1e-6 and st["jitter_hands"] < 1e-9, st
     assert abs(st["jitter_ankles"] - 4 * d * fps ** 2) < 1e-6 and abs(st["hand_root_m"] - 1.0) < 1e-9, st
+
+
+def test_where_collisions_counts_by_frame_and_reads_the_field(tiny_ckpts, tiny_synth, tmp_path):
+    """benchmarks/where_collisions.py: a prefix's box hits never exceed a longer prefix's and the
+    whole window's are the exact test's; the margin flags come from the field (none below every
+    distance, all above); and a run on a checkpoint samples K motions per window."""
+    import yaml
+    from where_collisions import FIELDS, REPO, main, profile, summary
+
+    from sgm.data.datamodule import WindowDataset, collate_windows
+    from sgm.data.ground import BevSpec
+    from sgm.metrics.controls import turned
+    from sgm.metrics.exact_collision import exact_collisions
+    from sgm.metrics.scene_geometry import WindowGeometry
+    from sgm.skeleton import get_joint_set
+    from sgm.training.module import absolute, real_motion
+    from sgm.training.scene_terms import field_distance
+
+    spec = BevSpec.from_config(yaml.safe_load((REPO / "configs/model/sgm.yaml").read_text())["scene_terms"]["bev"])
+    ds = WindowDataset(tiny_synth, "train", bev=spec)
+    js = get_joint_set(ds.joint_set)
+    idx = list(range(0, len(ds), max(1, len(ds) // 16)))[:16]
+    batch = collate_windows([ds[i] for i in idx])
+    g = WindowGeometry.from_dataset(ds, idx)
+    X = absolute(real_motion(batch), batch["start_root"])
+    X = turned(X, batch["start_root"], js.name, idx, 0, up=g.floor[:, :3]).float()  # some enter a box
+    p = profile(X, {k: batch[k] for k in FIELDS}, g, js.name, spec, 0.05, (8, 32))
+    assert p["box_by"].shape == (3, len(idx)) and (np.diff(p["box_by"], axis=0) >= 0).all()
+    assert np.array_equal(p["box_by"][-1], exact_collisions(X, js.name, g)["box"].numpy())
+    assert np.array_equal(p["box_by"][0], exact_collisions(X[:, :8], js.name, g)["box"].numpy())
+    d = field_distance(X, batch["floor"], batch["ground"], batch["bev"], batch["bev_origin"], spec, 0.05)
+    assert np.allclose(p["d"], d.numpy())
+    res = summary(p, (8, 32), 0.1, js.names)
+    assert res["samples"] == len(idx) and res["box"] == pytest.approx(float((p["box"] == 1).mean()))
+    assert list(res["box_by_frame"]) == ["8", "32", str(X.shape[1])]
+    assert res["box"] > 0, "the turned windows should give the checks below a colliding motion"
+    assert summary(p, (8, 32), -100.0, js.names)["within_margin_given_box"] == 0.0
+    assert summary(p, (8, 32), 100.0, js.names)["within_margin_given_box"] == 1.0
+    assert max(res["joint_inside_given_box"].values()) <= res["inside_given_box"] <= 1.0
+    run = main(["--ckpt", str(tiny_ckpts["FullModelMG"]), "--data-root", str(tiny_synth), "--windows", "4",
+                "--samples", "2", "--out", str(tmp_path / "where")])
+    assert run["samples"] == 8 and json.loads((tmp_path / "where.json").read_text())["samples_per_window"] == 2
