@@ -9,7 +9,12 @@
 # quick-val exact collision 0.17 against 0.34 with the reach term; the test numbers above report it:
 #   sgm-train experiment=cpu_budget_scene data.root=data/synth_views max_batches=800 trainer.max_time=00:01:45:00
 # Round 10: trained on to 1,600 batches its FID falls to 6.6 / 9.9 but its paths collide as a
-# straight walk does (exact 0.21 / 0.28): the scene use is an 800-batch one.
+# straight walk does (exact 0.21 / 0.28): the scene use is an 800-batch one. Round 11: three times
+# the hinge from batch 800 keeps it (the schedule below; chosen on val, both seeds: quick-val exact
+# collision 0.08 / 0.17 at 1,600 against 0.20 / 0.38 without it, fid_parts FID 9.2 / 11.8 against
+# 7.1 / 10.9); on test: exact 0.11 / 0.20, the other view's image 2.25x / 1.46x, FID 9.0 / 11.0.
+# It does nothing to an 800-batch run; train the recipe to 1,600 batches:
+#   sgm-train experiment=cpu_budget_scene data.root=data/synth_views max_batches=1600 trainer.max_time=00:03:00:00
 defaults:
   - cpu_budget
 model:
@@ -23,3 +28,5 @@ model:
     pace_weight: 5.0         # keeps the data's walking speed (the hinge is cheapest met by walking less)
     bev:
       signed: true           # the hinge pushes a joint deep inside a box out
+  weight_schedules:
+    clearance: [[799, 1.0], [800, 3.0]]  # x3 from batch 800, when the walk is being learned (round 11)
