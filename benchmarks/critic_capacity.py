@@ -32,8 +32,7 @@ import torch
 
 from sgm.atomic import save_torch, write_json, write_text
 from sgm.data.datamodule import WindowDataset, collate_windows
-from sgm.data.windows import WindowSpec
-from sgm.eval import load_model
+from sgm.eval import load_model, trained_window_spec
 from sgm.eval.critic_check import critic_check
 from sgm.provenance import run_record
 from sgm.safe_load import load as safe_load
@@ -133,7 +132,7 @@ def main(argv: list[str] | None = None) -> dict:
             for mod in model.critics[n].modules():
                 if hasattr(mod, "reset_parameters"):
                     mod.reset_parameters()
-    spec = WindowSpec(int(hp.window_length), int(hp.data["window_step"]), hp.data["crop_px"], int(hp.crop_size))
+    spec = trained_window_spec(model)
     bev = model.bev_spec if needs_bev(hp.model) else None
     train, val = (WindowDataset(a.data_root, s, spec, bev=bev) for s in ("train", a.check_split))
     o = hp.optim

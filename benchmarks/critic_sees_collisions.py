@@ -16,8 +16,7 @@ import torch
 
 from sgm.atomic import write_json, write_text
 from sgm.data.datamodule import WindowDataset
-from sgm.data.windows import WindowSpec
-from sgm.eval import load_model
+from sgm.eval import load_model, trained_window_spec
 from sgm.eval.critic_check import critic_check
 from sgm.provenance import run_record
 from sgm.training.module import needs_bev
@@ -35,8 +34,7 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(1)
     t0 = time.time()
     model = load_model(a.ckpt)
-    hp = model.hparams
-    spec = WindowSpec(int(hp.window_length), int(hp.data["window_step"]), hp.data["crop_px"], int(hp.crop_size))
+    spec = trained_window_spec(model)
     ds = WindowDataset(a.data_root, a.split, spec, bev=model.bev_spec if needs_bev(model.hparams.model) else None)
     res = critic_check(model, ds, a.windows, a.seed)
     res.update({**run_record(argv, t0), "ckpt": a.ckpt, "split": a.split})

@@ -33,8 +33,7 @@ import torch
 
 from sgm.data.datamodule import WindowDataset, collate_windows
 from sgm.data.root import DataRoot
-from sgm.data.windows import WindowSpec
-from sgm.eval import load_model
+from sgm.eval import load_model, trained_window_spec
 from sgm.metrics.erd import default_bundle_path, load_erd_bundle
 from sgm.metrics.motion_fid import reference_fid
 from sgm.metrics.motion_stats import acceleration
@@ -129,9 +128,7 @@ def main(argv: list[str] | None = None) -> dict:
     if not path.is_file():
         raise SystemExit(f"no ERD bundle at {path}: sgm-eval task=train_erd data.root={a.data_root}")
     bundle = load_erd_bundle(path, joint_set=model.js.name)
-    trained = hp.get("data") or {}
-    spec = WindowSpec(int(hp.window_length), int(trained.get("window_step", 5)), trained.get("crop_px"),
-                      int(hp.crop_size))
+    spec = trained_window_spec(model)
     base, _ = reference_fid(bundle, path, root, spec, a.reference_windows, 0)  # sgm-eval's cached reference
     fids = {k: base.clone() for k in ROWS}
     ds = WindowDataset(root, a.split, spec, bev=model.bev_spec if needs_bev(hp.model) else None)

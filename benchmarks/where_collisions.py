@@ -24,7 +24,6 @@ import yaml
 
 from sgm.data.datamodule import WindowDataset, collate_windows
 from sgm.data.ground import BevSpec
-from sgm.data.windows import WindowSpec
 from sgm.metrics.exact_collision import BONE_RADIUS_M, exact_collisions
 from sgm.metrics.protocol import pick_windows
 from sgm.metrics.scene_geometry import WindowGeometry
@@ -70,7 +69,7 @@ def summary(p: dict[str, np.ndarray], frames: tuple[int, ...], margin: float, na
 
 
 def main(argv: list[str] | None = None) -> dict:
-    from sgm.eval import load_model
+    from sgm.eval import load_model, trained_window_spec
 
     a = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     a.add_argument("--ckpt", required=True)
@@ -89,9 +88,7 @@ def main(argv: list[str] | None = None) -> dict:
     m = load_model(args.ckpt)
     spec = m.bev_spec or BevSpec.from_config(st["bev"])
     margin, radius = float(m.scene_terms.get("margin", st["margin"])), float(m.scene_terms.get("radius", st["radius"]))
-    d = m.hparams.data or {}
-    wspec = WindowSpec(int(m.hparams.window_length), int(d.get("window_step", 5)), d.get("crop_px"),
-                       int(m.hparams.crop_size))
+    wspec = trained_window_spec(m)
     ds = WindowDataset(args.data_root, args.split, wspec, bev=spec)
     js = get_joint_set(ds.joint_set)
     idx = pick_windows(len(ds), args.windows, torch.Generator().manual_seed(args.seed))

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from sgm.data.windows import WindowSpec
     from sgm.training.module import SGMModule
 
 
@@ -34,3 +35,15 @@ def load_model(ckpt: str | Path, map_location: str = "cpu") -> SGMModule:
     except Exception as e:  # noqa: BLE001 - random bytes fail anywhere in the unpickler (IndexError ...)
         raise ValueError(f"ckpt={p} is not a loadable SGM checkpoint ({type(e).__name__}: {str(e).splitlines()[0]})") from None
     return model.eval()
+
+
+def trained_window_spec(model: SGMModule) -> WindowSpec:
+    """The windows ``model`` was trained on (length, step and crop from its checkpoint's
+    ``data``; step 5 and no pixel crop for checkpoints from before that was kept), as the
+    benchmarks cut a split to sample it."""
+    from sgm.data.windows import WindowSpec
+
+    hp = model.hparams
+    trained = hp.get("data") or {}
+    return WindowSpec(int(hp.window_length), int(trained.get("window_step", 5)), trained.get("crop_px"),
+                      int(hp.crop_size))
