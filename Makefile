@@ -1,11 +1,14 @@
-# Two entry points: `make run` (the main job) and `make test`. Each sets up .venv first.
+# Entry points: `make run` (the main job), `make scene` (the scene-aware recipe, beyond the paper)
+# and `make test`. Each sets up .venv first.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 DATA ?= data/synth_default
 RUN ?= runs/main_job
+SCENE_DATA ?= data/synth_views
+SCENE_RUN ?= runs/scene_job
 
-.PHONY: run test setup clean-data
+.PHONY: run scene test setup clean-data
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +27,15 @@ run: $(VENV)/.installed
 	test -f $(DATA)/erd/erd_bundle.pt || $(BIN)/sgm-eval task=train_erd data.root=$(DATA)
 	$(BIN)/sgm-train data.root=$(DATA) experiment=cpu_budget run_dir=$(RUN)
 	$(BIN)/sgm-eval ckpt=$(RUN)/checkpoints/final.ckpt data.root=$(DATA) max_windows=500
+
+# The scene-aware recipe (experiment=cpu_budget_scene: the paper's full model plus the scene terms
+# of docs/results/scene_probes.md) on the `views` benchmark, whose 112 training images it needs:
+# 1,600 batches, 85-105 minutes of one AVX2 core; then the same evaluation as the main job's.
+scene: $(VENV)/.installed
+	test -f $(SCENE_DATA)/index.json || $(BIN)/sgm-data source=synth preset=views out=$(SCENE_DATA) seed=0
+	test -f $(SCENE_DATA)/erd/erd_bundle.pt || $(BIN)/sgm-eval task=train_erd data.root=$(SCENE_DATA)
+	$(BIN)/sgm-train data.root=$(SCENE_DATA) experiment=cpu_budget_scene run_dir=$(SCENE_RUN)
+	$(BIN)/sgm-eval ckpt=$(SCENE_RUN)/checkpoints/final.ckpt data.root=$(SCENE_DATA) max_windows=500
 
 test: $(VENV)/.installed
 	$(BIN)/pytest -q

@@ -572,7 +572,8 @@ def test_the_scene_experiment_is_the_scene_probes_recipe():
                                 "model.scene_terms.skate_weight=2", "model.scene_terms.bev.signed=true",
                                 "model.scene_terms.clearance_moves=path", "model.scene_terms.pace_weight=5",
                                 "model.scene_terms.clearance_weight=100",
-                                "model.weight_schedules.clearance=[[799,1.0],[800,3.0]]"])
+                                "model.weight_schedules.clearance=[[799,1.0],[800,3.0]]",
+                                "max_batches=1600", "trainer.max_time=00:03:00:00", "data.root=data/synth_views"])
     assert OmegaConf.to_container(named) == OmegaConf.to_container(spelled)
     assert named.model.scene_terms != compose("train", ["experiment=cpu_budget"]).model.scene_terms
     check_scene_terms(named)

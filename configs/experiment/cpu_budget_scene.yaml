@@ -13,10 +13,16 @@
 # the hinge from batch 800 keeps it (the schedule below; chosen on val, both seeds: quick-val exact
 # collision 0.08 / 0.17 at 1,600 against 0.20 / 0.38 without it, fid_parts FID 9.2 / 11.8 against
 # 7.1 / 10.9); on test: exact 0.11 / 0.20, the other view's image 2.25x / 1.46x, FID 9.0 / 11.0.
-# It does nothing to an 800-batch run; train the recipe to 1,600 batches:
-#   sgm-train experiment=cpu_budget_scene data.root=data/synth_views max_batches=1600 trainer.max_time=00:03:00:00
+# It does nothing to an 800-batch run, so the recipe trains to 1,600 batches on the `views`
+# benchmark (below; `make scene` builds that benchmark and its ERD bundle first):
+#   sgm-train experiment=cpu_budget_scene
 defaults:
   - cpu_budget
+max_batches: 1600            # the schedule's second half; a batch count, not the main job's 15 minutes,
+trainer:                     # since the schedule is written in batches (85-105 min of one AVX2 core)
+  max_time: "00:03:00:00"    # a guard only
+data:
+  root: data/synth_views     # 112 training images (the default benchmark's 14 taught no scene use: round 3)
 model:
   scene_terms:
     ground_frame: true       # trajectory velocities along the floor
