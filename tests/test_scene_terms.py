@@ -559,8 +559,8 @@ def test_the_scene_judge_learns_real_against_turned_and_never_reads_a_fake(tiny_
 
 def test_the_scene_experiment_is_the_scene_probes_recipe():
     """experiment=cpu_budget_scene is the main job's recipe plus round 8's scene terms and round
-    11's schedule, exactly the command lines docs/results/scene_probes.md records for V_path100_pace
-    and L_step300 (x3 from batch 800), and it passes sgm-train's checks."""
+    13's schedule, exactly the command lines docs/results/scene_probes.md records for V_path100_pace
+    and R_ramp10 (x1 -> x10 over batches 800-1,200), and it passes sgm-train's checks."""
     from omegaconf import OmegaConf
 
     from sgm.config import compose
@@ -572,7 +572,7 @@ def test_the_scene_experiment_is_the_scene_probes_recipe():
                                 "model.scene_terms.skate_weight=2", "model.scene_terms.bev.signed=true",
                                 "model.scene_terms.clearance_moves=path", "model.scene_terms.pace_weight=5",
                                 "model.scene_terms.clearance_weight=100",
-                                "model.weight_schedules.clearance=[[799,1.0],[800,3.0]]",
+                                "model.weight_schedules.clearance=[[800,1.0],[1200,10.0]]",
                                 "max_batches=1600", "trainer.max_time=00:03:00:00", "data.root=data/synth_views"])
     assert OmegaConf.to_container(named) == OmegaConf.to_container(spelled)
     assert named.model.scene_terms != compose("train", ["experiment=cpu_budget"]).model.scene_terms
