@@ -128,6 +128,23 @@ def test_resume_equals_uninterrupted(tiny_synth, tmp_path):
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
 
 
+def test_extending_a_finished_run_equals_the_longer_run(tiny_synth, tmp_path):
+    """A run stopped by max_batches mid-epoch, resumed from last.ckpt with max_batches raised ==
+    the longer run from scratch: the extension continues the stopped epoch's windows (before the
+    fix it began a new epoch, other windows: round 13 of docs/results/scene_probes.md)."""
+    common = ["ablation=mdpc", "trainer.limit_val_batches=0", "sample_sheet=false", "model.optim.n_critic=1"]
+    full = train(compose_cfg(tiny_synth, tmp_path / "a", *common, "max_batches=4"))
+    first = train(compose_cfg(tiny_synth, tmp_path / "b", *common, "max_batches=2"))
+    ck = torch.load(first["checkpoint"], weights_only=False)
+    assert ck["loops"]["fit_loop"]["epoch_progress"]["current"]["completed"] == 0  # mid-epoch, as at the batch's end
+    resumed = train(compose_cfg(tiny_synth, tmp_path / "b", *common, "max_batches=4", "ckpt_path=last"))
+    assert full["batches_seen"] == 4 and first["batches_seen"] == 2 and resumed["batches_seen"] == 4
+    a = torch.load(full["checkpoint"], weights_only=False)["state_dict"]
+    b = torch.load(resumed["checkpoint"], weights_only=False)["state_dict"]
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+
+
 def test_sample_shapes_and_diversity(tiny_synth, tmp_path):
     # random output heads: the zero-initialised default starts every sample as the same standing pose
     cfg = compose_cfg(tiny_synth, tmp_path, "ablation=mdpc", "model.zero_out=false")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import logging
 import os
 import signal
@@ -477,14 +478,24 @@ class BatchCheckpoints(L.Callback):
 
 class StopAfterBatches(L.Callback):
     """Stop after ``max_batches`` generator steps (the module's own counter): Lightning's
-    ``max_steps`` counts every optimizer step, n_critic + 1 per batch."""
+    ``max_steps`` counts every optimizer step, n_critic + 1 per batch.
 
-    def __init__(self, max_batches: int):
+    With ``keep_state`` it also keeps the checkpoint of that last batch as it stood at the batch's
+    end (``state``), which ``train`` writes as ``final.ckpt`` / ``last.ckpt``: once Lightning has
+    stopped, it counts the epoch as completed, so a checkpoint saved after ``fit`` resumes into a
+    new epoch and a run extended past its end (``max_batches`` raised, ``ckpt_path=last``) would
+    train on other windows than a longer run from scratch (docs/results/scene_probes.md, round 13)."""
+
+    def __init__(self, max_batches: int, keep_state: bool = False):
         self.max_batches = int(max_batches)
+        self.keep_state = keep_state
+        self.state: dict[str, Any] | None = None
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         if pl_module.batches_seen >= self.max_batches:
             trainer.should_stop = True
+            if self.keep_state and self.state is None:  # a copy: nothing after this batch may change it
+                self.state = copy.deepcopy(trainer._checkpoint_connector.dump_checkpoint(weights_only=False))
 
 
 def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wandb: bool = True) -> dict[str, Any]:
@@ -542,8 +553,10 @@ def _run(cfg: DictConfig, callbacks: list[L.Callback] | None, finish_wandb: bool
         ckpt = str(run_dir / "checkpoints" / "last.ckpt")
     loggers = _recorded_loggers(cfg, run_dir, ckpt)
     callbacks = list(callbacks or [])
+    stopper = None
     if cfg.get("max_batches"):
-        callbacks.append(StopAfterBatches(int(cfg.max_batches)))
+        stopper = StopAfterBatches(int(cfg.max_batches), keep_state=not fast)
+        callbacks.append(stopper)
     quick = None
     if not fast:
         from lightning.pytorch.callbacks import ModelCheckpoint
@@ -604,7 +617,12 @@ def _run(cfg: DictConfig, callbacks: list[L.Callback] | None, finish_wandb: bool
         result["stopped_early"] = stopped
     if not fast:
         final = run_dir / "checkpoints" / "final.ckpt"
-        trainer.save_checkpoint(final)
+        if stopper is not None and stopper.state is not None:  # stopped by max_batches: the last batch's state,
+            for path in (final.with_name("last.ckpt"), final):  # so that an extension continues its epoch
+                trainer.strategy.save_checkpoint(stopper.state, path)
+            trainer.strategy.barrier("final.ckpt")
+        else:
+            trainer.save_checkpoint(final)
         # last.ckpt of the last batch usually holds the same bytes: one file on disk, two names
         share_if_identical(final, final.with_name("last.ckpt"))
         result["checkpoint"] = str(final)
