@@ -112,6 +112,15 @@ def _fit(cfg):
     return train(cfg)
 
 
+def _assert_same_weights(path_a, path_b):
+    """The two checkpoints' state dicts are equal bit for bit (checkpoints these tests wrote)."""
+    a = torch.load(path_a, weights_only=False)["state_dict"]
+    b = torch.load(path_b, weights_only=False)["state_dict"]
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+
+
 def test_resume_equals_uninterrupted(tiny_synth, tmp_path):
     """N batches, checkpoint, resume for M more == N + M uninterrupted (same seed, CPU)."""
     common = ["ablation=mdpc", "trainer.limit_train_batches=2", "trainer.limit_val_batches=0",
@@ -121,11 +130,7 @@ def test_resume_equals_uninterrupted(tiny_synth, tmp_path):
     resumed = train(compose_cfg(tiny_synth, tmp_path / "b", *common, "trainer.max_epochs=2",
                                 f"ckpt_path={tmp_path}/b/run/checkpoints/last.ckpt"))
     assert full["batches_seen"] == 4 and first["batches_seen"] == 2 and resumed["batches_seen"] == 4
-    a = torch.load(full["checkpoint"], weights_only=False)["state_dict"]
-    b = torch.load(resumed["checkpoint"], weights_only=False)["state_dict"]
-    assert a.keys() == b.keys()
-    for k in a:
-        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    _assert_same_weights(full["checkpoint"], resumed["checkpoint"])
 
 
 def test_extending_a_finished_run_equals_the_longer_run(tiny_synth, tmp_path):
@@ -139,10 +144,7 @@ def test_extending_a_finished_run_equals_the_longer_run(tiny_synth, tmp_path):
     assert ck["loops"]["fit_loop"]["epoch_progress"]["current"]["completed"] == 0  # mid-epoch, as at the batch's end
     resumed = train(compose_cfg(tiny_synth, tmp_path / "b", *common, "max_batches=4", "ckpt_path=last"))
     assert full["batches_seen"] == 4 and first["batches_seen"] == 2 and resumed["batches_seen"] == 4
-    a = torch.load(full["checkpoint"], weights_only=False)["state_dict"]
-    b = torch.load(resumed["checkpoint"], weights_only=False)["state_dict"]
-    for k in a:
-        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    _assert_same_weights(full["checkpoint"], resumed["checkpoint"])
 
 
 def test_sample_shapes_and_diversity(tiny_synth, tmp_path):

@@ -494,8 +494,8 @@ class StopAfterBatches(L.Callback):
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         if pl_module.batches_seen >= self.max_batches:
             trainer.should_stop = True
-            if self.keep_state and self.state is None:  # a copy: nothing after this batch may change it
-                self.state = copy.deepcopy(trainer._checkpoint_connector.dump_checkpoint(weights_only=False))
+            if self.keep_state and self.state is None:  # what trainer.save_checkpoint would write now, copied:
+                self.state = copy.deepcopy(trainer._checkpoint_connector.dump_checkpoint())  # nothing may change it
 
 
 def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wandb: bool = True) -> dict[str, Any]:
