@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+import time
 
 import lightning as L
 import pytest
@@ -144,6 +145,27 @@ def test_extending_a_finished_run_equals_the_longer_run(tiny_synth, tmp_path):
     assert ck["loops"]["fit_loop"]["epoch_progress"]["current"]["completed"] == 0  # mid-epoch, as at the batch's end
     resumed = train(compose_cfg(tiny_synth, tmp_path / "b", *common, "max_batches=4", "ckpt_path=last"))
     assert full["batches_seen"] == 4 and first["batches_seen"] == 2 and resumed["batches_seen"] == 4
+    _assert_same_weights(full["checkpoint"], resumed["checkpoint"])
+
+
+def test_extending_a_run_stopped_by_max_time_equals_the_longer_run(tiny_synth, tmp_path):
+    """The main job stops on trainer.max_time: Lightning's Timer, a callback that runs after ours.
+    Its final.ckpt too is the stop batch's state, so that a raised budget continues the epoch."""
+    common = ["ablation=mdpc", "trainer.limit_val_batches=0", "sample_sheet=false", "model.optim.n_critic=1"]
+    full = train(compose_cfg(tiny_synth, tmp_path / "a", *common, "max_batches=3"))
+    class SlowFirstBatch(L.Callback):  # the first batch outlasts the 1 s budget; the Timer checks after us
+        def on_train_batch_end(self, trainer, pl_module, *args):
+            if pl_module.batches_seen == 1:
+                time.sleep(1.1)
+
+    first = train(compose_cfg(tiny_synth, tmp_path / "b", *common, "trainer.max_time=00:00:00:01"),
+                  callbacks=[SlowFirstBatch()])
+    assert first["batches_seen"] == 1
+    ck = torch.load(first["checkpoint"], weights_only=False)
+    assert ck["loops"]["fit_loop"]["epoch_progress"]["current"]["completed"] == 0
+    resumed = train(compose_cfg(tiny_synth, tmp_path / "b", *common, "max_batches=3", "trainer.max_time=null",
+                                "ckpt_path=last"))
+    assert resumed["batches_seen"] == 3
     _assert_same_weights(full["checkpoint"], resumed["checkpoint"])
 
 

@@ -16,6 +16,7 @@ import lightning as L
 import numpy as np
 import torch
 from lightning.fabric.utilities.exceptions import MisconfigurationException
+from lightning.pytorch.callbacks import Checkpoint
 from omegaconf import DictConfig, OmegaConf
 
 from sgm.ablation import check_name as check_ablation_name
@@ -478,24 +479,41 @@ class BatchCheckpoints(L.Callback):
 
 class StopAfterBatches(L.Callback):
     """Stop after ``max_batches`` generator steps (the module's own counter): Lightning's
-    ``max_steps`` counts every optimizer step, n_critic + 1 per batch.
+    ``max_steps`` counts every optimizer step, n_critic + 1 per batch."""
 
-    With ``keep_state`` it also keeps the checkpoint of that last batch as it stood at the batch's
-    end (``state``), which ``train`` writes as ``final.ckpt`` / ``last.ckpt``: once Lightning has
-    stopped, it counts the epoch as completed, so a checkpoint saved after ``fit`` resumes into a
-    new epoch and a run extended past its end (``max_batches`` raised, ``ckpt_path=last``) would
-    train on other windows than a longer run from scratch (docs/results/scene_probes.md, round 13)."""
-
-    def __init__(self, max_batches: int, keep_state: bool = False):
+    def __init__(self, max_batches: int):
         self.max_batches = int(max_batches)
-        self.keep_state = keep_state
-        self.state: dict[str, Any] | None = None
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         if pl_module.batches_seen >= self.max_batches:
             trainer.should_stop = True
-            if self.keep_state and self.state is None:  # what trainer.save_checkpoint would write now, copied:
-                self.state = copy.deepcopy(trainer._checkpoint_connector.dump_checkpoint())  # nothing may change it
+
+
+class StopState(Checkpoint):
+    """The checkpoint of the batch at whose end the run was told to stop (``max_batches``, the Timer
+    of ``trainer.max_time``, a sweep's time budget), as ``trainer.save_checkpoint`` would have
+    written it then; ``train`` writes it as ``final.ckpt`` / ``last.ckpt``. Once Lightning has
+    stopped it counts the epoch as completed, so a checkpoint saved after ``fit`` resumes into a
+    new epoch, and a run extended past its end (``max_batches`` or ``max_time`` raised,
+    ``ckpt_path=last``) would train on other windows than the longer run from scratch
+    (docs/results/scene_probes.md, round 13).
+
+    A ``Checkpoint`` subclass only so that Lightning calls it after every other callback, the
+    Timer it appends for ``max_time`` included (callback connector: checkpoint callbacks last)."""
+
+    def __init__(self):
+        self.state: dict[str, Any] | None = None
+        self.batches: int | None = None
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        if trainer.should_stop and self.state is None:  # copied: nothing may change it after this batch
+            self.state = copy.deepcopy(trainer._checkpoint_connector.dump_checkpoint())
+            self.batches = int(pl_module.batches_seen)
+
+    def of_batch(self, batches: int) -> dict[str, Any] | None:
+        """The kept state if the run's last batch is the one it was kept at (a stop request that
+        Lightning overrode, e.g. below ``min_steps``, trained on: then None)."""
+        return self.state if self.batches == int(batches) else None
 
 
 def train(cfg: DictConfig, callbacks: list[L.Callback] | None = None, finish_wandb: bool = True) -> dict[str, Any]:
@@ -553,16 +571,16 @@ def _run(cfg: DictConfig, callbacks: list[L.Callback] | None, finish_wandb: bool
         ckpt = str(run_dir / "checkpoints" / "last.ckpt")
     loggers = _recorded_loggers(cfg, run_dir, ckpt)
     callbacks = list(callbacks or [])
-    stopper = None
     if cfg.get("max_batches"):
-        stopper = StopAfterBatches(int(cfg.max_batches), keep_state=not fast)
-        callbacks.append(stopper)
+        callbacks.append(StopAfterBatches(int(cfg.max_batches)))
     quick = None
     if not fast:
         from lightning.pytorch.callbacks import ModelCheckpoint
 
         callbacks.append(ModelCheckpoint(dirpath=str(run_dir / "checkpoints"), save_last=True, save_top_k=0,
                                          enable_version_counter=False))  # last.ckpt is LastCheckpoint's too
+        stop_state = StopState()
+        callbacks.append(stop_state)
     last = LastCheckpoint(None if fast else run_dir / "checkpoints" / "last.ckpt", cfg.get("last_checkpoint_minutes"),
                           signals)
     callbacks.append(last)
@@ -617,9 +635,10 @@ def _run(cfg: DictConfig, callbacks: list[L.Callback] | None, finish_wandb: bool
         result["stopped_early"] = stopped
     if not fast:
         final = run_dir / "checkpoints" / "final.ckpt"
-        if stopper is not None and stopper.state is not None:  # stopped by max_batches: the last batch's state,
-            for path in (final.with_name("last.ckpt"), final):  # so that an extension continues its epoch
-                trainer.strategy.save_checkpoint(stopper.state, path)
+        state = stop_state.of_batch(module.batches_seen)
+        if state is not None:  # told to stop mid-run: the last batch's state, so that an extension continues its epoch
+            for path in (final.with_name("last.ckpt"), final):
+                trainer.strategy.save_checkpoint(state, path)
             trainer.strategy.barrier("final.ckpt")
         else:
             trainer.save_checkpoint(final)
