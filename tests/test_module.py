@@ -196,6 +196,8 @@ def test_sample_shapes_and_diversity(tiny_synth, tmp_path):
     (["ablation.depth=false"], "ablation.context=true needs ablation.depth=true"),
     (["data.crop_px=500"], "data.crop_px=500"),
     (["model.context.crop_size=64"], "model.context.crop_size"),
+    (["model.loss.diversity_on=body"], "model.loss.diversity_on: expected motion or path"),
+    (["model.scene_terms.clearance_moves=body"], "model.scene_terms.clearance_moves: expected all or path"),
 ])
 def test_config_validation(tiny_synth, tmp_path, overrides, needle):
     cfg = compose_cfg(tiny_synth, tmp_path, "ablation=mdpc", *overrides)

@@ -177,6 +177,20 @@ def test_diversity_loss_gradient_pushes_the_two_samples_apart():
     assert traj.grad.abs().max() == 0
 
 
+def test_diversity_on_the_path_reads_the_root_trajectories_alone():
+    torch.manual_seed(0)
+    traj = torch.randn(4, 8, 3) * 0.05
+    poses = (torch.randn(4, 8, 19, 3) * 0.2).requires_grad_(True)
+    d = (traj[0::2] - traj[1::2]).norm(dim=-1).mean(dim=1)
+    loss = diversity_loss(Motion(traj, traj, poses), tau=10.0, on="path")
+    assert torch.isclose(-loss, d.mean())
+    assert not loss.requires_grad  # the bodies get no push
+    moved = diversity_loss(Motion(traj, traj, poses), tau=10.0, on="motion")
+    assert moved.requires_grad and not torch.isclose(moved, loss)
+    with pytest.raises(ValueError, match="diversity_on"):
+        diversity_loss(Motion(traj, traj, poses), on="body")
+
+
 def test_ema_update_tracks_the_live_generators(tiny_synth, tmp_path):
     cfg = compose_cfg(tiny_synth, tmp_path, "model.ema.decay=0.5")
     m = make_module(cfg, make_datamodule(cfg), None)

@@ -52,6 +52,7 @@ loss:
   context_frames: 16       # the context critic reads this many evenly spaced frames (random phase); null = all
   diversity_weight: 1.0    # > 0: mode-seeking term, two samples for half the conditions (module.diversity_loss)
   diversity_tau: 0.5       # its clip (metres of mean joint distance between the two samples)
+  diversity_on: motion     # what it pushes apart: motion (traj + poses) or path (the root trajectory alone)
 scene_terms:               # beyond the paper (issue 20, sgm.training.scene_terms): all off in the paper's rows
   clearance_weight: 0.0    # > 0: hinge on joints closer than `margin` to an obstacle of the condition depth map
   margin: 0.1              # metres

@@ -83,15 +83,23 @@ def real_motion(batch: dict[str, Tensor]) -> Motion:
     return Motion(traj_full[:, 1:] - traj_full[:, :-1], traj_full[:, 1:], batch["poses"][:, 1:])
 
 
-def diversity_loss(fake: Motion, tau: float = 1.0) -> Tensor:
+def diversity_loss(fake: Motion, tau: float = 1.0, on: str = "motion") -> Tensor:
     """Mode-seeking term (DSGAN, Yang et al. 2019; MSGAN, Mao et al. 2019) on two samples per
-    condition (rows 2b, 2b + 1): -mean_b min(d_b, tau), d_b = mean over frames and joints of the
-    distance (metres) between the two root-relative-to-start motions traj + poses. Minimising it
+    condition (rows 2b, 2b + 1): -mean_b min(d_b, tau), d_b = mean over frames (and joints) of the
+    distance (metres) between the two samples' ``on``: ``motion``, the root-relative-to-start
+    motions traj + poses, or ``path``, the root trajectories alone (the bodies are left to the
+    critics; beyond the paper's recipe: round 14 of docs/results/scene_probes.md). Minimising it
     pushes the samples of one condition apart, up to ``tau`` metres (beyond that the adversarial
     terms alone decide). The GP latents differ by a similar amount for every pair, so we do not
     divide by their distance."""
-    X = (fake.traj[:, :, None, :] + fake.poses).view(-1, 2, *fake.poses.shape[1:])
-    d = (X[:, 0] - X[:, 1]).norm(dim=-1).mean(dim=(1, 2))
+    if on == "motion":
+        X = (fake.traj[:, :, None, :] + fake.poses).view(-1, 2, *fake.poses.shape[1:])
+        d = (X[:, 0] - X[:, 1]).norm(dim=-1).mean(dim=(1, 2))
+    elif on == "path":
+        X = fake.traj.view(-1, 2, *fake.traj.shape[1:])
+        d = (X[:, 0] - X[:, 1]).norm(dim=-1).mean(dim=1)
+    else:
+        raise ValueError(f"model.loss.diversity_on must be motion or path, got {on!r}")
     return -d.clamp(max=float(tau)).mean()
 
 
@@ -479,7 +487,7 @@ class SGMModule(L.LightningModule):
             total = total + float(lcfg["weights"][name]) * lg
             logs[f"gen/{name}"] = lg.detach()
         if div_on:
-            ld = diversity_loss(fake, tau=float(lcfg["diversity_tau"]))
+            ld = diversity_loss(fake, tau=float(lcfg["diversity_tau"]), on=lcfg.get("diversity_on", "motion"))
             total = total + self.weight("diversity", float(lcfg["diversity_weight"]), logs) * ld
             logs["gen/diversity"] = -ld.detach()
         if self.flags["depth"]:
