@@ -169,6 +169,23 @@ def test_extending_a_run_stopped_by_max_time_equals_the_longer_run(tiny_synth, t
     _assert_same_weights(full["checkpoint"], resumed["checkpoint"])
 
 
+def test_switching_the_mode_seeking_term_by_schedule_equals_switching_it_on_resume(tiny_synth, tmp_path):
+    """Round 14's P_divpath10 resumed a run at batch 800 with the term on the path alone; the recipe
+    writes that as two schedules (the motion term to 0, the path term from 0), which must be the same
+    run: a term at weight 0 stays out of the graph."""
+    common = ["ablation=mdpc", "trainer.limit_val_batches=0", "sample_sheet=false", "model.optim.n_critic=1"]
+    full = train(compose_cfg(tiny_synth, tmp_path / "a", *common, "max_batches=4", "model.loss.path_diversity_weight=1",
+                             "model.weight_schedules.diversity=[[1,1.0],[2,0.0]]",
+                             "model.weight_schedules.path_diversity=[[1,0.0],[2,1.0]]"))
+    train(compose_cfg(tiny_synth, tmp_path / "b", *common, "max_batches=2"))
+    switched = train(compose_cfg(tiny_synth, tmp_path / "b", *common, "max_batches=4", "ckpt_path=last",
+                                 "model.loss.diversity_weight=0", "model.loss.path_diversity_weight=1"))
+    _assert_same_weights(full["checkpoint"], switched["checkpoint"])
+    motion_only = train(compose_cfg(tiny_synth, tmp_path / "c", *common, "max_batches=4"))
+    with pytest.raises(AssertionError):  # and the switch changed the run
+        _assert_same_weights(full["checkpoint"], motion_only["checkpoint"])
+
+
 def test_sample_shapes_and_diversity(tiny_synth, tmp_path):
     # random output heads: the zero-initialised default starts every sample as the same standing pose
     cfg = compose_cfg(tiny_synth, tmp_path, "ablation=mdpc", "model.zero_out=false")
@@ -196,7 +213,7 @@ def test_sample_shapes_and_diversity(tiny_synth, tmp_path):
     (["ablation.depth=false"], "ablation.context=true needs ablation.depth=true"),
     (["data.crop_px=500"], "data.crop_px=500"),
     (["model.context.crop_size=64"], "model.context.crop_size"),
-    (["model.loss.diversity_on=body"], "model.loss.diversity_on: expected motion or path"),
+    (["model.weight_schedules.path_diversity=[[0,1.0]]"], "scales model.loss.path_diversity_weight, which is 0"),
     (["model.scene_terms.clearance_moves=body"], "model.scene_terms.clearance_moves: expected all or path"),
 ])
 def test_config_validation(tiny_synth, tmp_path, overrides, needle):

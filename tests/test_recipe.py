@@ -187,7 +187,7 @@ def test_diversity_on_the_path_reads_the_root_trajectories_alone():
     assert not loss.requires_grad  # the bodies get no push
     moved = diversity_loss(Motion(traj, traj, poses), tau=10.0, on="motion")
     assert moved.requires_grad and not torch.isclose(moved, loss)
-    with pytest.raises(ValueError, match="diversity_on"):
+    with pytest.raises(ValueError, match="on must be motion or path"):
         diversity_loss(Motion(traj, traj, poses), on="body")
 
 

@@ -52,7 +52,7 @@ loss:
   context_frames: 16       # the context critic reads this many evenly spaced frames (random phase); null = all
   diversity_weight: 1.0    # > 0: mode-seeking term, two samples for half the conditions (module.diversity_loss)
   diversity_tau: 0.5       # its clip (metres of mean joint distance between the two samples)
-  diversity_on: motion     # what it pushes apart: motion (traj + poses) or path (the root trajectory alone)
+  path_diversity_weight: 0.0  # > 0: the same term on the root trajectories alone (the bodies left to the critics)
 scene_terms:               # beyond the paper (issue 20, sgm.training.scene_terms): all off in the paper's rows
   clearance_weight: 0.0    # > 0: hinge on joints closer than `margin` to an obstacle of the condition depth map
   margin: 0.1              # metres
@@ -84,6 +84,7 @@ scene_terms:               # beyond the paper (issue 20, sgm.training.scene_term
 weight_schedules:          # beyond the paper: [[batch, factor], ...] scales a weight by a factor piecewise linear in the
                            # batches seen (sgm.training.schedules), e.g. clearance: [[800, 1.0], [1000, 3.0]]; null: fixed
   diversity: null          # loss.diversity_weight
+  path_diversity: null     # loss.path_diversity_weight
   clearance: null          # scene_terms.clearance_weight, and so on
   floor: null
   skate: null

@@ -83,12 +83,17 @@ def real_motion(batch: dict[str, Tensor]) -> Motion:
     return Motion(traj_full[:, 1:] - traj_full[:, :-1], traj_full[:, 1:], batch["poses"][:, 1:])
 
 
+#: The mode-seeking terms: ``model.loss.<name>_weight`` (and ``weight_schedules.<name>``) -> what
+#: ``diversity_loss`` pushes apart. The path term is beyond the recipe of docs/results/probes.md
+#: (round 14 of docs/results/scene_probes.md: it keeps the paths apart, the bodies left to the critics).
+DIVERSITY_TERMS = {"diversity": "motion", "path_diversity": "path"}
+
+
 def diversity_loss(fake: Motion, tau: float = 1.0, on: str = "motion") -> Tensor:
     """Mode-seeking term (DSGAN, Yang et al. 2019; MSGAN, Mao et al. 2019) on two samples per
     condition (rows 2b, 2b + 1): -mean_b min(d_b, tau), d_b = mean over frames (and joints) of the
     distance (metres) between the two samples' ``on``: ``motion``, the root-relative-to-start
-    motions traj + poses, or ``path``, the root trajectories alone (the bodies are left to the
-    critics; beyond the paper's recipe: round 14 of docs/results/scene_probes.md). Minimising it
+    motions traj + poses, or ``path``, the root trajectories alone. Minimising it
     pushes the samples of one condition apart, up to ``tau`` metres (beyond that the adversarial
     terms alone decide). The GP latents differ by a similar amount for every pair, so we do not
     divide by their distance."""
@@ -99,7 +104,7 @@ def diversity_loss(fake: Motion, tau: float = 1.0, on: str = "motion") -> Tensor
         X = fake.traj.view(-1, 2, *fake.traj.shape[1:])
         d = (X[:, 0] - X[:, 1]).norm(dim=-1).mean(dim=1)
     else:
-        raise ValueError(f"model.loss.diversity_on must be motion or path, got {on!r}")
+        raise ValueError(f"diversity_loss: on must be motion or path, got {on!r}")
     return -d.clamp(max=float(tau)).mean()
 
 
@@ -464,7 +469,8 @@ class SGMModule(L.LightningModule):
                             logs: dict[str, Tensor]) -> Tensor:
         """Weighted -E[D(fake)] over enabled critics (+ berHu depth loss with D)."""
         lcfg = self.hparams.loss
-        div_on = float(lcfg["diversity_weight"]) > 0  # a schedule scales it, the config turns it on
+        # a schedule scales the mode-seeking terms, the config turns them on
+        div_on = any(float(lcfg.get(f"{n}_weight") or 0.0) > 0 for n in DIVERSITY_TERMS)
         gcond = cond._replace(feature=enc.feature, frames=self._context_frames())  # critics detach f
         if div_on:
             # two samples for each of the first half of the conditions: as many rows (and as much
@@ -486,10 +492,12 @@ class SGMModule(L.LightningModule):
             lg = generator_loss(s.float())
             total = total + float(lcfg["weights"][name]) * lg
             logs[f"gen/{name}"] = lg.detach()
-        if div_on:
-            ld = diversity_loss(fake, tau=float(lcfg["diversity_tau"]), on=lcfg.get("diversity_on", "motion"))
-            total = total + self.weight("diversity", float(lcfg["diversity_weight"]), logs) * ld
-            logs["gen/diversity"] = -ld.detach()
+        for name, on in DIVERSITY_TERMS.items() if div_on else ():
+            w = self.weight(name, float(lcfg.get(f"{name}_weight") or 0.0), logs)
+            if w > 0:  # a term at weight 0 (e.g. a schedule's off phase) stays out of the graph
+                ld = diversity_loss(fake, tau=float(lcfg["diversity_tau"]), on=on)
+                total = total + w * ld
+                logs[f"gen/{name}"] = -ld.detach()
         if self.flags["depth"]:
             ld = berhu_loss(enc.depth.float(), batch["depth"], mask=batch["depth"] > 0)
             total = total + float(lcfg["berhu_weight"]) * ld

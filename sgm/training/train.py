@@ -328,10 +328,9 @@ def check_scene_terms(cfg: DictConfig) -> None:
     for key in ("ground_frame", "bev_input"):
         if not isinstance(st[key], bool):
             raise ConfigError(f"model.scene_terms.{key}: expected true or false, got {st[key]!r}")
-    for key, default in (("scene_terms.clearance_moves", "all"), ("loss.diversity_on", "motion")):
-        value = OmegaConf.select(cfg, f"model.{key}", default=default)
-        if value not in (default, "path"):
-            raise ConfigError(f"model.{key}: expected {default} or path, got {value!r}")
+    moves = OmegaConf.select(cfg, "model.scene_terms.clearance_moves", default="all")
+    if moves not in ("all", "path"):
+        raise ConfigError(f"model.scene_terms.clearance_moves: expected all or path, got {moves!r}")
     separate = bool(OmegaConf.select(cfg, "ablation.separate", default=True))
     arch = OmegaConf.select(cfg, "model.arch", default="sgm")
     try:
