@@ -17,7 +17,12 @@
 # collides less at both seeds and in all three of its draws (quick-val exact collision at 1,600:
 # 0.05 / 0.06 at seed 0, 0.09 at seed 1, against x3's 0.08 / 0.17), at a fid_parts val FID of
 # 8.4 / 11.4 / 15.8 against 9.2 / 11.8: a cost within what two draws of one seed spread (8.4 vs 11.4).
-# It does nothing to an 800-batch run, so the recipe trains to 1,600 batches on the `views`
+# Round 14: the ramp's paths barely fan out (trajectory std at the last frame 0.12-0.14 m, target
+# 0.3); the mode-seeking term moved from the whole motion to the path alone from batch 800, ramped
+# beside the hinge (the schedules below), spreads them to 0.40-0.43 m and lowers Motion FID (fid_parts
+# val 6.7 / 9.4 against 11.4 / 15.8, both seeds), at quick-val exact collision 0.07 / 0.13 against
+# 0.055 / 0.086 (on test 0.12 / 0.17 against 0.07 / 0.14); on the whole motion at x10 it doubled FID.
+# None of this touches an 800-batch run, so the recipe trains to 1,600 batches on the `views`
 # benchmark (below; `make scene` builds that benchmark and its ERD bundle first):
 #   sgm-train experiment=cpu_budget_scene
 defaults:
@@ -28,6 +33,8 @@ trainer:                     # since the schedule is written in batches (85-105 
 data:
   root: data/synth_views     # 112 training images (the default benchmark's 14 taught no scene use: round 3)
 model:
+  loss:
+    path_diversity_weight: 1.0  # from batch 800 the mode-seeking term pushes the paths apart, not the bodies (round 14)
   scene_terms:
     ground_frame: true       # trajectory velocities along the floor
     bev_input: true          # the obstacle field around the start root joins the scene feature
@@ -40,3 +47,5 @@ model:
       signed: true           # the hinge pushes a joint deep inside a box out
   weight_schedules:
     clearance: [[800, 1.0], [1200, 10.0]]  # x1 -> x10 over batches 800-1,200, as the walk is learned (rounds 11-13)
+    diversity: [[799, 1.0], [800, 0.0]]    # the term on the whole motion until batch 800 ...
+    path_diversity: [[799, 0.0], [800, 1.0], [1200, 10.0]]  # ... then on the path, x1 -> x10 beside the hinge (round 14)
