@@ -153,6 +153,7 @@ def test_extending_a_run_stopped_by_max_time_equals_the_longer_run(tiny_synth, t
     Its final.ckpt too is the stop batch's state, so that a raised budget continues the epoch."""
     common = ["ablation=mdpc", "trainer.limit_val_batches=0", "sample_sheet=false", "model.optim.n_critic=1"]
     full = train(compose_cfg(tiny_synth, tmp_path / "a", *common, "max_batches=3"))
+
     class SlowFirstBatch(L.Callback):  # the first batch outlasts the 1 s budget; the Timer checks after us
         def on_train_batch_end(self, trainer, pl_module, *args):
             if pl_module.batches_seen == 1:

@@ -29,7 +29,8 @@ generator block), ``zero_out`` (zero-initialised output heads), ``pose_param`` (
 ``critic.antialias`` (blur-pooled temporal downsampling), ``critic.pose_rich`` (velocity, bone
 length and trajectory inputs to D_pose), ``ema.decay`` (an EMA copy of encoder + generators used
 for every sample drawn outside training), ``loss.diversity_weight`` / ``diversity_tau`` (a
-mode-seeking term on two samples for each of half the batch's conditions), ``loss.gp_every``
+mode-seeking term on two samples for each of half the batch's conditions; ``path_diversity_weight``
+the same on their root trajectories alone), ``loss.gp_every``
 (lazy penalty) and ``loss.context_frames`` (the context critic on a random evenly spaced subset
 of frames). Beyond the paper, off by default (``model.scene_terms``, sgm.training.scene_terms,
 probed in docs/results/scene_probes.md): the gravity-aligned trajectory frame, the floor,

@@ -29,9 +29,9 @@ from sgm.errors import ConfigError
 #: What each schedule of ``model.weight_schedules`` scales (keys under ``model``): the weights the
 #: generator step reads at every batch (the judge and the scene critics' negatives change what is
 #: built, so not them).
-SCALES = {"diversity": "loss.diversity_weight", "path_diversity": "loss.path_diversity_weight", "clearance": "scene_terms.clearance_weight",
-          "floor": "scene_terms.floor_weight", "skate": "scene_terms.skate_weight",
-          "pace": "scene_terms.pace_weight", "reach": "scene_terms.reach_weight"}
+SCALES = {"diversity": "loss.diversity_weight", "path_diversity": "loss.path_diversity_weight",
+          "clearance": "scene_terms.clearance_weight", "floor": "scene_terms.floor_weight",
+          "skate": "scene_terms.skate_weight", "pace": "scene_terms.pace_weight", "reach": "scene_terms.reach_weight"}
 
 Points = tuple[tuple[int, float], ...]
 
