@@ -113,6 +113,10 @@ def _fit(cfg):
     return train(cfg)
 
 
+#: The runs the resume / extension tests compare: mdpc, one critic step, no validation or sample sheet
+SHORT_RUN = ["ablation=mdpc", "trainer.limit_val_batches=0", "sample_sheet=false", "model.optim.n_critic=1"]
+
+
 def _assert_same_weights(path_a, path_b):
     """The two checkpoints' state dicts are equal bit for bit (checkpoints these tests wrote)."""
     a = torch.load(path_a, weights_only=False)["state_dict"]
@@ -138,7 +142,7 @@ def test_extending_a_finished_run_equals_the_longer_run(tiny_synth, tmp_path):
     """A run stopped by max_batches mid-epoch, resumed from last.ckpt with max_batches raised ==
     the longer run from scratch: the extension continues the stopped epoch's windows (before the
     fix it began a new epoch, other windows: round 13 of docs/results/scene_probes.md)."""
-    common = ["ablation=mdpc", "trainer.limit_val_batches=0", "sample_sheet=false", "model.optim.n_critic=1"]
+    common = SHORT_RUN
     full = train(compose_cfg(tiny_synth, tmp_path / "a", *common, "max_batches=4"))
     first = train(compose_cfg(tiny_synth, tmp_path / "b", *common, "max_batches=2"))
     ck = torch.load(first["checkpoint"], weights_only=False)
@@ -151,7 +155,7 @@ def test_extending_a_finished_run_equals_the_longer_run(tiny_synth, tmp_path):
 def test_extending_a_run_stopped_by_max_time_equals_the_longer_run(tiny_synth, tmp_path):
     """The main job stops on trainer.max_time: Lightning's Timer, a callback that runs after ours.
     Its final.ckpt too is the stop batch's state, so that a raised budget continues the epoch."""
-    common = ["ablation=mdpc", "trainer.limit_val_batches=0", "sample_sheet=false", "model.optim.n_critic=1"]
+    common = SHORT_RUN
     full = train(compose_cfg(tiny_synth, tmp_path / "a", *common, "max_batches=3"))
 
     class SlowFirstBatch(L.Callback):  # the first batch outlasts the 1 s budget; the Timer checks after us
@@ -174,7 +178,7 @@ def test_switching_the_mode_seeking_term_by_schedule_equals_switching_it_on_resu
     """Round 14's P_divpath10 resumed a run at batch 800 with the term on the path alone; the recipe
     writes that as two schedules (the motion term to 0, the path term from 0), which must be the same
     run: a term at weight 0 stays out of the graph."""
-    common = ["ablation=mdpc", "trainer.limit_val_batches=0", "sample_sheet=false", "model.optim.n_critic=1"]
+    common = SHORT_RUN
     full = train(compose_cfg(tiny_synth, tmp_path / "a", *common, "max_batches=4", "model.loss.path_diversity_weight=1",
                              "model.weight_schedules.diversity=[[1,1.0],[2,0.0]]",
                              "model.weight_schedules.path_diversity=[[1,0.0],[2,1.0]]"))
