@@ -290,6 +290,20 @@ def test_clearance_on_the_path_moves_the_path_not_the_body_and_pace_is_logged(ti
         grads[moves] = (float(traj.grad.abs().sum()), 0.0 if poses.grad is None else float(poses.grad.abs().sum()))
     assert grads["all"][0] > 0 and grads["all"][1] > 0
     assert grads["path"][0] > 0 and grads["path"][1] == 0.0
+    # clearance_body_frames: the same hinge value; the poses' gradient on the first frames only,
+    # equal there to "all"'s, and the path's gradient is the same as with path
+    seen = {}
+    for moves, nb in (("all", 0), ("path", 0), ("path", 3)):
+        m.scene_terms.update(clearance_moves=moves, clearance_body_frames=nb)
+        traj, poses = real.traj.clone().requires_grad_(True), real.poses.clone().requires_grad_(True)
+        logs = {}
+        m.scene_objective(Motion(real.velocities, traj, poses), batch, traj.shape[0], 1, None, logs).backward()
+        seen[moves, nb] = (logs["gen/clearance"], traj.grad, poses.grad)
+    (v_all, t_all, p_all), (v_path, t_path, _), (v_body, t_body, p_body) = seen.values()
+    assert float(v_body) == float(v_path) == float(v_all)
+    assert float(p_body[:, 3:].abs().sum()) == 0.0 and float(p_body[:, :3].abs().sum()) > 0
+    assert torch.allclose(p_body[:, :3], p_all[:, :3]) and torch.allclose(t_body, t_path)
+    m.scene_terms.update(clearance_body_frames=0)
     m.scene_terms.update(clearance_weight=0.0, pace_weight=2.0, reach_weight=3.0)
     slow = real._replace(traj=real.traj * 0.5)
     logs = {}
@@ -362,6 +376,7 @@ def test_path_terms_on_the_trajectory_generator_stop_before_the_shared_features(
     ("model.scene_terms.pace_weight=-1", "model.scene_terms.pace_weight must be >= 0"),
     ("model.scene_terms.reach_weight=-1", "model.scene_terms.reach_weight must be >= 0"),
     ("model.scene_terms.clearance_moves=hands", "model.scene_terms.clearance_moves: expected all or path, got 'hands'"),
+    ("model.scene_terms.clearance_body_frames=-1", "model.scene_terms.clearance_body_frames must be >= 0, got -1"),
     ("ablation=mdp ablation.depth=false model.critic.proj_depth=true", "model.critic.proj_depth=true needs ablation.depth"),
 ])
 def test_bad_scene_terms_are_one_line(tiny_synth, tmp_path, override, message):

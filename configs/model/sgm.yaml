@@ -58,6 +58,8 @@ scene_terms:               # beyond the paper (issue 20, sgm.training.scene_term
   margin: 0.1              # metres
   radius: 0.05             # a joint at height h reads the obstacles that reach h - radius (the bone radius)
   clearance_moves: all     # all: the hinge moves every joint; path: the poses are held (detached), it moves the path
+  clearance_body_frames: 0 # with clearance_moves=path: on the first this many generated frames the hinge moves
+                           # the body too (a path that starts beside a box cannot step away from it in time)
   path_terms_train: all    # trajectory_generator: clearance (path), pace and reach train that generator's own weights,
                            # not the scene encoder / bird's-eye CNN it shares with the pose generator (a second pass;
                            # a probe: round 9 of docs/results/scene_probes.md, worse bodies and more collisions)

@@ -134,7 +134,8 @@ def absolute(motion: Motion, start_root: Tensor) -> Tensor:
 #: ``model.scene_terms`` of a model that uses none of them (checkpoints from before they existed)
 SCENE_TERMS_OFF = {"clearance_weight": 0.0, "floor_weight": 0.0, "skate_weight": 0.0, "ground_frame": False,
                    "bev_input": False, "negatives": 0.0, "judge_weight": 0.0, "pace_weight": 0.0,
-                   "reach_weight": 0.0, "clearance_moves": "all", "path_terms_train": "all"}
+                   "reach_weight": 0.0, "clearance_moves": "all", "clearance_body_frames": 0,
+                   "path_terms_train": "all"}
 
 #: The critics that judge a motion against its scene, the ones that read scene negatives
 SCENE_CRITICS = ("proj", "context")
@@ -547,6 +548,12 @@ class SGMModule(L.LightningModule):
             # "path": the body is held where the pose generator put it, so the hinge moves the path
             Xc = X if st["clearance_moves"] == "all" else absolute(walk._replace(poses=fake.poses.detach()),
                                                                       sub["start_root"]).float()
+            nb = int(st["clearance_body_frames"]) if st["clearance_moves"] == "path" else 0
+            if nb > 0:
+                # the same values, but on the first frames the gradient reaches the poses too: a path
+                # that starts beside a box cannot walk a swinging knee out of it in time
+                Xall = X if path is None else absolute(walk, sub["start_root"]).float()
+                Xc = torch.cat([Xall[:, :nb], Xc[:, nb:]], 1)
             lc = clearance(Xc, sub, self.bev_spec, float(st["margin"]), float(st["radius"]))
             total = total + cw * lc
             logs["gen/clearance"] = lc.detach()

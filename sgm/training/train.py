@@ -331,6 +331,7 @@ def check_scene_terms(cfg: DictConfig) -> None:
     moves = OmegaConf.select(cfg, "model.scene_terms.clearance_moves", default="all")
     if moves not in ("all", "path"):
         raise ConfigError(f"model.scene_terms.clearance_moves: expected all or path, got {moves!r}")
+    get_checked(cfg, "model.scene_terms.clearance_body_frames", int, 0)
     separate = bool(OmegaConf.select(cfg, "ablation.separate", default=True))
     arch = OmegaConf.select(cfg, "model.arch", default="sgm")
     try:
