@@ -174,21 +174,31 @@ def test_extending_a_run_stopped_by_max_time_equals_the_longer_run(tiny_synth, t
     _assert_same_weights(full["checkpoint"], resumed["checkpoint"])
 
 
-def test_switching_the_mode_seeking_term_by_schedule_equals_switching_it_on_resume(tiny_synth, tmp_path):
-    """Round 14's P_divpath10 resumed a run at batch 800 with the term on the path alone; the recipe
-    writes that as two schedules (the motion term to 0, the path term from 0), which must be the same
-    run: a term at weight 0 stays out of the graph."""
-    common = SHORT_RUN
-    full = train(compose_cfg(tiny_synth, tmp_path / "a", *common, "max_batches=4", "model.loss.path_diversity_weight=1",
-                             "model.weight_schedules.diversity=[[1,1.0],[2,0.0]]",
-                             "model.weight_schedules.path_diversity=[[1,0.0],[2,1.0]]"))
+#: the clearance hinge on the path, within reach of every joint (5 m), for the body-frames switch
+_HINGE = ["model.scene_terms.clearance_weight=1", "model.scene_terms.margin=5", "model.scene_terms.clearance_moves=path"]
+
+
+@pytest.mark.parametrize("base, scheduled, resumed", [
+    # round 14's P_divpath10: the mode-seeking term moved from the motion to the path alone
+    ([], ["model.loss.path_diversity_weight=1", "model.weight_schedules.diversity=[[1,1.0],[2,0.0]]",
+          "model.weight_schedules.path_diversity=[[1,0.0],[2,1.0]]"],
+     ["model.loss.diversity_weight=0", "model.loss.path_diversity_weight=1"]),
+    # round 16's B_body8: the first frames' hinge moves the body from then on
+    (_HINGE, ["model.scene_terms.clearance_body_frames=8", "model.weight_schedules.clearance_body=[[1,0.0],[2,1.0]]"],
+     ["model.scene_terms.clearance_body_frames=8"]),
+], ids=["path_diversity", "clearance_body"])
+def test_switching_a_term_by_schedule_equals_switching_it_on_resume(tiny_synth, tmp_path, base, scheduled, resumed):
+    """The scene probes resumed a run at batch 800 with a term switched (rounds 14 and 16); the
+    recipe writes each switch as schedules, which must give the same run: a term at weight 0 stays
+    out of the graph, and no body frames route the hinge as clearance_body_frames=0 does."""
+    common = [*SHORT_RUN, *base]
+    full = train(compose_cfg(tiny_synth, tmp_path / "a", *common, "max_batches=4", *scheduled))
     train(compose_cfg(tiny_synth, tmp_path / "b", *common, "max_batches=2"))
-    switched = train(compose_cfg(tiny_synth, tmp_path / "b", *common, "max_batches=4", "ckpt_path=last",
-                                 "model.loss.diversity_weight=0", "model.loss.path_diversity_weight=1"))
+    switched = train(compose_cfg(tiny_synth, tmp_path / "b", *common, "max_batches=4", "ckpt_path=last", *resumed))
     _assert_same_weights(full["checkpoint"], switched["checkpoint"])
-    motion_only = train(compose_cfg(tiny_synth, tmp_path / "c", *common, "max_batches=4"))
+    unswitched = train(compose_cfg(tiny_synth, tmp_path / "c", *common, "max_batches=4"))
     with pytest.raises(AssertionError):  # and the switch changed the run
-        _assert_same_weights(full["checkpoint"], motion_only["checkpoint"])
+        _assert_same_weights(full["checkpoint"], unswitched["checkpoint"])
 
 
 def test_sample_shapes_and_diversity(tiny_synth, tmp_path):

@@ -574,11 +574,12 @@ def test_the_scene_judge_learns_real_against_turned_and_never_reads_a_fake(tiny_
 
 def test_the_scene_experiment_is_the_scene_probes_recipe():
     """experiment=cpu_budget_scene is the main job's recipe plus round 8's scene terms, round 13's
-    schedule and round 14's path term: the command lines docs/results/scene_probes.md records for
-    V_path100_pace, R_ramp10 (x1 -> x10 over batches 800-1,200) and P_divpath10 (the mode-seeking
-    term on the path alone from batch 800, x1 -> x10; in the two-schedule form
-    test_switching_the_mode_seeking_term_by_schedule_equals_switching_it_on_resume checks), and it
-    passes sgm-train's checks."""
+    schedule, round 14's path term and round 16's body frames: the command lines
+    docs/results/scene_probes.md records for V_path100_pace, R_ramp10 (x1 -> x10 over batches
+    800-1,200), P_divpath10 (the mode-seeking term on the path alone from batch 800, x1 -> x10) and
+    B_body8 (clearance_body_frames=8 from batch 800), the last two in the schedule form that
+    test_switching_a_term_by_schedule_equals_switching_it_on_resume checks, and it passes
+    sgm-train's checks."""
     from omegaconf import OmegaConf
 
     from sgm.config import compose
@@ -594,6 +595,8 @@ def test_the_scene_experiment_is_the_scene_probes_recipe():
                                 "model.loss.path_diversity_weight=1",
                                 "model.weight_schedules.diversity=[[799,1.0],[800,0.0]]",
                                 "model.weight_schedules.path_diversity=[[799,0.0],[800,1.0],[1200,10.0]]",
+                                "model.scene_terms.clearance_body_frames=8",
+                                "model.weight_schedules.clearance_body=[[799,0.0],[800,1.0]]",
                                 "max_batches=1600", "trainer.max_time=00:03:00:00", "data.root=data/synth_views"])
     assert OmegaConf.to_container(named) == OmegaConf.to_container(spelled)
     assert named.model.scene_terms != compose("train", ["experiment=cpu_budget"]).model.scene_terms

@@ -32,7 +32,8 @@ def test_bad_schedules_are_one_line(schedules, message):
 
 
 def test_every_schedule_has_its_key_in_the_yaml_and_scales_a_weight_there():
-    """The YAML's weight_schedules keys are SCALES' names, and each names a weight of the model config."""
+    """The YAML's weight_schedules keys are SCALES' names, and each names a weight of the model
+    config (or, for clearance_body, the frame count it scales)."""
     from omegaconf import OmegaConf
 
     from sgm.config import compose
@@ -41,7 +42,7 @@ def test_every_schedule_has_its_key_in_the_yaml_and_scales_a_weight_there():
     assert set(m["weight_schedules"]) == set(SCALES)
     for path in SCALES.values():
         group, key = path.split(".")
-        assert isinstance(m[group][key], float), path
+        assert isinstance(m[group][key], int if key.endswith("_frames") else float), path
 
 
 def test_sgm_train_refuses_a_bad_schedule_in_one_line(tiny_synth, tmp_path):

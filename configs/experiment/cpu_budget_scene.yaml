@@ -22,6 +22,10 @@
 # beside the hinge (the schedules below), spreads them to 0.40-0.43 m and lowers Motion FID (fid_parts
 # val 6.7 / 9.4 against 11.4 / 15.8, both seeds), at quick-val exact collision 0.07 / 0.13 against
 # 0.055 / 0.086 (on test 0.12 / 0.17 against 0.07 / 0.14); on the whole motion at x10 it doubled FID.
+# Round 16: the hinge of the first 8 generated frames moves the body too from batch 800 (a third to
+# a half of the val collisions were knees and ankles beside a box by frame 8): by frame 8 0.008 /
+# 0.008 of the val samples collide against 0.021 / 0.031, fid_parts val FID 6.8 / 7.8 against
+# 6.7 / 9.4; on test exact collision 0.084 / 0.109 against 0.120 / 0.173, FID 6.1 / 7.4.
 # None of this touches an 800-batch run, so the recipe trains to 1,600 batches on the `views`
 # benchmark (below; `make scene` builds that benchmark and its ERD bundle first):
 #   sgm-train experiment=cpu_budget_scene
@@ -41,7 +45,8 @@ model:
     floor_weight: 10.0
     skate_weight: 2.0
     clearance_weight: 100.0
-    clearance_moves: path    # the hinge moves the path around a box, the body is left to the pose critic
+    clearance_moves: path    # the hinge moves the path around a box, the body is left to the pose critic ...
+    clearance_body_frames: 8 # ... but for the first 8 frames (from batch 800, below: round 16)
     pace_weight: 5.0         # keeps the data's walking speed (the hinge is cheapest met by walking less)
     bev:
       signed: true           # the hinge pushes a joint deep inside a box out
@@ -49,3 +54,4 @@ model:
     clearance: [[800, 1.0], [1200, 10.0]]  # x1 -> x10 over batches 800-1,200, as the walk is learned (rounds 11-13)
     diversity: [[799, 1.0], [800, 0.0]]    # the term on the whole motion until batch 800 ...
     path_diversity: [[799, 0.0], [800, 1.0], [1200, 10.0]]  # ... then on the path, x1 -> x10 beside the hinge (round 14)
+    clearance_body: [[799, 0.0], [800, 1.0]]  # no body frames until batch 800, then 8 (round 16)

@@ -92,6 +92,7 @@ weight_schedules:          # beyond the paper: [[batch, factor], ...] scales a w
   skate: null
   pace: null
   reach: null
+  clearance_body: null     # scene_terms.clearance_body_frames (the factor rounded to whole frames)
 optim:
   lr: 2.0e-4               # generators + encoder
   lr_critic: null          # critics (null: lr)

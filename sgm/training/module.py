@@ -548,7 +548,8 @@ class SGMModule(L.LightningModule):
             # "path": the body is held where the pose generator put it, so the hinge moves the path
             Xc = X if st["clearance_moves"] == "all" else absolute(walk._replace(poses=fake.poses.detach()),
                                                                       sub["start_root"]).float()
-            nb = int(st["clearance_body_frames"]) if st["clearance_moves"] == "path" else 0
+            nb = st["clearance_body_frames"] if st["clearance_moves"] == "path" else 0
+            nb = round(self.weight("clearance_body", float(nb), logs)) if nb > 0 else 0
             if nb > 0:
                 # the same values, but on the first frames the gradient reaches the poses too: a path
                 # that starts beside a box cannot walk a swinging knee out of it in time

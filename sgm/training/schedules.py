@@ -28,10 +28,12 @@ from sgm.errors import ConfigError
 
 #: What each schedule of ``model.weight_schedules`` scales (keys under ``model``): the weights the
 #: generator step reads at every batch (the judge and the scene critics' negatives change what is
-#: built, so not them).
+#: built, so not them), and the count of first frames whose clearance hinge moves the body
+#: (rounded to a whole frame).
 SCALES = {"diversity": "loss.diversity_weight", "path_diversity": "loss.path_diversity_weight",
           "clearance": "scene_terms.clearance_weight", "floor": "scene_terms.floor_weight",
-          "skate": "scene_terms.skate_weight", "pace": "scene_terms.pace_weight", "reach": "scene_terms.reach_weight"}
+          "skate": "scene_terms.skate_weight", "pace": "scene_terms.pace_weight", "reach": "scene_terms.reach_weight",
+          "clearance_body": "scene_terms.clearance_body_frames"}
 
 Points = tuple[tuple[int, float], ...]
 
