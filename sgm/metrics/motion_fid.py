@@ -470,7 +470,7 @@ def reference_fid(bundle: ERDBundle, bundle_path: str | Path, root: str | Path, 
                              "seconds": time.perf_counter() - t0}
         except Exception as e:  # an unreadable or corrupted cache is rebuilt, never trusted
             log.warning("Motion FID reference cache %s is unreadable (%s): rebuilding it", path,
-                        str(e).splitlines()[0][:200] if str(e) else type(e).__name__)
+                        str(e).splitlines()[0][:500] if str(e) else type(e).__name__)
         fid = MotionFID(bundle, num_threads=num_threads, amp=amp)
     ref, _ = load_window_motions(root, "train", spec, max_windows=int(windows), seed=int(seed))
     x = torch.from_numpy(ref)
