@@ -37,8 +37,12 @@ scene: $(VENV)/.installed
 	$(BIN)/sgm-train data.root=$(SCENE_DATA) experiment=cpu_budget_scene run_dir=$(SCENE_RUN)
 	$(BIN)/sgm-eval ckpt=$(SCENE_RUN)/checkpoints/final.ckpt data.root=$(SCENE_DATA) max_windows=500
 
+# The suite on TEST_WORKERS pytest-xdist workers of one torch thread each (its tiny tensors gain
+# little from a second thread; a second process gains a core). --dist loadfile keeps each test
+# file on one worker, so that its module fixtures are built once. TEST_WORKERS=0: one process.
+TEST_WORKERS ?= 2
 test: $(VENV)/.installed
-	$(BIN)/pytest -q
+	OMP_NUM_THREADS=1 $(BIN)/pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 clean-data:
 	rm -rf data
