@@ -9,8 +9,8 @@ condition depth map (``sgm.data.ground``), and the gravity-aligned trajectory fr
   path`` the root-relative poses are held fixed in it (detached), so the hinge moves the path
   around an obstacle instead of lifting the hands over it (the body is left to the pose critic).
   ``clearance_body_frames: n`` lets the first n generated frames' hinge move the body as well
-  (same value, other gradient): about half the val collisions happen by frame 8, knees and ankles
-  beside a box that the start root stands next to (round 14).
+  (same value, other gradient): a third to a half of round 14's val collisions happened by frame
+  8, knees and ankles beside a box that the start root stands next to (round 16).
 * **what the path terms train** (``path_terms_train``): with ``trajectory_generator`` the path
   terms (clearance with ``clearance_moves: path``, pace, reach) read a second pass of the
   trajectory generator on the same latents from the condition with the scene feature detached
