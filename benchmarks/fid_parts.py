@@ -18,7 +18,7 @@ floor, hand distance from the root, lowest joint height above the floor) and whe
 sits (mean acceleration of the root path, of the root-relative ankles and of the hands).
 
     python benchmarks/fid_parts.py --ckpt runs/.../final.ckpt --data-root data/synth_views
-        [--split val] [--windows 300] [--samples 1] [--seed 0] [--erd BUNDLE] [--out PATH]
+        [--split val] [--windows 300] [--samples 1] [--seed 0] [--erd BUNDLE] [--weights ema|live] [--out PATH]
     python benchmarks/fid_parts.py --table "NAME=PATH.json" ...    # one markdown table of saved runs
 """
 
@@ -112,6 +112,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--reference-windows", type=int, default=4000, help="sgm-eval's reference_windows")
     p.add_argument("--erd", default=None, help="ERD bundle (default: the data root's, as sgm-eval)")
+    p.add_argument("--weights", choices=("ema", "live"), default="ema",
+                   help="sample the EMA copy (sgm-eval's choice) or the live generators, to see what averaging buys")
     p.add_argument("--out", default=None, help="write <out>.json")
     a = p.parse_args(argv)
     if a.table:
@@ -137,9 +139,12 @@ def main(argv: list[str] | None = None) -> dict:
     hands = [js.names.index(n) for n in js.names if "hand" in n.lower() or "wrist" in n.lower()]
     ankles = [js.names.index(n) for n in js.names if "ankle" in n.lower()]
     K, stats = a.samples, {k: [] for k in ("gen", "gt")}
+    if a.weights == "ema" and model.ema is None:
+        raise SystemExit(f"{a.ckpt}: the model keeps no EMA copy (model.ema.decay=0); use --weights live")
+    use_ema = a.weights == "ema"
     for s in range(0, len(idx), 32):
         batch = collate_windows([ds[i] for i in idx[s:s + 32]])
-        out = model.sample(batch, K, seed=a.seed + s, depth=False)
+        out = model.sample(batch, K, seed=a.seed + s, depth=False, use_ema=use_ema)
         rows = hybrids(out, batch, K)
         for k, X in rows.items():
             fids[k].update(X.float(), real=False)
@@ -155,7 +160,7 @@ def main(argv: list[str] | None = None) -> dict:
         fl = torch.cat([f for _, f in stats[k]]).float()
         st = _stats(X, fl, js.root, hands, ankles, float(model.fps))
         res["rows"][k].update({m: round(v, 3) for m, v in st.items()})
-    res.update({"ckpt": a.ckpt, "split": a.split, "windows": len(idx), "samples": K, "seed": a.seed,
+    res.update({"ckpt": a.ckpt, "weights": a.weights, "split": a.split, "windows": len(idx), "samples": K, "seed": a.seed,
                 "hand_joints": [js.names[i] for i in hands], "ankle_joints": [js.names[i] for i in ankles],
                 **run_record(argv, t0)})
     publish(res, a.out)

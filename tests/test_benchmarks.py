@@ -241,6 +241,10 @@ def test_fid_parts_puts_each_body_on_the_other_path_and_scores_gt_closest(tiny_c
         table([f"x={tmp_path / 'missing.json'}"])
     assert "jitter wrists" in table([f"tiny={tmp_path / 'parts.json'}"]).splitlines()[0]
     assert all(saved["rows"][k]["jitter_hands"] > 0 for k in ("gen", "gt"))
+    live = main(["--ckpt", tiny_ckpts["FullModelMG"], "--data-root", str(tiny_synth), "--windows", "12",
+                 "--reference-windows", "40", "--erd", str(tiny_erd), "--weights", "live"])
+    assert live["weights"] == "live" and saved["weights"] == "ema"
+    assert live["rows"]["gt"]["fid_ave"] == fid["gt"] and live["rows"]["gen"]["fid_ave"] != fid["gen"]
 
 
 def test_fid_parts_puts_the_jitter_where_it_is():
