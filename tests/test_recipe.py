@@ -208,6 +208,22 @@ def test_ema_update_tracks_the_live_generators(tiny_synth, tmp_path):
     assert all(p is not q for p in names for q in m.ema.parameters())
 
 
+@pytest.mark.parametrize("warmup, n, step", [(10, 0, 0.9), (10, 1790, 0.005), (10, 1000, 1 - 1001 / 1010),
+                                             (1, 0, 0.005), (1, 1000, 0.005)])
+def test_ema_warmup_sets_how_far_the_copy_moves(tiny_synth, tmp_path, warmup, n, step):
+    """After n batches the copy moves by 1 - d toward the live weights, d = min(decay, (1 + n) /
+    (warmup + n)): with the default warm-up 10 a decay of 0.995 holds only from batch 1,790 (at
+    1,000 the copy moves by 1 - 1001/1010); with warm-up 1 it holds from the first batch."""
+    cfg = compose_cfg(tiny_synth, tmp_path, "model.ema.decay=0.995", f"model.ema.warmup={warmup}")
+    m = make_module(cfg, make_datamodule(cfg), None)
+    live, avg = m.traj_gen.out.weight, m.ema["traj_gen"].out.weight
+    with torch.no_grad():
+        live.add_(1.0)
+    m.batches_seen = n
+    m.update_ema()
+    assert torch.allclose(avg, (live - 1.0) + step, atol=1e-6)  # the copy started at live - 1
+
+
 def test_recipe_trains_with_every_option_and_keeps_numbered_checkpoints(tiny_synth, tiny_erd, tmp_path):
     cfg = compose_cfg(tiny_synth, tmp_path, "max_batches=4", "checkpoint_every=2", "sample_sheet=false",
                       "trainer.val_check_interval=2", "trainer.limit_val_batches=1", "model.noise=every",

@@ -21,6 +21,10 @@ zero_out: true             # zero-initialised output heads: samples start standi
 pose_param: fk             # fk: bone directions, lengths of the initial pose (a departure) | free: joints (paper)
 ema:
   decay: 0.99              # > 0: an EMA copy of encoder + generators draws every sample outside training
+  warmup: 10               # after n batches the copy moves by d = min(decay, (1 + n) / (warmup + n)): a short
+                           # memory at first; it reaches decay at n = (warmup * decay - 1) / (1 - decay), batch
+                           # 890 for 0.99, 4,490 for 0.998 (so a higher decay does nothing in a shorter run);
+                           # 1: decay from the first batch
 hidden: 128
 joint_hidden: 160          # the one-stage (CSGN) generator: about the two-stage parameter budget
 alpha: 0.06                # max |velocity| per axis, metres/frame (0.06 m x 30 fps = 1.8 m/s)

@@ -27,12 +27,12 @@ arch it belongs to (``ablation.arch``, default sgm).
 Recipe options (``model``, each probed in docs/results/probes.md): ``noise`` (latent at every
 generator block), ``zero_out`` (zero-initialised output heads), ``pose_param`` (free | fk),
 ``critic.antialias`` (blur-pooled temporal downsampling), ``critic.pose_rich`` (velocity, bone
-length and trajectory inputs to D_pose), ``ema.decay`` (an EMA copy of encoder + generators used
-for every sample drawn outside training), ``loss.diversity_weight`` / ``diversity_tau`` (a
-mode-seeking term on two samples for each of half the batch's conditions; ``path_diversity_weight``
-the same on their root trajectories alone), ``loss.gp_every``
-(lazy penalty) and ``loss.context_frames`` (the context critic on a random evenly spaced subset
-of frames). Beyond the paper, off by default (``model.scene_terms``, sgm.training.scene_terms,
+length and trajectory inputs to D_pose), ``ema.decay`` / ``ema.warmup`` (an EMA copy of encoder +
+generators used for every sample drawn outside training), ``loss.diversity_weight`` /
+``diversity_tau`` (a mode-seeking term on two samples for each of half the batch's conditions;
+``path_diversity_weight`` the same on their root trajectories alone), ``loss.gp_every`` (lazy
+penalty) and ``loss.context_frames`` (the context critic on a random evenly spaced subset of
+frames). Beyond the paper, off by default (``model.scene_terms``, sgm.training.scene_terms,
 probed in docs/results/scene_probes.md): the gravity-aligned trajectory frame, the floor,
 clearance and skating terms, the bird's-eye obstacle input and the scene critics' negatives
 (real motions turned away from their path, ``scene_negatives``); ``model.critic.proj_depth``,
@@ -137,6 +137,9 @@ SCENE_TERMS_OFF = {"clearance_weight": 0.0, "floor_weight": 0.0, "skate_weight":
                    "reach_weight": 0.0, "clearance_moves": "all", "clearance_body_frames": 0,
                    "path_terms_train": "all"}
 
+#: ``model.ema.warmup`` of checkpoints from before it was an option
+EMA_WARMUP_BEFORE = 10.0
+
 #: The critics that judge a motion against its scene, the ones that read scene negatives
 SCENE_CRITICS = ("proj", "context")
 
@@ -188,6 +191,7 @@ class SGMModule(L.LightningModule):
         # EMA copy of everything that generates (Karras et al. 2018): sampled outside training
         # (generator_names, which reads bev_net: built above)
         self.ema_decay = float(m["ema"]["decay"])
+        self.ema_warmup = float(m["ema"].get("warmup", EMA_WARMUP_BEFORE))
         self.ema: nn.ModuleDict | None = None
         if self.ema_decay > 0:
             self.ema = nn.ModuleDict({n: copy.deepcopy(getattr(self, n)) for n in self.generator_names})
@@ -248,12 +252,12 @@ class SGMModule(L.LightningModule):
 
     @torch.no_grad()
     def update_ema(self) -> None:
-        """ema <- d * ema + (1 - d) * live, d = min(decay, (1 + n) / (10 + n)) after n batches (a
-        short warm-up so the copy does not drag the random initialisation along); buffers copied."""
+        """ema <- d * ema + (1 - d) * live, d = min(decay, (1 + n) / (warmup + n)) after n batches
+        (a warm-up so the copy does not drag the random initialisation along); buffers copied."""
         if self.ema is None:
             return
         n = self.batches_seen
-        d = min(self.ema_decay, (1.0 + n) / (10.0 + n))
+        d = min(self.ema_decay, (1.0 + n) / (self.ema_warmup + n))
         for name in self.generator_names:
             live, avg = getattr(self, name), self.ema[name]
             for pa, pl in zip(avg.parameters(), live.parameters()):
