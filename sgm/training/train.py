@@ -208,7 +208,7 @@ def validate_config(cfg: DictConfig) -> None:
         raise ConfigError(f"model.context.crop_size={cc} must lie in [1, data.crop_size={d.crop_size}]")
     if not 0 <= get_checked(cfg, "model.ema.decay", float) < 1:
         raise ConfigError(f"model.ema.decay must lie in [0, 1), got {m.ema.decay}")
-    get_checked(cfg, "model.ema.warmup", float, 1)
+    get_checked(cfg, "model.ema.warmup", int, 1)
     get_checked(cfg, "model.optim.n_critic", int, 1)
     get_checked(cfg, "model.optim.critic_warmup", int, 0)
     get_checked(cfg, "max_batches", int, 1, nullable=True)
