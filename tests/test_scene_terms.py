@@ -574,10 +574,11 @@ def test_the_scene_judge_learns_real_against_turned_and_never_reads_a_fake(tiny_
 
 def test_the_scene_experiment_is_the_scene_probes_recipe():
     """experiment=cpu_budget_scene is the main job's recipe plus round 8's scene terms, round 13's
-    schedule, round 14's path term and round 16's body frames: the command lines
+    schedule, round 14's path term, round 16's body frames and round 17's EMA decay: the command lines
     docs/results/scene_probes.md records for V_path100_pace, R_ramp10 (x1 -> x10 over batches
-    800-1,200), P_divpath10 (the mode-seeking term on the path alone from batch 800, x1 -> x10) and
-    B_body8 (clearance_body_frames=8 from batch 800), the last two in the schedule form that
+    800-1,200), P_divpath10 (the mode-seeking term on the path alone from batch 800, x1 -> x10),
+    B_body8 (clearance_body_frames=8 from batch 800) and E_ema995 (model.ema.decay=0.995), the
+    path term and body frames in the schedule form that
     test_switching_a_term_by_schedule_equals_switching_it_on_resume checks, and it passes
     sgm-train's checks."""
     from omegaconf import OmegaConf
@@ -597,6 +598,7 @@ def test_the_scene_experiment_is_the_scene_probes_recipe():
                                 "model.weight_schedules.path_diversity=[[799,0.0],[800,1.0],[1200,10.0]]",
                                 "model.scene_terms.clearance_body_frames=8",
                                 "model.weight_schedules.clearance_body=[[799,0.0],[800,1.0]]",
+                                "model.ema.decay=0.995",
                                 "max_batches=1600", "trainer.max_time=00:03:00:00", "data.root=data/synth_views"])
     assert OmegaConf.to_container(named) == OmegaConf.to_container(spelled)
     assert named.model.scene_terms != compose("train", ["experiment=cpu_budget"]).model.scene_terms
