@@ -26,11 +26,12 @@
 # a half of the val collisions were knees and ankles beside a box by frame 8): by frame 8 0.008 /
 # 0.008 of the val samples collide against 0.021 / 0.031, fid_parts val FID 6.8 / 7.8 against
 # 6.7 / 9.4; on test exact collision 0.084 / 0.109 against 0.120 / 0.173, FID 6.1 / 7.4.
-# Round 17: the EMA copy at decay 0.995 (below): with the warm-up rule its step follows (1 + n) / (10 + n)
-# from 0.989 at batch 800 to 0.994 at 1,600 instead of a flat 0.99 after batch 890; the live weights are
-# the same (the copy never feeds back), fid_parts val FID 6.4 / 7.6 against 6.8 / 7.8, on test FID
-# 5.8 / 7.0 against 6.1 / 7.4 at the same collisions (another view 2.95x / 1.96x, was 3.16x / 2.13x). A flat 0.998 (warmup 1) lowered FID more but
-# collided twice as often on val: it still averages the weights from before batch 800.
+# Round 17: the EMA copy at decay 0.995 (below): under the warm-up rule its decay follows
+# (1 + n) / (10 + n), 0.989 at batch 800 to 0.994 at 1,600, instead of a flat 0.99 after batch 890;
+# the live weights are the same (the copy never feeds back); fid_parts val FID 6.4 / 7.6 against
+# 6.8 / 7.8, on test FID 5.8 / 7.0 against 6.1 / 7.4 at the same collisions (another view's image
+# 2.95x / 1.96x, was 3.16x / 2.13x). A flat 0.998 (warmup 1) lowered FID more but collided twice as
+# often on val: it still averages the weights from before batch 800.
 # None of this touches an 800-batch run, so the recipe trains to 1,600 batches on the `views`
 # benchmark (below; `make scene` builds that benchmark and its ERD bundle first):
 #   sgm-train experiment=cpu_budget_scene
