@@ -124,6 +124,9 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(1)
     t0 = time.time()
     model = load_model(a.ckpt)
+    if a.weights == "ema" and model.ema is None:  # before the reference statistics are computed
+        raise SystemExit(f"{a.ckpt}: the model keeps no EMA copy (model.ema.decay=0); use --weights live")
+    use_ema = a.weights == "ema"
     hp = model.hparams
     root = DataRoot.open(a.data_root)
     path = Path(a.erd) if a.erd else default_bundle_path(root)
@@ -139,9 +142,6 @@ def main(argv: list[str] | None = None) -> dict:
     hands = [js.names.index(n) for n in js.names if "hand" in n.lower() or "wrist" in n.lower()]
     ankles = [js.names.index(n) for n in js.names if "ankle" in n.lower()]
     K, stats = a.samples, {k: [] for k in ("gen", "gt")}
-    if a.weights == "ema" and model.ema is None:
-        raise SystemExit(f"{a.ckpt}: the model keeps no EMA copy (model.ema.decay=0); use --weights live")
-    use_ema = a.weights == "ema"
     for s in range(0, len(idx), 32):
         batch = collate_windows([ds[i] for i in idx[s:s + 32]])
         out = model.sample(batch, K, seed=a.seed + s, depth=False, use_ema=use_ema)
