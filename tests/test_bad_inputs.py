@@ -92,6 +92,7 @@ CASES = [
     Case("sgm-train", "config", "model.ema.decay=nan", "model.ema.decay: expected a finite number, got nan", "NaN EMA decay (was: the EMA silently off)"),
     Case("sgm-train", "config", "model.ema.decay=1", "model.ema.decay must lie in [0, 1), got 1", "an EMA decay of 1 (a copy that never moves)"),
     Case("sgm-train", "config", "model.ema.warmup=0", "model.ema.warmup must be >= 1", "an EMA warm-up of 0 (a first step past the live weights)"),
+    Case("sgm-train", "config", "model.ema.start=-1", "model.ema.start must be >= 0", "a negative EMA restart batch"),
     Case("sgm-train", "config", "+trainer.gradient_clip_val=nan", "trainer.gradient_clip_val: expected a finite number, got nan", "NaN for a Trainer argument"),
     Case("sgm-train", "config", "last_checkpoint_minutes=-1", "last_checkpoint_minutes must be >= 0", "a negative checkpoint interval"),
     Case("sgm-train", "config", "data.batch_size=1", "data.batch_size must be >= 2", "a batch of one window (was: batch norm failed at the first step)"),

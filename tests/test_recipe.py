@@ -208,13 +208,19 @@ def test_ema_update_tracks_the_live_generators(tiny_synth, tmp_path):
     assert all(p is not q for p in names for q in m.ema.parameters())
 
 
-@pytest.mark.parametrize("warmup, n, step", [(10, 0, 0.9), (10, 1790, 0.005), (10, 1000, 1 - 1001 / 1010),
-                                             (1, 0, 0.005), (1, 1000, 0.005)])
-def test_ema_warmup_sets_how_far_the_copy_moves(tiny_synth, tmp_path, warmup, n, step):
+@pytest.mark.parametrize("warmup, start, n, step", [
+    (10, 0, 0, 0.9), (10, 0, 1790, 0.005), (10, 0, 1000, 1 - 1001 / 1010), (1, 0, 0, 0.005), (1, 0, 1000, 0.005),
+    (10, 1200, 1000, 1 - 1001 / 1010),  # before the restart: the rule as without it
+    (10, 1200, 1200, 1.0),  # at the restart: the copy is the live weights
+    (10, 1200, 1201, 1 - 2 / 11), (2, 1200, 1300, 1 - 101 / 102),  # after it: n counts from the restart
+])
+def test_ema_warmup_sets_how_far_the_copy_moves(tiny_synth, tmp_path, warmup, start, n, step):
     """After n batches the copy moves by 1 - d toward the live weights, d = min(decay, (1 + n) /
     (warmup + n)): with the default warm-up 10 a decay of 0.995 holds only from batch 1,790 (at
-    1,000 the copy moves by 1 - 1001/1010); with warm-up 1 it holds from the first batch."""
-    cfg = compose_cfg(tiny_synth, tmp_path, "model.ema.decay=0.995", f"model.ema.warmup={warmup}")
+    1,000 the copy moves by 1 - 1001/1010); with warm-up 1 it holds from the first batch. With
+    ``ema.start`` the copy is reset at that batch and n counts the batches since."""
+    cfg = compose_cfg(tiny_synth, tmp_path, "model.ema.decay=0.995", f"model.ema.warmup={warmup}",
+                      f"model.ema.start={start}")
     m = make_module(cfg, make_datamodule(cfg), None)
     live, avg = m.traj_gen.out.weight, m.ema["traj_gen"].out.weight
     with torch.no_grad():
@@ -222,6 +228,29 @@ def test_ema_warmup_sets_how_far_the_copy_moves(tiny_synth, tmp_path, warmup, n,
     m.batches_seen = n
     m.update_ema()
     assert torch.allclose(avg, (live - 1.0) + step, atol=1e-6)  # the copy started at live - 1
+
+
+@pytest.mark.parametrize("saved_start, start, ok", [(0, 3, True), (0, 2, False), (2, 2, True), (0, 0, True)])
+def test_resume_refuses_an_ema_restart_the_checkpoint_is_past(tiny_synth, tmp_path, saved_start, start, ok):
+    """A copy that restarts at batch s cannot be rebuilt from a checkpoint of batch >= s whose copy
+    did not restart there: refused in one line, before any work."""
+    from omegaconf import OmegaConf
+
+    from sgm.errors import ConfigError
+    from sgm.training.train import check_resume_file
+
+    cfg = compose_cfg(tiny_synth, tmp_path, f"model.ema.start={saved_start}")
+    m = make_module(cfg, make_datamodule(cfg), None)
+    m.batches_seen = 2
+    state = {"state_dict": m.state_dict(), "hyper_parameters": OmegaConf.to_container(OmegaConf.create(dict(m.hparams)))}
+    m.on_save_checkpoint(state)
+    torch.save(state, tmp_path / "b2.ckpt")
+    cfg = compose_cfg(tiny_synth, tmp_path, f"model.ema.start={start}", f"ckpt_path={tmp_path / 'b2.ckpt'}")
+    if ok:
+        check_resume_file(cfg)
+    else:
+        with pytest.raises(ConfigError, match=r"model.ema.start=2: ckpt_path=.* is of batch 2 .* before batch 2"):
+            check_resume_file(cfg)
 
 
 def test_recipe_trains_with_every_option_and_keeps_numbered_checkpoints(tiny_synth, tiny_erd, tmp_path):

@@ -25,6 +25,8 @@ ema:
                            # memory at first; it reaches decay at n = (warmup * decay - 1) / (1 - decay), batch
                            # 890 for 0.99, 4,490 for 0.998 (so a higher decay does nothing in a shorter run);
                            # 1: decay from the first batch
+  start: 0                 # > 0: the copy restarts from the live weights after this batch and n counts
+                           # from there, so it averages nothing from before (e.g. before a schedule ends)
 hidden: 128
 joint_hidden: 160          # the one-stage (CSGN) generator: about the two-stage parameter budget
 alpha: 0.06                # max |velocity| per axis, metres/frame (0.06 m x 30 fps = 1.8 m/s)

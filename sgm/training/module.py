@@ -192,6 +192,7 @@ class SGMModule(L.LightningModule):
         # (generator_names, which reads bev_net: built above)
         self.ema_decay = float(m["ema"]["decay"])
         self.ema_warmup = float(m["ema"].get("warmup", EMA_WARMUP_BEFORE))
+        self.ema_start = int(m["ema"].get("start", 0))
         self.ema: nn.ModuleDict | None = None
         if self.ema_decay > 0:
             self.ema = nn.ModuleDict({n: copy.deepcopy(getattr(self, n)) for n in self.generator_names})
@@ -253,11 +254,17 @@ class SGMModule(L.LightningModule):
     @torch.no_grad()
     def update_ema(self) -> None:
         """ema <- d * ema + (1 - d) * live, d = min(decay, (1 + n) / (warmup + n)) after n batches
-        (a warm-up so the copy does not drag the random initialisation along); buffers copied."""
+        (a warm-up so the copy does not drag the random initialisation along); buffers copied.
+
+        With ``ema.start`` s > 0 the copy is reset to the live weights after batch s and n counts
+        the batches since then, so the copy averages no weights from before s (e.g. from before
+        the end of a weight schedule)."""
         if self.ema is None:
             return
-        n = self.batches_seen
-        d = min(self.ema_decay, (1.0 + n) / (self.ema_warmup + n))
+        n, s = self.batches_seen, self.ema_start
+        if 0 < s <= n:
+            n -= s
+        d = 0.0 if 0 < s == self.batches_seen else min(self.ema_decay, (1.0 + n) / (self.ema_warmup + n))
         for name in self.generator_names:
             live, avg = getattr(self, name), self.ema[name]
             for pa, pl in zip(avg.parameters(), live.parameters()):
