@@ -55,6 +55,35 @@ def test_train_flops_parts_add_up_to_a_real_step(tiny_synth, tmp_path):
     assert "| **step**" in md.read_text()
 
 
+def test_erd_flops_counts_the_lstm_it_times(tiny_erd, tmp_path):
+    """benchmarks/erd_flops.py: the unrolled LSTM it counts is the extractor's own function, a
+    forward counts the matmuls of every frame and layer (gates: 2 (in + hidden) 4 hidden), a step
+    three times that less what the backward skips, and the bundle's total and its lower bound follow from the rows."""
+    from erd_flops import UnrolledLSTM, step_flops
+
+    from sgm.metrics.erd import ERD
+
+    m = ERD(12, enc=8, lstm=16, layers=2, dec=(8, 4))
+    x = torch.randn(3, 5, 8)
+    torch.testing.assert_close(UnrolledLSTM(m.lstm)(x)[0], m.lstm(x)[0])
+    widths = {"enc": 128, "lstm": 256, "layers": 2, "dec": [128, 64]}
+    per_frame = 2 * (60 * 128 + 128 * 128 + (128 + 256) * 1024 + (256 + 256) * 1024 + 256 * 128 + 128 * 64 + 64 * 60)
+    assert step_flops(widths, 60, 4, 9, backward=False) == 4 * 8 * per_frame
+    # backward: twice the forward, less the input's gradient (60 -> 128 a frame) and the zero
+    # initial state's (256 -> 1024 a layer and clip); the count is exact to within a few flops
+    skipped = 2 * 60 * 128 * 4 * 8 + 2 * (2 * 256 * 1024) * 4
+    assert step_flops(widths, 60, 4, 9) == pytest.approx(3 * 4 * 8 * per_frame - skipped, rel=1e-4)
+    out = tmp_path / "erd_flops.json"
+    r = subprocess.run([sys.executable, str(REPO / "benchmarks" / "erd_flops.py"), "--bundle", str(tiny_erd),
+                        "--steps", "1", "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads(out.read_text())
+    assert [e["clip_len"] for e in res["extractors"]] == [16, 32]
+    assert res["bundle_gflop"] == pytest.approx(sum(e["gflop"] for e in res["extractors"]), abs=0.2)
+    assert res["lower_bound_s_at_2thread_peak"] == pytest.approx(
+        res["bundle_gflop"] / res["peak_fp32_2threads_gflop_per_s"], rel=0.05, abs=0.1)
+
+
 def test_collision_speed_compares_with_an_old_revision_on_the_same_motions():
     """benchmarks/collision_speed.py --old: the old revision's metric runs on the same inputs and
     the counts are compared (HEAD's: the same counts by construction, so any mismatch is the
