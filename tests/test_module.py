@@ -186,11 +186,15 @@ _HINGE = ["model.scene_terms.clearance_weight=1", "model.scene_terms.margin=5", 
     # round 16's B_body8: the first frames' hinge moves the body from then on
     (_HINGE, ["model.scene_terms.clearance_body_frames=8", "model.weight_schedules.clearance_body=[[1,0.0],[2,1.0]]"],
      ["model.scene_terms.clearance_body_frames=8"]),
-], ids=["path_diversity", "clearance_body"])
+    # round 18's E_swa1200: the EMA copy restarts after batch 2 (a resume at that batch restarts it on loading)
+    ([], ["model.ema.start=2", "model.ema.warmup=2"], ["model.ema.start=2", "model.ema.warmup=2"]),
+], ids=["path_diversity", "clearance_body", "ema_start"])
 def test_switching_a_term_by_schedule_equals_switching_it_on_resume(tiny_synth, tmp_path, base, scheduled, resumed):
     """The scene probes resumed a run at batch 800 with a term switched (rounds 14 and 16); the
     recipe writes each switch as schedules, which must give the same run: a term at weight 0 stays
-    out of the graph, and no body frames route the hinge as clearance_body_frames=0 does."""
+    out of the graph, and no body frames route the hinge as clearance_body_frames=0 does. The same
+    for an EMA restart resumed at its batch (the copy of the first batches, with the default
+    warm-up, is discarded)."""
     common = [*SHORT_RUN, *base]
     full = train(compose_cfg(tiny_synth, tmp_path / "a", *common, "max_batches=4", *scheduled))
     train(compose_cfg(tiny_synth, tmp_path / "b", *common, "max_batches=2"))

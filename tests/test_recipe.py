@@ -230,10 +230,12 @@ def test_ema_warmup_sets_how_far_the_copy_moves(tiny_synth, tmp_path, warmup, st
     assert torch.allclose(avg, (live - 1.0) + step, atol=1e-6)  # the copy started at live - 1
 
 
-@pytest.mark.parametrize("saved_start, start, ok", [(0, 3, True), (0, 2, False), (2, 2, True), (0, 0, True)])
+@pytest.mark.parametrize("saved_start, start, ok", [(0, 3, True), (0, 2, True), (0, 1, False), (1, 1, True),
+                                                     (0, 0, True)])
 def test_resume_refuses_an_ema_restart_the_checkpoint_is_past(tiny_synth, tmp_path, saved_start, start, ok):
-    """A copy that restarts at batch s cannot be rebuilt from a checkpoint of batch >= s whose copy
-    did not restart there: refused in one line, before any work."""
+    """A copy that restarts after batch s cannot be rebuilt from a checkpoint of a later batch whose
+    copy did not restart there: refused in one line, before any work (at batch s itself the copy
+    restarts on loading: tests/test_module.py)."""
     from omegaconf import OmegaConf
 
     from sgm.errors import ConfigError
@@ -249,7 +251,7 @@ def test_resume_refuses_an_ema_restart_the_checkpoint_is_past(tiny_synth, tmp_pa
     if ok:
         check_resume_file(cfg)
     else:
-        with pytest.raises(ConfigError, match=r"model.ema.start=2: ckpt_path=.* is of batch 2 .* before batch 2"):
+        with pytest.raises(ConfigError, match=r"model.ema.start=1: ckpt_path=.* is of batch 2 .* of batch 1 or before"):
             check_resume_file(cfg)
 
 

@@ -236,6 +236,12 @@ class SGMModule(L.LightningModule):
         if s is None:
             raise ValueError("not an SGM checkpoint: it has no 'sgm_state'")
         self.batches_seen = int(s["batches_seen"])
+        if self.ema is not None and 0 < self.ema_start == self.batches_seen:
+            # the restart happened at the end of this very batch in a run that had the option from
+            # the start (its copy is the live weights here): a run resumed at it restarts here too
+            sd = checkpoint["state_dict"]
+            for k in [k for k in sd if k.startswith("ema.")]:
+                sd[k] = sd[k[len("ema."):]].clone()
         self._critic_steps = int(s.get("critic_steps", 0))
         self._noise_state, self._noise = s["noise"], None
 

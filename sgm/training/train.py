@@ -292,13 +292,13 @@ def check_resume_file(cfg: DictConfig) -> None:
         diff = sorted(k for k in set(was) | set(want) if was.get(k) != want.get(k))
         raise ConfigError(f"ckpt_path={p} is a checkpoint of ablation={was.get('name')}, not "
                           f"ablation={want.get('name')} (differs in {', '.join(diff)})")
-    # a copy restarted at batch s cannot be rebuilt from a checkpoint past s whose copy did not restart
+    # a copy restarted after batch s cannot be rebuilt from a checkpoint past s whose copy did not restart
     start = int(OmegaConf.select(cfg, "model.ema.start", default=0) or 0)
     seen = (state.get("sgm_state") or {}).get("batches_seen")
     ema_was = ((hp.get("model") or {}).get("ema") or {}) if isinstance(hp.get("model"), dict) else {}
-    if start > 0 and isinstance(seen, int) and seen >= start and int(ema_was.get("start", 0)) != start:
+    if start > 0 and isinstance(seen, int) and seen > start and int(ema_was.get("start", 0)) != start:
         raise ConfigError(f"model.ema.start={start}: ckpt_path={p} is of batch {seen} and its EMA copy did not "
-                          f"restart at batch {start}; resume from a checkpoint before batch {start}")
+                          f"restart at batch {start}; resume from a checkpoint of batch {start} or before")
 
 
 def _load_resume(p: Path) -> dict:
