@@ -58,7 +58,8 @@ def test_train_flops_parts_add_up_to_a_real_step(tiny_synth, tmp_path):
 def test_erd_flops_counts_the_lstm_it_times(tiny_erd, tmp_path):
     """benchmarks/erd_flops.py: the unrolled LSTM it counts is the extractor's own function, a
     forward counts the matmuls of every frame and layer (gates: 2 (in + hidden) 4 hidden), a step
-    three times that less what the backward skips, and the bundle's total and its lower bound follow from the rows."""
+    three times that less what the backward skips, and the bundle's total and its lower bound
+    follow from the rows."""
     from erd_flops import UnrolledLSTM, step_flops
 
     from sgm.metrics.erd import ERD
