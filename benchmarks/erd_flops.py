@@ -41,7 +41,7 @@ from torch.utils.flop_counter import FlopCounterMode
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
-from train_flops import matmul_peak  # noqa: E402
+from train_flops import matmul_peak, matmul_rate  # noqa: E402
 
 from sgm.metrics.erd import ERD, load_erd_bundle, torch_threads  # noqa: E402
 
@@ -108,19 +108,6 @@ def step_seconds(widths: dict, in_dim: int, batch: int, clip_len: int, steps: in
     return statistics.median(times)
 
 
-def gemm_rate(m: int, k: int, n: int, reps: int = 200) -> float:
-    """GFLOP/s of an (m x k) @ (k x n) matmul, the best of ``reps``."""
-    a, b = torch.randn(m, k), torch.randn(k, n)
-    for _ in range(5):
-        a @ b
-    best = float("inf")
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        a @ b
-        best = min(best, time.perf_counter() - t0)
-    return 2 * m * k * n / best / 1e9
-
-
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--bundle", required=True, help="an ERD bundle (its metadata says what its training did)")
@@ -147,7 +134,7 @@ def main(argv=None) -> dict:
             flops += (epochs + 1) * step_flops(widths, in_dim, min(256, n), L, backward=False)  # probe
             sec = step_seconds(widths, in_dim, bs, L, args.steps)
             per_step = step_flops(widths, in_dim, bs, L)
-            gate = gemm_rate(bs, widths["lstm"] + widths["enc"], 4 * widths["lstm"])
+            gate = matmul_rate(bs, widths["lstm"] + widths["enc"], 4 * widths["lstm"], reps=200, warmup=5)
             rows.append({"clip_len": L, "clips": n, "batch": bs, "steps": steps, "gflop": round(flops / 1e9, 1),
                          "step_s": round(sec, 5), "gflop_per_s": round(per_step / sec / 1e9, 1),
                          "share_of_1thread_peak": round(per_step / sec / 1e9 / peak1, 3),

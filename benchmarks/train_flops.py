@@ -72,17 +72,23 @@ class CountFlops(TorchDispatchMode):
         return sum(self.by_op.values())
 
 
-def matmul_peak(dtype: torch.dtype, n: int = 2048, reps: int = 10) -> float:
-    """GFLOP/s of an n x n matmul (the best of ``reps``)."""
-    a, b = torch.randn(n, n).to(dtype), torch.randn(n, n).to(dtype)
-    for _ in range(2):
+def matmul_rate(m: int, k: int, n: int, dtype: torch.dtype = torch.float32, reps: int = 10,
+                warmup: int = 2) -> float:
+    """GFLOP/s of an (m x k) @ (k x n) matmul: the best of ``reps`` after ``warmup``."""
+    a, b = torch.randn(m, k).to(dtype), torch.randn(k, n).to(dtype)
+    for _ in range(warmup):
         a @ b
     best = float("inf")
     for _ in range(reps):
         t0 = time.perf_counter()
         a @ b
         best = min(best, time.perf_counter() - t0)
-    return 2 * n**3 / best / 1e9
+    return 2 * m * k * n / best / 1e9
+
+
+def matmul_peak(dtype: torch.dtype, n: int = 2048, reps: int = 10) -> float:
+    """GFLOP/s of an n x n matmul (the best of ``reps``)."""
+    return matmul_rate(n, n, n, dtype, reps)
 
 
 def _requires(params, flag: bool) -> None:
