@@ -129,11 +129,10 @@ def main(argv=None) -> dict:
             L, n, bs = int(L_key), int(h["num_clips"]), int(h["batch_size"])
             steps = epochs * math.ceil(n / bs)
             full, last = divmod(n, bs)  # an epoch: full batches and one short one
-            flops = epochs * (full * step_flops(widths, in_dim, bs, L)
-                              + (step_flops(widths, in_dim, last, L) if last else 0))
+            per_step = step_flops(widths, in_dim, bs, L)
+            flops = epochs * (full * per_step + (step_flops(widths, in_dim, last, L) if last else 0))
             flops += (epochs + 1) * step_flops(widths, in_dim, min(256, n), L, backward=False)  # probe
             sec = step_seconds(widths, in_dim, bs, L, args.steps)
-            per_step = step_flops(widths, in_dim, bs, L)
             gate = matmul_rate(bs, widths["lstm"] + widths["enc"], 4 * widths["lstm"], reps=200, warmup=5)
             rows.append({"clip_len": L, "clips": n, "batch": bs, "steps": steps, "gflop": round(flops / 1e9, 1),
                          "step_s": round(sec, 5), "gflop_per_s": round(per_step / sec / 1e9, 1),
