@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from sgm.errors import ConfigError
-from sgm.training.schedules import SCALES, check_schedules, factor_at
+from sgm.training.schedules import FALLBACK, SCALES, base_value, check_schedules, factor_at
 
 
 def test_a_schedule_is_linear_between_its_points_and_flat_outside():
@@ -33,7 +33,8 @@ def test_bad_schedules_are_one_line(schedules, message):
 
 def test_every_schedule_has_its_key_in_the_yaml_and_scales_a_weight_there():
     """The YAML's weight_schedules keys are SCALES' names, and each names a weight of the model
-    config (or, for clearance_body, the frame count it scales)."""
+    config (or, for clearance_body, the frame count it scales; for lr_critic a rate that may be null,
+    standing for optim.lr)."""
     from omegaconf import OmegaConf
 
     from sgm.config import compose
@@ -42,7 +43,9 @@ def test_every_schedule_has_its_key_in_the_yaml_and_scales_a_weight_there():
     assert set(m["weight_schedules"]) == set(SCALES)
     for path in SCALES.values():
         group, key = path.split(".")
-        assert isinstance(m[group][key], int if key.endswith("_frames") else float), path
+        value = m[group][key] if m[group][key] is not None or path not in FALLBACK else base_value(m, path)
+        assert isinstance(value, int if key.endswith("_frames") else float), path
+    assert base_value(m, "optim.lr_critic") == m["optim"]["lr"] > 0
 
 
 def test_sgm_train_refuses_a_bad_schedule_in_one_line(tiny_synth, tmp_path):
@@ -109,3 +112,34 @@ def test_the_mode_seeking_weight_follows_its_schedule(tiny_synth, tmp_path):
     assert torch.allclose(l0["gen/diversity"], l1["gen/diversity"]) and float(l0["gen/diversity"]) > 0
     # logs hold -term (the spread); the total holds weight * term
     assert torch.allclose(t1 - t0, 0.75 * l0["gen/diversity"], atol=1e-5)
+
+
+@pytest.mark.parametrize("name, frozen, moving", [("lr", "gen", "critics."), ("lr_critic", "critics.", "gen")])
+def test_a_learning_rate_schedule_sets_the_rate_of_each_step(tiny_synth, tmp_path, name, frozen, moving):
+    """A rate scheduled to 0 after batch 2: four batches leave that optimiser's weights where two
+    left them (Adam moves nothing at rate 0), while the other's keep training; the factor is
+    logged and the rate the optimiser holds is the configured one times the factor."""
+    from helpers import compose_cfg
+
+    from sgm.training.train import train
+
+    common = ["ablation=mdpc", "trainer.limit_val_batches=0", "sample_sheet=false", "model.optim.n_critic=1",
+              f"model.weight_schedules.{name}=[[1,1.0],[2,0.0]]"]
+    two = train(compose_cfg(tiny_synth, tmp_path / "a", *common, "max_batches=2"))
+    four = train(compose_cfg(tiny_synth, tmp_path / "b", *common, "max_batches=4"))
+    a = torch.load(two["checkpoint"], weights_only=False)
+    b = torch.load(four["checkpoint"], weights_only=False)
+    held = moved = 0
+    for k, v in a["state_dict"].items():
+        if k.startswith("ema.") or not v.is_floating_point() or k.endswith(("running_mean", "running_var")):
+            continue
+        group = "critics." if k.startswith(("critics.", "judge.")) else "gen"
+        same = torch.equal(v, b["state_dict"][k])
+        if group == frozen:
+            assert same, k
+            held += 1
+        elif not same:
+            moved += 1
+    assert held > 0 and moved > 0
+    rates = [g["lr"] for g in b["optimizer_states"][0 if name == "lr" else 1]["param_groups"]]
+    assert rates == [0.0] * len(rates)

@@ -99,6 +99,8 @@ weight_schedules:          # beyond the paper: [[batch, factor], ...] scales a w
   pace: null
   reach: null
   clearance_body: null     # scene_terms.clearance_body_frames (the factor rounded to whole frames)
+  lr: null                 # optim.lr: the generators' and encoder's learning rate, set before each step
+  lr_critic: null          # optim.lr_critic (optim.lr where that is null): the critics'
 optim:
   lr: 2.0e-4               # generators + encoder
   lr_critic: null          # critics (null: lr)

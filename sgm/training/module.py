@@ -60,7 +60,7 @@ from torch import Tensor, nn
 
 from sgm.data.ground import BevSpec
 from sgm.training.losses import berhu_loss, critic_loss, generator_loss, gradient_penalty
-from sgm.training.schedules import check_schedules, factor_at
+from sgm.training.schedules import SCALES, base_value, check_schedules, factor_at
 from sgm.training.scene_terms import (BevInput, bev_patch, check_path_terms_train, clearance, floor_contact,
                                       foot_skating, ground_velocities, pace, reach, turned_negatives)
 from sgm.metrics.diversity import apd
@@ -484,6 +484,17 @@ class SGMModule(L.LightningModule):
             logs[f"schedule/{name}"] = torch.tensor(f)
         return base * f
 
+    def schedule_lrs(self, opt_g, opt_d, logs: dict[str, Tensor]) -> None:
+        """This batch's learning rates where ``model.weight_schedules.lr`` / ``lr_critic`` are set
+        (the configured rate times the factor, logged as ``schedule/lr``); unscheduled rates are
+        left as the optimisers hold them."""
+        for name, opt in (("lr", opt_g), ("lr_critic", opt_d)):
+            if opt is None or name not in self.weight_schedules:
+                continue
+            lr = self.weight(name, base_value(self.hparams, SCALES[name]), logs)
+            for group in opt.optimizer.param_groups:
+                group["lr"] = lr
+
     def generator_objective(self, batch: dict[str, Tensor], enc, cond: Condition,
                             logs: dict[str, Tensor]) -> Tensor:
         """Weighted -E[D(fake)] over enabled critics (+ berHu depth loss with D)."""
@@ -598,6 +609,8 @@ class SGMModule(L.LightningModule):
         """The deterministic predictor's batch: one optimiser step on the regression loss (+ berHu
         with D); no latent, no critic."""
         opt_g = self.optimizers()
+        logs: dict[str, Tensor] = {}
+        self.schedule_lrs(opt_g, None, logs)
         r = (self.hparams.loss or {}).get("regression") or {}
         enc = self.encoder(batch["rgb"])
         enc = enc._replace(feature=self.scene_feature(enc.feature, batch))
@@ -605,7 +618,7 @@ class SGMModule(L.LightningModule):
         lt, lp = regression_loss(fake, real_motion(batch), str(r.get("kind", "l1")), float(r.get("traj_weight", 1.0)),
                                  float(r.get("pose_weight", 1.0)))
         total = lt + lp
-        logs = {"reg/traj": lt.detach(), "reg/pose": lp.detach()}
+        logs.update({"reg/traj": lt.detach(), "reg/pose": lp.detach()})
         if self.flags["depth"]:
             ld = berhu_loss(enc.depth.float(), batch["depth"], mask=batch["depth"] > 0)
             total = total + float(self.hparams.loss["berhu_weight"]) * ld
@@ -631,6 +644,7 @@ class SGMModule(L.LightningModule):
         depth_det = enc.depth.detach() if enc.depth is not None else None
         cond = self._context(batch, enc.feature.detach(), depth_det)
         logs: dict[str, Tensor] = {}
+        self.schedule_lrs(opt_g, opt_d, logs)
 
         self.toggle_optimizer(opt_d)
         for _ in range(int(self.hparams.optim["n_critic"])):

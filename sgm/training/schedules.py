@@ -1,4 +1,5 @@
-"""Loss weights that change with training (``model.weight_schedules``, beyond the paper).
+"""Loss weights and learning rates that change with training (``model.weight_schedules``, beyond
+the paper).
 
 A schedule scales one weight of the generator's objective by a factor that is piecewise linear in
 the batches seen, held at its first and last values outside the points::
@@ -14,7 +15,10 @@ follows the same schedule.
 
 Why: round 10 of docs/results/scene_probes.md (the scene use fades between batches 800 and 1,600
 while the walk is learned) asks for terms whose weight grows or decays with training; the issue
-names a mode-seeking term that decays after a few hundred batches.
+names a mode-seeking term that decays after a few hundred batches. The learning rates (``lr`` for
+the generators and the scene encoder, ``lr_critic`` for the critics) follow the same rule, so a run
+that trains on past its schedules' end can hold what it learned (round 19: Motion FID rose after
+batch 1,600 at a constant rate).
 """
 
 from __future__ import annotations
@@ -29,19 +33,26 @@ from sgm.errors import ConfigError
 #: What each schedule of ``model.weight_schedules`` scales (keys under ``model``): the weights the
 #: generator step reads at every batch (the judge and the scene critics' negatives change what is
 #: built, so not them), and the count of first frames whose clearance hinge moves the body
-#: (rounded to a whole frame).
+#: (rounded to a whole frame), and the two optimisers' learning rates (set before each step).
 SCALES = {"diversity": "loss.diversity_weight", "path_diversity": "loss.path_diversity_weight",
           "clearance": "scene_terms.clearance_weight", "floor": "scene_terms.floor_weight",
           "skate": "scene_terms.skate_weight", "pace": "scene_terms.pace_weight", "reach": "scene_terms.reach_weight",
-          "clearance_body": "scene_terms.clearance_body_frames"}
+          "clearance_body": "scene_terms.clearance_body_frames",
+          "lr": "optim.lr", "lr_critic": "optim.lr_critic"}
+
+#: A rate left null that stands for another (the critics' rate is the generators' unless set).
+FALLBACK = {"optim.lr_critic": "optim.lr"}
 
 Points = tuple[tuple[int, float], ...]
 
 
-def _base(model: Mapping[str, Any], path: str) -> float:
+def base_value(model: Mapping[str, Any], path: str) -> float:
+    """The configured value a schedule scales: ``model.<path>`` (its FALLBACK where null), 0 if unset."""
     node: Any = model
     for part in path.split("."):
         node = (node or {}).get(part)
+    if node is None and path in FALLBACK:
+        return base_value(model, FALLBACK[path])
     return float(node or 0.0)
 
 
@@ -57,7 +68,7 @@ def check_schedules(model: Mapping[str, Any]) -> dict[str, Points]:
             raise ConfigError(f"{name} is not a schedule (one of {', '.join(SCALES)})")
         if points is None:
             continue
-        if _base(model, SCALES[key]) <= 0:
+        if base_value(model, SCALES[key]) <= 0:
             raise ConfigError(f"{name} scales model.{SCALES[key]}, which is 0: a schedule scales a weight, "
                               "it does not switch a term on")
         if not isinstance(points, Sequence) or isinstance(points, str) or not points:
