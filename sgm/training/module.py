@@ -486,7 +486,7 @@ class SGMModule(L.LightningModule):
 
     def schedule_lrs(self, opt_g, opt_d, logs: dict[str, Tensor]) -> None:
         """This batch's learning rates where ``model.weight_schedules.lr`` / ``lr_critic`` are set
-        (the configured rate times the factor, logged as ``schedule/lr``); unscheduled rates are
+        (the configured rate times the factor, logged as ``schedule/<name>``); unscheduled rates are
         left as the optimisers hold them."""
         for name, opt in (("lr", opt_g), ("lr_critic", opt_d)):
             if opt is None or name not in self.weight_schedules:

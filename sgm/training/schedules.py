@@ -16,9 +16,9 @@ follows the same schedule.
 Why: round 10 of docs/results/scene_probes.md (the scene use fades between batches 800 and 1,600
 while the walk is learned) asks for terms whose weight grows or decays with training; the issue
 names a mode-seeking term that decays after a few hundred batches. The learning rates (``lr`` for
-the generators and the scene encoder, ``lr_critic`` for the critics) follow the same rule, so a run
-that trains on past its schedules' end can hold what it learned (round 19: Motion FID rose after
-batch 1,600 at a constant rate).
+the generators and the scene encoder, ``lr_critic`` for the critics) follow the same rule, for runs
+that train on past the end of the weights' schedules (round 19: both decayed to 0 after batch 1,600
+calm the live weights, but the EMA copy's Motion FID rises all the same).
 """
 
 from __future__ import annotations
