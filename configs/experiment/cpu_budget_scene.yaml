@@ -32,6 +32,10 @@
 # 6.8 / 7.8, on test FID 5.8 / 7.0 against 6.1 / 7.4 at the same collisions (another view's image
 # 2.95x / 1.96x, was 3.16x / 2.13x). A flat 0.998 (warmup 1) lowered FID more but collided twice as
 # often on val: it still averages the weights from before batch 800.
+# Rounds 18-19: trained on past batch 1,600 the paths collide less (test exact 0.082 / 0.083 at
+# 2,400) but Motion FID rises at both seeds, and no lever a resume can switch (the path term, the
+# body frames or the hinge decayed, both learning rates decayed to 0, faster critics, the hinge off
+# the encoder) holds it: the recipe stops at 1,600, its lowest val FID.
 # None of this touches an 800-batch run, so the recipe trains to 1,600 batches on the `views`
 # benchmark (below; `make scene` builds that benchmark and its ERD bundle first):
 #   sgm-train experiment=cpu_budget_scene
