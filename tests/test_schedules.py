@@ -114,11 +114,11 @@ def test_the_mode_seeking_weight_follows_its_schedule(tiny_synth, tmp_path):
     assert torch.allclose(t1 - t0, 0.75 * l0["gen/diversity"], atol=1e-5)
 
 
-@pytest.mark.parametrize("name, frozen, moving", [("lr", "gen", "critics."), ("lr_critic", "critics.", "gen")])
-def test_a_learning_rate_schedule_sets_the_rate_of_each_step(tiny_synth, tmp_path, name, frozen, moving):
+@pytest.mark.parametrize("name, frozen", [("lr", "generators"), ("lr_critic", "critics")])
+def test_a_learning_rate_schedule_sets_the_rate_of_each_step(tiny_synth, tmp_path, name, frozen):
     """A rate scheduled to 0 after batch 2: four batches leave that optimiser's weights where two
-    left them (Adam moves nothing at rate 0), while the other's keep training; the factor is
-    logged and the rate the optimiser holds is the configured one times the factor."""
+    left them (Adam moves nothing at rate 0), while the other optimiser's keep training, and the
+    rate the optimiser holds at the end is the configured one times the factor, 0."""
     from helpers import compose_cfg
 
     from sgm.training.train import train
@@ -133,7 +133,7 @@ def test_a_learning_rate_schedule_sets_the_rate_of_each_step(tiny_synth, tmp_pat
     for k, v in a["state_dict"].items():
         if k.startswith("ema.") or not v.is_floating_point() or k.endswith(("running_mean", "running_var")):
             continue
-        group = "critics." if k.startswith(("critics.", "judge.")) else "gen"
+        group = "critics" if k.startswith(("critics.", "judge.")) else "generators"
         same = torch.equal(v, b["state_dict"][k])
         if group == frozen:
             assert same, k
