@@ -36,6 +36,8 @@
 # 2,400) but Motion FID rises at both seeds, and no lever a resume can switch (the path term, the
 # body frames or the hinge decayed, both learning rates decayed to 0, faster critics, the hinge off
 # the encoder) holds it: the recipe stops at 1,600, its lowest val FID.
+# Round 20: two critic steps per batch from batch 800 (n_critic 2) raise the body's val FID at one seed
+# and lower it by 0.2 at the other (fid_parts 7.9 / 7.4 against 6.4 / 7.6), at 1.5x the time per batch.
 # None of this touches an 800-batch run, so the recipe trains to 1,600 batches on the `views`
 # benchmark (below; `make scene` builds that benchmark and its ERD bundle first):
 #   sgm-train experiment=cpu_budget_scene
