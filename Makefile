@@ -30,12 +30,13 @@ run: $(VENV)/.installed
 
 # The scene-aware recipe (experiment=cpu_budget_scene: the paper's full model plus the scene terms
 # of docs/results/scene_probes.md) on the `views` benchmark, whose 112 training images it needs:
-# 1,600 batches, 85-105 minutes of one AVX2 core; then the same evaluation as the main job's.
+# 1,600 batches, 85-105 minutes of one AVX2 core; then the main job's evaluation with intervals
+# (200 sequence-level bootstrap replicates, ~1.5 min more), which issue 20's targets are read with.
 scene: $(VENV)/.installed
 	test -f $(SCENE_DATA)/index.json || $(BIN)/sgm-data source=synth preset=views out=$(SCENE_DATA) seed=0
 	test -f $(SCENE_DATA)/erd/erd_bundle.pt || $(BIN)/sgm-eval task=train_erd data.root=$(SCENE_DATA)
 	$(BIN)/sgm-train data.root=$(SCENE_DATA) experiment=cpu_budget_scene run_dir=$(SCENE_RUN)
-	$(BIN)/sgm-eval ckpt=$(SCENE_RUN)/checkpoints/final.ckpt data.root=$(SCENE_DATA) max_windows=500
+	$(BIN)/sgm-eval ckpt=$(SCENE_RUN)/checkpoints/final.ckpt data.root=$(SCENE_DATA) max_windows=500 bootstrap.replicates=200
 
 # The suite on TEST_WORKERS pytest-xdist workers of one torch thread each (its tiny tensors gain
 # little from a second thread; a second process gains a core). --dist loadfile keeps each test

@@ -48,8 +48,10 @@ def test_each_job_command_composes_and_passes_its_checks(target, data_variable, 
 @pytest.mark.skipif(shutil.which("make") is None, reason="no make")
 def test_the_scene_job_trains_the_scene_recipe_to_its_schedule():
     """`make scene` trains experiment=cpu_budget_scene on `views` for as many batches as the
-    recipe's clearance schedule needs (a time-bounded 15-minute run would stop before it starts)."""
-    (_, data), _, (_, train_args), _ = sgm_commands("scene")
+    recipe's clearance schedule needs (a time-bounded 15-minute run would stop before it starts),
+    and evaluates with the sequence-level intervals that issue 20's targets are read with."""
+    (_, data), _, (_, train_args), (_, eval_args) = sgm_commands("scene")
+    assert compose_checked("eval", eval_args).bootstrap.replicates > 0
     assert "preset=views" in data
     cfg = compose_checked("train", train_args)
     points = cfg.model.weight_schedules.clearance
