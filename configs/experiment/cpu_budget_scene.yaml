@@ -38,6 +38,10 @@
 # the encoder) holds it: the recipe stops at 1,600, its lowest val FID.
 # Round 20: two critic steps per batch from batch 800 (n_critic 2) raise the body's val FID at one seed
 # and lower it by 0.2 at the other (fid_parts 7.9 / 7.4 against 6.4 / 7.6), at 1.5x the time per batch.
+# Round 21: a pose critic twice as wide (pose_hidden 64), from scratch: fid_parts val 16.7 / 29.2 at
+# batch 800 against 13.4 / 19.3, 6.9 against 6.4 at 1,600 (seed 0); not adopted. A fresh clone's
+# `make scene` trains this recipe bit for bit as the resumed rounds did; on test at 500 x 5: exact
+# collision 0.074, another view's image 3.31x, Motion FID 3.2x GT's.
 # None of this touches an 800-batch run, so the recipe trains to 1,600 batches on the `views`
 # benchmark (below; `make scene` builds that benchmark and its ERD bundle first):
 #   sgm-train experiment=cpu_budget_scene
