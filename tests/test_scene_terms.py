@@ -366,6 +366,8 @@ def test_path_terms_on_the_trajectory_generator_stop_before_the_shared_features(
     ("model.scene_terms.margin=0", "model.scene_terms.margin"),
     ("model.scene_terms.bev.levels=1", "model.scene_terms.bev: need"),
     ("model.scene_terms.ground_frame=3", "model.scene_terms.ground_frame: expected true or false, got 3"),
+    ("model.scene_terms.ground_heading=true", "ground_heading=true turns the ground frame's axes: it needs "
+     "model.scene_terms.ground_frame=true"),
     ("model.scene_terms.skate_weight=-1", "model.scene_terms.skate_weight must be >= 0"),
     ("model.scene_terms.skate_height=0", "model.scene_terms.skate_height"),
     ("model.scene_terms.negatives=1", "model.scene_terms.negatives=1 must be below 1"),
@@ -393,7 +395,7 @@ def test_bad_scene_terms_are_one_line(tiny_synth, tmp_path, override, message):
 def test_training_with_the_scene_terms_logs_them_and_keeps_paths_level(tiny_synth, tmp_path):
     """Two batches with every scene term on: the batch carries the fields, the terms are logged,
     the bird's-eye input network is EMA-averaged with the generators, and with the ground frame
-    the generated paths climb at most alpha x vertical_scale per frame."""
+    (turned to the initial pose's heading) the generated paths climb at most alpha x vertical_scale per frame."""
     from helpers import compose_cfg
 
     from sgm.data.datamodule import WindowDataset
@@ -405,7 +407,8 @@ def test_training_with_the_scene_terms_logs_them_and_keeps_paths_level(tiny_synt
                             "sample_sheet=false", "quick_eval.windows=0", "logger=csv",
                             "model.scene_terms.clearance_weight=1", "model.scene_terms.floor_weight=1",
                             "model.scene_terms.skate_weight=1",
-                            "model.scene_terms.ground_frame=true", "model.scene_terms.bev_input=true"))
+                            "model.scene_terms.ground_frame=true", "model.scene_terms.ground_heading=true",
+                            "model.scene_terms.bev_input=true"))
     csv = next((tmp_path / "run").rglob("metrics.csv")).read_text().splitlines()
     assert "train/gen/clearance" in csv[0] and "train/gen/floor" in csv[0] and "train/gen/skate" in csv[0]
     model = load_model(res["checkpoint"])

@@ -85,6 +85,9 @@ scene_terms:               # beyond the paper (issue 20, sgm.training.scene_term
                            # judge_weight * softplus(-judge(fake)) (sgm.training.module.SGMModule.judge_objective)
   ground_frame: false      # true: trajectory velocities along the floor's axes, the vertical one x vertical_scale
   vertical_scale: 0.1
+  ground_heading: false    # true (with ground_frame): the horizontal axes face the way the initial pose does, forward
+                           # and left of it, and the bird's-eye patch turns with them (sgm.metrics.heading: in the
+                           # camera's axes the paths ignored the heading, 24-36 % starting forwards against 92 %)
   bev_input: false         # true: the obstacle field around the start root, through a small CNN, joins the scene feature
   bev_patch: {size: 32, span: 2.4, height: 0.3}  # cells, half side (m), the height (m) of the field it reads
   bev: {cell: 0.1, size: 96, dz: 0.05, levels: 37, floor_tol: 0.05, ceiling: 1.9, thickness: 0.4,

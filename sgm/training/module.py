@@ -62,7 +62,8 @@ from sgm.data.ground import BevSpec
 from sgm.training.losses import berhu_loss, critic_loss, generator_loss, gradient_penalty
 from sgm.training.schedules import SCALES, base_value, check_schedules, factor_at
 from sgm.training.scene_terms import (BevInput, bev_patch, check_path_terms_train, clearance, floor_contact,
-                                      foot_skating, ground_velocities, pace, reach, turned_negatives)
+                                      foot_skating, ground_velocities, heading_basis, pace, reach,
+                                      turned_negatives)
 from sgm.metrics.diversity import apd
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
 from sgm.models.build import (ARCH_GENERATOR, build_critics, build_encoder, build_generators,
@@ -133,6 +134,7 @@ def absolute(motion: Motion, start_root: Tensor) -> Tensor:
 
 #: ``model.scene_terms`` of a model that uses none of them (checkpoints from before they existed)
 SCENE_TERMS_OFF = {"clearance_weight": 0.0, "floor_weight": 0.0, "skate_weight": 0.0, "ground_frame": False,
+                   "ground_heading": False,
                    "bev_input": False, "negatives": 0.0, "judge_weight": 0.0, "pace_weight": 0.0,
                    "reach_weight": 0.0, "clearance_moves": "all", "clearance_body_frames": 0,
                    "path_terms_train": "all"}
@@ -287,19 +289,31 @@ class SGMModule(L.LightningModule):
             raise ValueError("model.scene_terms.bev_input=true needs the windows' obstacle fields (batch['bev']: "
                              "WindowDataset(bev=...), which sgm-train and sgm-eval set up for it)")
         p = self.scene_terms["bev_patch"]
-        patch = bev_patch(batch, self.bev_spec, int(p["size"]), float(p["span"]), float(p["height"]))
+        axes = self.velocity_frame(batch["ground"], batch["init_pose"]) if self.scene_terms["ground_heading"] else None
+        patch = bev_patch(batch, self.bev_spec, int(p["size"]), float(p["span"]), float(p["height"]), axes=axes)
         return feature + self._part("bev_net", use_ema)(patch.to(feature.dtype))
 
-    def _level(self, v: Tensor, traj: Tensor, ground: Tensor | None, num_samples: int) -> tuple[Tensor, Tensor]:
+    def velocity_frame(self, ground: Tensor, init_pose: Tensor) -> Tensor:
+        """(B, 3, 3) the frame the trajectory generator's velocities are read in: the windows'
+        gravity-aligned frames, with ``scene_terms.ground_heading`` turned to face the way the
+        initial poses do (``sgm.training.scene_terms.heading_basis``)."""
+        if not self.scene_terms["ground_heading"]:
+            return ground
+        return heading_basis(ground, init_pose.to(ground.dtype), self.js)
+
+    def _level(self, v: Tensor, traj: Tensor, ground: Tensor | None, num_samples: int,
+               init_pose: Tensor) -> tuple[Tensor, Tensor]:
         """With ``scene_terms.ground_frame``: the generator's velocities ``v`` read in the windows'
-        gravity-aligned frames ``ground`` (B, 3, 3), and their path; else ``(v, traj)`` as given."""
+        gravity-aligned frames ``ground`` (B, 3, 3) (``velocity_frame``), and their path; else
+        ``(v, traj)`` as given."""
         st = self.scene_terms
         if not st["ground_frame"]:
             return v, traj
         if ground is None:
             raise ValueError("model.scene_terms.ground_frame=true needs the windows' ground frames "
                              "(batch['ground'], given by sgm.data.datamodule.WindowDataset)")
-        v = ground_velocities(v, ground.to(v.dtype).repeat_interleave(num_samples, 0), float(st["vertical_scale"]))
+        frame = self.velocity_frame(ground, init_pose).to(v.dtype).repeat_interleave(num_samples, 0)
+        v = ground_velocities(v, frame, float(st["vertical_scale"]))
         return v, velocities_to_traj(v)
 
     def generate(self, feature: Tensor, init_pose: Tensor, num_samples: int = 1,
@@ -313,12 +327,12 @@ class SGMModule(L.LightningModule):
         cond = make_condition(feature, init_pose)
         if self.arch == "sgm" and self.flags["separate"]:
             t = self._part("traj_gen", use_ema)(cond, num_samples=num_samples, latent=traj_latent, generator=generator)
-            v, traj = self._level(t.velocities, t.traj, ground, num_samples)
+            v, traj = self._level(t.velocities, t.traj, ground, num_samples, init_pose)
             p = self._part("pose_gen", use_ema)(cond, traj, init_pose, num_samples=num_samples, generator=generator,
                                                 velocities=v)
             return Motion(v, traj, p.poses)
         s = self._part(self.generator_names[1], use_ema)(cond, init_pose, num_samples=num_samples, generator=generator)
-        v, traj = self._level(s.velocities, s.traj, ground, num_samples)
+        v, traj = self._level(s.velocities, s.traj, ground, num_samples, init_pose)
         return Motion(v, traj, s.poses)
 
     def own_path(self, feature: Tensor, init_pose: Tensor, num_samples: int, traj_latent: Tensor,
@@ -330,7 +344,7 @@ class SGMModule(L.LightningModule):
         also read (the same path as ``generate``'s for that latent, in value)."""
         cond = make_condition(feature.detach(), init_pose)
         t = self.traj_gen(cond, num_samples=num_samples, latent=traj_latent)
-        return self._level(t.velocities, t.traj, ground, num_samples)
+        return self._level(t.velocities, t.traj, ground, num_samples, init_pose)
 
     @torch.no_grad()
     def sample(self, batch: dict[str, Tensor], num_samples: int = 1, seed: int | None = None,

@@ -46,7 +46,11 @@ condition depth map (``sgm.data.ground``), and the gravity-aligned trajectory fr
   meant to learn, and the generator step, which is unchanged, is judged by them.
 * **ground frame** (``ground_velocities``): the trajectory generator's three outputs become the
   velocity along the floor's two horizontal axes and, scaled by ``vertical_scale``, along its
-  normal, so that a path stays level unless it climbs on purpose.
+  normal, so that a path stays level unless it climbs on purpose; with ``ground_heading``
+  (``heading_basis``) the two horizontal axes turn with the initial pose, forward and left of it,
+  and so does the bird's-eye patch: the generator's easiest path is then the forward walk the
+  data shows, where in the camera's axes it has to learn the heading from the pose (it did not:
+  ``sgm.metrics.heading``).
 
 Windows whose floor is unknown (NaN: no scene geometry) are left out of the terms (and keep
 the camera-frame velocities).
@@ -59,11 +63,13 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from sgm.data.ground import BevSpec
+from sgm.metrics.heading import body_facing
 from sgm.metrics.reference_rows import estimate_up, rotate
 from sgm.models.critics import Motion
+from sgm.skeleton import JointSet
 
 __all__ = ["BevInput", "bev_patch", "check_path_terms_train", "clearance", "floor_contact", "floor_speeds",
-           "foot_skating", "ground_velocities", "heights", "pace", "reach", "turned_negatives"]
+           "foot_skating", "ground_velocities", "heading_basis", "heights", "pace", "reach", "turned_negatives"]
 
 
 def heights(X: Tensor, floor: Tensor) -> Tensor:
@@ -219,22 +225,38 @@ def ground_velocities(v: Tensor, basis: Tensor, vertical_scale: float) -> Tensor
     return torch.where(ok[:, None, None], rotated, v)
 
 
-def bev_patch(batch: dict[str, Tensor], spec: BevSpec, size: int, span: float, height: float) -> Tensor:
+def heading_basis(ground: Tensor, init_pose: Tensor, joint_set: JointSet) -> Tensor:
+    """(B, 3, 3) the ground frames ``ground`` (rows e1, e2, n) turned about n so that e1 is the
+    way the initial poses (B, J, 3) face (``sgm.metrics.heading.body_facing``), e2 = n x e1:
+    a generator that reads its velocities in this frame walks forwards by default, as people do.
+    Windows whose facing is undefined keep their ground frame; unknown floors (NaN) stay NaN."""
+    n = ground[:, 2]
+    f = body_facing(init_pose, torch.nan_to_num(n), joint_set)
+    ok = torch.isfinite(f).all(-1) & torch.isfinite(ground).all(-1).all(-1)
+    turned = torch.stack([f, torch.linalg.cross(n, f, dim=-1), n], dim=1)
+    return torch.where(ok[:, None, None], turned, ground)
+
+
+def bev_patch(batch: dict[str, Tensor], spec: BevSpec, size: int, span: float, height: float,
+              axes: Tensor | None = None) -> Tensor:
     """(B, 1, size, size) the obstacle field (m, clipped at 1) at ``height`` metres, on a square
     of side 2 ``span`` centred on the start root, rows along e2 and columns along e1; 1 (free)
-    for windows whose floor is unknown."""
+    for windows whose floor is unknown. ``axes`` (B, 3, 3): sample along these frames' first two
+    rows instead of the ground frame's (``heading_basis``: the patch turns with the body)."""
     B = batch["start_root"].shape[0]
     ok = _known(batch["floor"])
     out = torch.ones(B, 1, size, size, dtype=batch["start_root"].dtype, device=batch["start_root"].device)
     if not ok.any():
         return out
     root, basis = batch["start_root"][ok], batch["ground"][ok]
-    ab0 = torch.einsum("nc,nkc->nk", root, basis[:, :2])  # (n, 2) the start root in the floor's axes
-    r = torch.linspace(-span, span, size, device=root.device, dtype=root.dtype)
-    ab = ab0[:, None, None, :] + torch.stack(torch.meshgrid(r, r, indexing="xy"), -1)  # (n, size, size, 2)
-    # points at the given height above the floor: X = a e1 + b e2 + (height - d) n
+    along = basis if axes is None else axes[ok].to(basis)
     n, d = basis[:, 2], batch["floor"][ok, 3]
-    X = (ab[..., :1] * basis[:, None, None, 0] + ab[..., 1:] * basis[:, None, None, 1]
+    r = torch.linspace(-span, span, size, device=root.device, dtype=root.dtype)
+    ab = torch.stack(torch.meshgrid(r, r, indexing="xy"), -1)  # (size, size, 2) offsets along the two axes
+    # points at the given height above the floor under the start root:
+    # X = (root - (root . n) n) + a u1 + b u2 + (height - d) n
+    flat = root - (root * n).sum(-1, keepdim=True) * n
+    X = (flat[:, None, None, :] + ab[None, ..., :1] * along[:, None, None, 0] + ab[None, ..., 1:] * along[:, None, None, 1]
          + (height + spec.dz / 2 - d)[:, None, None, None] * n[:, None, None, :])
     dist = field_distance(X, batch["floor"][ok], basis, batch["bev"][ok], batch["bev_origin"][ok], spec, spec.dz / 2)
     out[ok] = dist.clamp(max=1.0)[:, None]

@@ -336,9 +336,12 @@ def check_scene_terms(cfg: DictConfig) -> None:
     low, high = get_checked(cfg, "model.scene_terms.floor_low", float), get_checked(cfg, "model.scene_terms.floor_high", float)
     if not low < high:
         raise ConfigError(f"model.scene_terms.floor_low={low} must be below floor_high={high}")
-    for key in ("ground_frame", "bev_input"):
+    for key in ("ground_frame", "ground_heading", "bev_input"):
         if not isinstance(st[key], bool):
             raise ConfigError(f"model.scene_terms.{key}: expected true or false, got {st[key]!r}")
+    if st["ground_heading"] and not st["ground_frame"]:
+        raise ConfigError("model.scene_terms.ground_heading=true turns the ground frame's axes: it needs "
+                          "model.scene_terms.ground_frame=true")
     moves = OmegaConf.select(cfg, "model.scene_terms.clearance_moves", default="all")
     if moves not in ("all", "path"):
         raise ConfigError(f"model.scene_terms.clearance_moves: expected all or path, got {moves!r}")
