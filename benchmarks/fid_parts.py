@@ -14,7 +14,7 @@ windows and latents:
 Motion FID's frame features are the root-relative pose and the root velocity
 (``sgm.metrics.erd``), so the two hybrids say how much of the gap to GT each part carries.
 Beside them, a few body and path statistics against the data's (mean root speed along the
-floor, hand distance from the root, lowest joint height above the floor) and where the jitter
+floor, whether the body walks the way it faces, hand distance from the root, lowest joint height above the floor) and where the jitter
 sits (mean acceleration of the root path, of the root-relative ankles and of the hands).
 
     python benchmarks/fid_parts.py --ckpt runs/.../final.ckpt --data-root data/synth_views
@@ -35,10 +35,12 @@ from sgm.data.datamodule import WindowDataset, collate_windows
 from sgm.data.root import DataRoot
 from sgm.eval import load_model, trained_window_spec
 from sgm.metrics.erd import default_bundle_path, load_erd_bundle
+from sgm.metrics.heading import heading_alignment
 from sgm.metrics.motion_fid import reference_fid
 from sgm.metrics.motion_stats import acceleration
 from sgm.metrics.protocol import pick_windows
 from sgm.provenance import publish, run_record
+from sgm.skeleton import JointSet
 from sgm.training.module import absolute, needs_bev, real_motion
 from sgm.training.scene_terms import floor_speeds
 
@@ -60,15 +62,21 @@ def hybrids(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], K: int
 
 
 def _stats(X: torch.Tensor, floor: torch.Tensor, root: int, hands: list[int], ankles: list[int],
-           fps: float) -> dict[str, float]:
-    """Mean horizontal root speed (m/s), hand-root distance (m), lowest joint above the floor (m),
-    and where the jitter sits: the mean acceleration (m/s^2, ``sgm.metrics.motion_stats``) of the
+           fps: float, js: JointSet | None = None) -> dict[str, float]:
+    """Mean horizontal root speed (m/s), whether the body walks where it faces
+    (``sgm.metrics.heading``, given the skeleton ``js``: the share of moving windows that start
+    forwards, the median angle between facing and walking direction), hand-root distance (m),
+    lowest joint above the floor (m), and where the jitter sits: the mean acceleration (m/s^2, ``sgm.metrics.motion_stats``) of the
     root path and of the root-relative ankles and hands (their mean over every joint is sgm-eval's
     ``jitter``)."""
     r = X[:, :, root]
     rel = X - r[:, :, None]
     h = (X * floor[:, None, None, :3]).sum(-1) + floor[:, None, None, 3]
-    return {"speed_m_s": float(floor_speeds(r, floor, fps).mean()),
+    head = {}
+    if js is not None:  # a skeleton with hips
+        head = heading_alignment(X, floor[:, :3] / floor[:, :3].norm(dim=-1, keepdim=True), js, fps)
+        head = {k: head[k] for k in ("start_forward", "facing_offset_deg")}
+    return {"speed_m_s": float(floor_speeds(r, floor, fps).mean()), **head,
             "hand_root_m": float(rel[:, :, hands].norm(dim=-1).mean()),
             "hand_height_m": float(h[:, :, hands].mean()),
             "lowest_joint_m": float(h.amin(-1).mean()),
@@ -77,7 +85,8 @@ def _stats(X: torch.Tensor, floor: torch.Tensor, root: int, hands: list[int], an
             "jitter_hands": float(acceleration(rel[:, :, hands], fps).mean())}
 
 
-STATS = {"speed_m_s": "speed m/s", "hand_height_m": "wrist height m", "hand_root_m": "wrist - root m",
+STATS = {"speed_m_s": "speed m/s", "start_forward": "starts forwards", "facing_offset_deg": "facing - walking deg",
+         "hand_height_m": "wrist height m", "hand_root_m": "wrist - root m",
          "jitter_root": "jitter root m/s^2", "jitter_ankles": "jitter ankles", "jitter_hands": "jitter wrists"}
 
 
@@ -158,7 +167,7 @@ def main(argv: list[str] | None = None) -> dict:
     for k in ("gen", "gt"):
         X = torch.cat([x for x, _ in stats[k]]).float()
         fl = torch.cat([f for _, f in stats[k]]).float()
-        st = _stats(X, fl, js.root, hands, ankles, float(model.fps))
+        st = _stats(X, fl, js.root, hands, ankles, float(model.fps), js)
         res["rows"][k].update({m: round(v, 3) for m, v in st.items()})
     res.update({"ckpt": a.ckpt, "weights": a.weights, "split": a.split, "windows": len(idx), "samples": K, "seed": a.seed,
                 "hand_joints": [js.names[i] for i in hands], "ankle_joints": [js.names[i] for i in ankles],

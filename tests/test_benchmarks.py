@@ -271,6 +271,7 @@ def test_fid_parts_puts_each_body_on_the_other_path_and_scores_gt_closest(tiny_c
         table([f"x={tmp_path / 'missing.json'}"])
     assert "jitter wrists" in table([f"tiny={tmp_path / 'parts.json'}"]).splitlines()[0]
     assert all(saved["rows"][k]["jitter_hands"] > 0 for k in ("gen", "gt"))
+    assert 0 <= saved["rows"]["gt"]["start_forward"] <= 1 and "starts forwards" in table([f"tiny={tmp_path / 'parts.json'}"])
     live = main(["--ckpt", tiny_ckpts["FullModelMG"], "--data-root", str(tiny_synth), "--windows", "12",
                  "--reference-windows", "40", "--erd", str(tiny_erd), "--weights", "live"])
     assert live["weights"] == "live" and saved["weights"] == "ema"

@@ -125,3 +125,30 @@ def test_a_model_with_the_heading_frame_walks_where_its_initial_pose_faces(tiny_
         shares[heading] = heading_alignment(out["motion"][ok, 0], up, m.js, m.fps)
     assert shares[True]["start_forward"] == 1.0 and shares[True]["facing_offset_deg"] < 1.0
     assert shares[False]["start_forward"] < 0.9, shares
+
+
+def test_motion_quality_reports_per_motion_whether_it_starts_forwards():
+    from sgm.metrics.motion_quality import motion_quality, summarise
+
+    floor = torch.tensor([[0.0, -1.0, 0.0, 1.5]], dtype=torch.float64).expand(3, 4)
+    m = torch.stack([_walk(0.3, 0.3), _walk(0.3, 0.3 + math.pi / 2), _walk(0.3, 0.3, speed=0.0)]).double()
+    q = motion_quality(m, "GTA19", 30.0, floor)
+    assert q["starts_forward"][0] == 1.0 and q["starts_forward"][1] == 0.0 and torch.isnan(q["starts_forward"][2])
+    s = summarise(q)
+    assert s["starts_forward"] == 0.5 and s["num_starts_forward"] == 2, "the share among the motions that move"
+    assert torch.isnan(motion_quality(m, "GTA19", 30.0, None)["starts_forward"]).all()
+
+
+def test_the_synthetic_people_walk_the_way_they_face(tiny_synth):
+    """The facing convention read on the benchmark's own motions: most of its walks start forwards
+    and face their walking direction (a sign error would read ~0 and 180 degrees)."""
+    from sgm.data.datamodule import WindowDataset, collate_windows
+    from sgm.data.windows import WindowSpec
+    from sgm.training.module import absolute, real_motion
+
+    ds = WindowDataset(tiny_synth, "train", WindowSpec(65, 5, None, 32))
+    batch = collate_windows([ds[i] for i in range(0, len(ds), max(1, len(ds) // 64))])
+    X = absolute(real_motion(batch), batch["start_root"])
+    up = batch["floor"][:, :3] / batch["floor"][:, :3].norm(dim=-1, keepdim=True)
+    r = heading_alignment(X, up, GTA19, 30.0)
+    assert r["start_windows"] >= 10 and r["start_forward"] >= 0.8 and r["facing_offset_deg"] < 20.0, r

@@ -101,6 +101,7 @@ COLUMNS: dict[str, Column] = {c.key: c for c in [
     Column("below_floor", "below floor", 3, "lower", _path("quality", "below_floor"), EVERY, arrow=True),
     Column("foot_height", "lowest sole (m)", 3, None, _path("quality", "foot_height"), EVERY),
     Column("skating", "skating", 3, "lower", _path("quality", "skating"), EVERY, arrow=True),
+    Column("starts_forward", "starts forwards", 2, None, _path("quality", "starts_forward"), EVERY),
     Column("jitter", "jitter (m/s²)", 2, None, _path("quality", "jitter"), EVERY),
     Column("bone_spread", "bone spread (mm)", 1, "lower", _path("quality", "bone_len_std"), EVERY, scale=1000.0),
     Column("traj_std_last", "traj std last (m)", 2, "higher", _traj_std_last),
@@ -144,7 +145,7 @@ def paper_columns(radii: Iterable[float | str]) -> list[Column]:
 #: What a viewer of the motions notices (sweep report), beside the paper's columns; the control
 #: columns say whether the row's collisions depend on the scene it was given.
 QUALITY = ("exact_collision", "turned_box_collision", "other_view_box_collision", "box_collision", "below_floor",
-           "foot_height", "skating", "jitter", "bone_spread", "traj_std_last")
+           "foot_height", "skating", "starts_forward", "jitter", "bone_spread", "traj_std_last")
 #: Metrics with sequence-bootstrap replicates (intervals and claims).
 INTERVALS = ("fid_short", "fid_mid", "fid_long", "fid_ave", "nc_ave", "exact_collision", "box_collision")
 
@@ -225,7 +226,8 @@ _EVAL_QUALITY: list[tuple[str, str | None, str | None]] = [
     ("FID ave (N·K)", "fid_ave", None), ("FID ave (N)", "fid_k1_ave", "fid_ave"), ("NC ave", "nc_ave", "nc_ave"),
     ("exact collision", "exact_collision", "exact_collision"), ("box collision", "box_collision", "box_collision"),
     ("below floor", "below_floor", "below_floor"), ("lowest sole (m)", "foot_height", "foot_height"),
-    ("skating", "skating", "skating"), ("bone spread (mm)", "bone_spread", "bone_spread"),
+    ("skating", "skating", "skating"), ("starts forwards", "starts_forward", "starts_forward"),
+    ("bone spread (mm)", "bone_spread", "bone_spread"),
     ("jitter (m/s²)", "jitter", "jitter"), ("APD (m)", "apd", None),
 ]
 

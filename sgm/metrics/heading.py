@@ -8,6 +8,8 @@ frame features hold the root-relative pose beside the root velocity) but no othe
 
 * ``body_facing``: the horizontal forward direction of poses, ``(left_hip - right_hip) x up``
   projected on the floor plane (a right-handed camera frame, ``up`` the floor normal);
+* ``starts_forward``: per motion, whether its first steps go the way its first pose faces (sgm-eval's
+  "starts forwards" column, ``sgm.metrics.motion_quality``);
 * ``heading_alignment``: the share of moving windows that start forwards, and the median angle
   between facing and walking direction over the moving frames.
 """
@@ -21,7 +23,7 @@ from torch import Tensor
 
 from sgm.skeleton import JointSet
 
-__all__ = ["START_FRAMES", "START_MIN_M", "MOVING_MIN_M_S", "body_facing", "heading_alignment"]
+__all__ = ["START_FRAMES", "START_MIN_M", "MOVING_MIN_M_S", "body_facing", "heading_alignment", "starts_forward"]
 
 START_FRAMES = 16    # the start's direction: the root's displacement over this many frames ...
 START_MIN_M = 0.15   # ... along the floor, for windows that move at least this far in them
@@ -48,24 +50,37 @@ def _angle(u: Tensor, v: Tensor) -> Tensor:
     return torch.arccos((u * v).sum(-1).clamp(-1.0, 1.0))
 
 
-def heading_alignment(motions: Tensor, up: Tensor, joint_set: JointSet, fps: float) -> dict[str, float]:
-    """``start_forward``: of the motions (N, T, J, 3) whose root moves at least ``START_MIN_M``
-    along the floor in the first ``START_FRAMES`` frames, the share whose displacement lies within
-    45 degrees of the initial pose's facing (NaN if none moves); ``facing_offset_deg``: the median
-    angle between the body's facing and the root's horizontal velocity (central differences) over
-    the frames faster than ``MOVING_MIN_M_S``; ``start_windows`` / ``moving_frames``: the counts."""
+def starts_forward(motions: Tensor, up: Tensor, joint_set: JointSet) -> Tensor:
+    """(N,) float64 per motion (N, T, J, 3): 1 when the root's displacement along the floor over
+    the first ``START_FRAMES`` frames lies within 45 degrees of the way the first frame's pose
+    faces, 0 when not, NaN when the root moves less than ``START_MIN_M`` in them (no direction),
+    the facing is undefined or the floor is unknown (``up`` (N, 3) NaN)."""
     m, up = motions.double(), up.double()
     root = m[:, :, joint_set.root]
     k = min(START_FRAMES, m.shape[1] - 1)
     d = _horizontal(root[:, k] - root[:, 0], up)
     f0 = body_facing(m[:, 0], up, joint_set)
-    go = (d.norm(dim=-1) >= START_MIN_M) & torch.isfinite(f0).all(-1)
-    fwd = _angle(f0[go], d[go] / d[go].norm(dim=-1, keepdim=True)) <= math.pi / 4
+    n = d.norm(dim=-1)
+    go = (n >= START_MIN_M) & torch.isfinite(f0).all(-1)
+    fwd = (_angle(f0, d / n[:, None].clamp(min=1e-12)) <= math.pi / 4).double()
+    return torch.where(go, fwd, torch.full_like(fwd, float("nan")))
+
+
+def heading_alignment(motions: Tensor, up: Tensor, joint_set: JointSet, fps: float) -> dict[str, float]:
+    """``start_forward``: the share of the motions (N, T, J, 3) that start forwards
+    (``starts_forward``) among those that move (NaN if none does); ``facing_offset_deg``: the
+    median angle between the body's facing and the root's horizontal velocity (central
+    differences) over the frames faster than ``MOVING_MIN_M_S``; ``start_windows`` /
+    ``moving_frames``: the counts."""
+    m, up = motions.double(), up.double()
+    sf = starts_forward(m, up, joint_set)
+    go = torch.isfinite(sf)
+    root = m[:, :, joint_set.root]
     u = up[:, None].expand(-1, m.shape[1] - 2, -1)
     v = _horizontal((root[:, 2:] - root[:, :-2]) * (fps / 2.0), u)
     f = body_facing(m[:, 1:-1], u, joint_set)
     moving = (v.norm(dim=-1) >= MOVING_MIN_M_S) & torch.isfinite(f).all(-1)
     off = _angle(f[moving], v[moving] / v[moving].norm(dim=-1, keepdim=True))
-    return {"start_forward": float(fwd.double().mean()) if len(fwd) else float("nan"),
+    return {"start_forward": float(sf[go].mean()) if bool(go.any()) else float("nan"),
             "facing_offset_deg": math.degrees(float(off.median())) if len(off) else float("nan"),
             "start_windows": int(go.sum()), "moving_frames": int(moving.sum())}

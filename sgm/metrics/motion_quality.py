@@ -30,6 +30,12 @@ Below the floor (``below_floor``): 1 when any joint of the motion is more than `
 below the floor plane, else 0 (2 cm: the bound ``tests/test_synth.py`` holds the benchmark to;
 the synthetic ground truth's lowest joint is ~7 cm above the floor).
 
+Starts forwards (``starts_forward``, ``sgm.metrics.heading``): 1 when the first 16 frames' root
+displacement along the floor lies within 45 degrees of the way the first pose faces, 0 when not,
+NaN for a motion that moves less than 15 cm in them; its mean is the share of the moving motions
+that walk the way they face (0.92 for the synthetic data's validation windows; 0.25 for paths
+drawn without regard to the body).
+
 Bone-length spread and jitter come from ``sgm.metrics.motion_stats.motion_statistics``
 (``bone_len_std``: std over time of each bone's length (unbiased), mean over bones, metres;
 ``jitter``: mean |second difference| of root-relative joints, m/s^2).
@@ -43,6 +49,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from sgm.metrics.heading import starts_forward
 from sgm.metrics.motion_stats import motion_statistics
 from sgm.metrics.scene_geometry import heights_above_floor
 from sgm.skeleton import get_joint_set
@@ -137,21 +144,23 @@ def motion_quality(motions, joint_set: str, fps: float, floor=None, *, contact_h
                    support_tie_m: float = SUPPORT_TIE_M, below_floor_tol_m: float = BELOW_FLOOR_TOL_M
                    ) -> dict[str, Tensor]:
     """Per-motion (N,) float64: ``skating`` (supporting foot), ``skating_any`` (any foot in
-    contact), ``below_floor``, ``foot_height`` — NaN without a floor (``floor=None`` or NaN rows) — and
+    contact), ``below_floor``, ``foot_height``, ``starts_forward`` (``sgm.metrics.heading``; NaN too
+    for a motion that does not move) — NaN without a floor (``floor=None`` or NaN rows) — and
     ``bone_len_std`` (m), ``jitter`` (m/s^2) from ``motion_statistics``."""
     m, f = _check(motions, floor)
     st = motion_statistics(m, joint_set, fps)
     kw = dict(contact_height_m=contact_height_m, ankle_offset_m=ankle_offset_m, speed_threshold_m_s=speed_threshold_m_s)
     if f is None:
         nan = torch.full((m.shape[0],), float("nan"), dtype=torch.float64)
-        sk, ska, bf, fh = nan, nan.clone(), nan.clone(), nan.clone()
+        sk, ska, bf, fh, fw = nan, nan.clone(), nan.clone(), nan.clone(), nan.clone()
     else:
         sk = foot_skating(m, joint_set, fps, f, support_only=True, support_tie_m=support_tie_m, **kw)
         ska = foot_skating(m, joint_set, fps, f, support_only=False, **kw)
         bf = below_floor(m, f, below_floor_tol_m)
         fh = foot_height(m, joint_set, f, ankle_offset_m)
-    return {"skating": sk, "skating_any": ska, "below_floor": bf, "foot_height": fh, "bone_len_std": st["bone_len_std"],
-            "jitter": st["jitter"]}
+        fw = starts_forward(m, f[:, :3] / f[:, :3].norm(dim=-1, keepdim=True), get_joint_set(joint_set))
+    return {"skating": sk, "skating_any": ska, "below_floor": bf, "foot_height": fh, "starts_forward": fw,
+            "bone_len_std": st["bone_len_std"], "jitter": st["jitter"]}
 
 
 def summarise(per_motion: Mapping[str, Tensor]) -> dict[str, float | int | None]:

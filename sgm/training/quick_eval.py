@@ -87,7 +87,7 @@ class QuickEval(L.Callback):
         reals = torch.cat([self._real(pl_module, b) for b in self._batches])
         self._gt = {f"gt_{k}": v for k, v in self._scores(pl_module, reals, reals[:, None], self._clouds()).items()
                     if k in ("fid_ave", "nc_ave", "jitter", "bone_spread", "skating", "below_floor",
-                             "foot_height", "exact_collision", "box_collision")}
+                             "foot_height", "starts_forward", "exact_collision", "box_collision")}
 
     def _clouds(self) -> list[np.ndarray]:
         return [c for b in self._batches for c in b["_clouds"]]
@@ -117,9 +117,8 @@ class QuickEval(L.Callback):
         kw = {} if self.quality is None else {**thresholds(self.quality), "radius_m": float(self.quality["bone_radius_m"])}
         q = quality_metrics(first, pl_module.js.name, pl_module.fps, self._geometry, **kw)
         out["jitter"], out["bone_spread"] = q["jitter"], q["bone_len_std"]
-        for k in ("skating", "below_floor", "foot_height", "exact_collision", "box_collision"):  # absent where the
-            # data has no floor / geometry
-            if k in q:
+        for k in ("skating", "below_floor", "foot_height", "starts_forward", "exact_collision", "box_collision"):
+            if k in q:  # absent where the data has no floor / geometry
                 out[k] = q[k]
         if samples.shape[1] > 1:
             root = samples[:, :, -1, pl_module.js.root]  # (N, K, 3) last-frame roots
