@@ -331,17 +331,17 @@ def test_ctrl_c_leaves_the_study_consistent_and_rerun_resumes(tmp_path, tiny_syn
     path = write_sweep(tmp_path, tiny_synth, tiny_erd, name="interrupt",
                        base=[f"data.root={tiny_synth}", *[s for s in SMALL if not s.startswith("logger=")],
                              "logger=none", "max_batches=2000", "trainer.max_epochs=100",
-                             "trainer.limit_val_batches=0", "sample_sheet=false"],
+                             "trainer.limit_val_batches=0", "sample_sheet=false", "checkpoint_every=2"],
                        grid={"seed": [0]})
     p = subprocess.Popen(_sweep_cmd(path), cwd=tmp_path, env=_env(), stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     db = tmp_path / "sweep" / "study.db"
-    deadline = time.time() + 120
-    while time.time() < deadline:  # wait until the trial is training
-        if list((tmp_path / "sweep" / "trials").glob("t000*")):
+    deadline = time.time() + 300
+    while time.time() < deadline:  # wait until the trial has trained 4 batches (not a fixed sleep:
+        # on a loaded machine 8 s held a single batch)
+        if list((tmp_path / "sweep" / "trials").glob("t000*/checkpoints/batch_000004.ckpt")):
             break
         time.sleep(0.5)
-    time.sleep(8)
     p.send_signal(getattr(signal, sig))
     _, err = p.communicate(timeout=120)
     assert p.returncode == 130, err[-2000:]
