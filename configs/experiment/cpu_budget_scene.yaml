@@ -44,8 +44,8 @@
 # collision 0.074, another view's image 3.31x, Motion FID 3.2x GT's.
 # Round 22: the trajectory frame turned to face the way the initial pose does (scene_terms.ground_heading,
 # left at its default, false): its people start forwards (0.64 / 0.68 at 1,600 against 0.37 / 0.34; the
-# data 0.92), but fid_parts val FID 8.7 / 8.4 against 7.9 / 8.1 (both seeds retrained on an AVX-512
-# machine), and collisions split by seed.
+# data 0.92) and collide less (val 500 x 5: exact 0.050 / 0.040 against 0.090 / 0.054), but Motion FID
+# rises at both seeds (val 8.5 / 8.4 against 7.4 / 7.9; both retrained on an AVX-512 machine).
 # None of this touches an 800-batch run, so the recipe trains to 1,600 batches on the `views`
 # benchmark (below; `make scene` builds that benchmark and its ERD bundle first):
 #   sgm-train experiment=cpu_budget_scene
