@@ -23,14 +23,17 @@ from torch import Tensor
 
 from sgm.skeleton import JointSet
 
-__all__ = ["START_FRAMES", "START_MIN_M", "MOVING_MIN_M_S", "body_facing", "heading_alignment", "starts_forward"]
+__all__ = ["START_FRAMES", "START_MIN_M", "MOVING_MIN_M_S", "body_facing", "heading_alignment", "horizontal",
+           "starts_forward"]
 
 START_FRAMES = 16    # the start's direction: the root's displacement over this many frames ...
 START_MIN_M = 0.15   # ... along the floor, for windows that move at least this far in them
 MOVING_MIN_M_S = 0.2  # frames whose root moves at least this fast (m/s) along the floor have a walking direction
 
 
-def _horizontal(v: Tensor, up: Tensor) -> Tensor:
+def horizontal(v: Tensor, up: Tensor) -> Tensor:
+    """The component of vectors ``v`` (..., 3) in the plane normal to the unit vectors ``up``
+    (broadcast against ``v``): along the floor."""
     return v - (v * up).sum(-1, keepdim=True) * up
 
 
@@ -40,7 +43,7 @@ def body_facing(poses: Tensor, up: Tensor, joint_set: JointSet) -> Tensor:
     NaN where the hips are vertical above each other (no horizontal left-right axis)."""
     left = poses[..., joint_set.index("left_hip"), :]
     right = poses[..., joint_set.index("right_hip"), :]
-    f = _horizontal(torch.linalg.cross(left - right, up.expand_as(left), dim=-1), up)
+    f = horizontal(torch.linalg.cross(left - right, up.expand_as(left), dim=-1), up)
     n = f.norm(dim=-1, keepdim=True)
     return torch.where(n > 1e-6, f / n.clamp(min=1e-12), torch.full_like(f, float("nan")))
 
@@ -58,7 +61,7 @@ def starts_forward(motions: Tensor, up: Tensor, joint_set: JointSet) -> Tensor:
     m, up = motions.double(), up.double()
     root = m[:, :, joint_set.root]
     k = min(START_FRAMES, m.shape[1] - 1)
-    d = _horizontal(root[:, k] - root[:, 0], up)
+    d = horizontal(root[:, k] - root[:, 0], up)
     f0 = body_facing(m[:, 0], up, joint_set)
     n = d.norm(dim=-1)
     go = (n >= START_MIN_M) & torch.isfinite(f0).all(-1)
@@ -77,7 +80,7 @@ def heading_alignment(motions: Tensor, up: Tensor, joint_set: JointSet, fps: flo
     go = torch.isfinite(sf)
     root = m[:, :, joint_set.root]
     u = up[:, None].expand(-1, m.shape[1] - 2, -1)
-    v = _horizontal((root[:, 2:] - root[:, :-2]) * (fps / 2.0), u)
+    v = horizontal((root[:, 2:] - root[:, :-2]) * (fps / 2.0), u)
     f = body_facing(m[:, 1:-1], u, joint_set)
     moving = (v.norm(dim=-1) >= MOVING_MIN_M_S) & torch.isfinite(f).all(-1)
     off = _angle(f[moving], v[moving] / v[moving].norm(dim=-1, keepdim=True))

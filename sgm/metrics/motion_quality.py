@@ -49,7 +49,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from sgm.metrics.heading import starts_forward
+from sgm.metrics.heading import horizontal, starts_forward
 from sgm.metrics.motion_stats import motion_statistics
 from sgm.metrics.scene_geometry import heights_above_floor
 from sgm.skeleton import get_joint_set
@@ -114,7 +114,7 @@ def foot_skating(motions, joint_set: str, fps: float, floor, *, contact_height_m
         contact &= h <= h.flip(-1) + support_tie_m
     v = (feet[:, 1:] - feet[:, :-1]) * fps  # (N, T-1, 2, 3)
     n = f[:, :3][:, None, None, :]
-    vh = v - (v * n).sum(-1, keepdim=True) * n  # horizontal component (in the floor plane)
+    vh = horizontal(v, n)
     fast = vh.norm(dim=-1) > speed_threshold_m_s
     share = (contact & fast).double().mean(dim=(1, 2))
     return torch.where(torch.isfinite(f).all(dim=1), share, torch.full_like(share, float("nan")))

@@ -63,7 +63,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from sgm.data.ground import BevSpec
-from sgm.metrics.heading import body_facing
+from sgm.metrics.heading import body_facing, horizontal
 from sgm.metrics.reference_rows import estimate_up, rotate
 from sgm.models.critics import Motion
 from sgm.skeleton import JointSet
@@ -128,7 +128,7 @@ def foot_skating(X: Tensor, floor: Tensor, feet: list[int], fps: float, height: 
     A, fl = X[ok][:, :, feet], floor[ok]
     n = fl[:, None, None, :3]
     v = (A[:, 1:] - A[:, :-1]) * float(fps)  # (n, T-1, F, 3)
-    vh = v - (v * n).sum(-1, keepdim=True) * n
+    vh = horizontal(v, n)
     s = torch.sqrt((vh * vh).sum(-1) + 1e-8)  # smooth at 0: a planted foot has a finite gradient
     h = heights(A, fl)
     contact = torch.sigmoid((float(height) - 0.5 * (h[:, 1:] + h[:, :-1])) / float(width))
@@ -139,7 +139,7 @@ def floor_speeds(traj: Tensor, floor: Tensor, fps: float) -> Tensor:
     """(N,) mean speed (m/s) along the floor of root paths ``traj`` (N, T, 3), floors (N, 4)."""
     v = (traj[:, 1:] - traj[:, :-1]) * float(fps)
     n = floor[:, None, :3]
-    vh = v - (v * n).sum(-1, keepdim=True) * n
+    vh = horizontal(v, n)
     return torch.sqrt((vh * vh).sum(-1) + 1e-8).mean(-1)
 
 
@@ -148,7 +148,7 @@ def floor_reach(traj: Tensor, floor: Tensor) -> Tensor:
     paths ``traj`` (N, T, 3; relative to the start root), floors (N, 4)."""
     d = traj[:, -1]
     n = floor[:, :3]
-    dh = d - (d * n).sum(-1, keepdim=True) * n
+    dh = horizontal(d, n)
     return torch.sqrt((dh * dh).sum(-1) + 1e-8)
 
 
@@ -255,7 +255,7 @@ def bev_patch(batch: dict[str, Tensor], spec: BevSpec, size: int, span: float, h
     ab = torch.stack(torch.meshgrid(r, r, indexing="xy"), -1)  # (size, size, 2) offsets along the two axes
     # points at the given height above the floor under the start root:
     # X = (root - (root . n) n) + a u1 + b u2 + (height - d) n
-    flat = root - (root * n).sum(-1, keepdim=True) * n
+    flat = horizontal(root, n)
     X = (flat[:, None, None, :] + ab[None, ..., :1] * along[:, None, None, 0] + ab[None, ..., 1:] * along[:, None, None, 1]
          + (height + spec.dz / 2 - d)[:, None, None, None] * n[:, None, None, :])
     dist = field_distance(X, batch["floor"][ok], basis, batch["bev"][ok], batch["bev_origin"][ok], spec, spec.dz / 2)
