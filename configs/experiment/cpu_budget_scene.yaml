@@ -46,6 +46,9 @@
 # left at its default, false): its people start forwards (0.64 / 0.68 at 1,600 against 0.37 / 0.34; the
 # data 0.92) and collide less (val 500 x 5: exact 0.050 / 0.040 against 0.090 / 0.054), but Motion FID
 # rises at both seeds (val 8.5 / 8.4 against 7.4 / 7.9; both retrained on an AVX-512 machine).
+# Round 23: a per-frame pose critic (model.critic.frame=true, beyond the paper) closes the body's gap in the
+# first half at both seeds (fid_parts val 4.6 / 4.9 at batch 800 against 13.4 / 19.3; the recipe ends at
+# 6.4 / 7.6); left off until its second half, the scene schedule, is read at 1,600 (not run: a slow machine).
 # None of this touches an 800-batch run, so the recipe trains to 1,600 batches on the `views`
 # benchmark (below; `make scene` builds that benchmark and its ERD bundle first):
 #   sgm-train experiment=cpu_budget_scene
