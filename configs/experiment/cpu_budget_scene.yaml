@@ -49,7 +49,7 @@
 # Round 23: a per-frame pose critic (model.critic.frame=true, beyond the paper) closes the body's gap in the
 # first half at both seeds (fid_parts val 4.6 / 4.9 at batch 800 against 13.4 / 19.3; the recipe ends at
 # 6.4 / 7.6); left off until its second half, the scene schedule, is read at 1,600 (not run: a slow machine).
-# None of this touches an 800-batch run, so the recipe trains to 1,600 batches on the `views`
+# None of rounds 10-22 touches an 800-batch run, so the recipe trains to 1,600 batches on the `views`
 # benchmark (below; `make scene` builds that benchmark and its ERD bundle first):
 #   sgm-train experiment=cpu_budget_scene
 defaults:
