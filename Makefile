@@ -41,9 +41,10 @@ scene: $(VENV)/.installed
 # The suite on TEST_WORKERS pytest-xdist workers of one torch thread each (its tiny tensors gain
 # little from a second thread; a second process gains a core). --dist loadfile keeps each test
 # file on one worker, so that its module fixtures are built once. TEST_WORKERS=0: one process.
+# --durations lists the slowest tests at the end: what to trim when a slower machine runs over.
 TEST_WORKERS ?= 2
 test: $(VENV)/.installed
-	OMP_NUM_THREADS=1 $(BIN)/pytest -q -n $(TEST_WORKERS) --dist loadfile
+	OMP_NUM_THREADS=1 $(BIN)/pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=20
 
 clean-data:
 	rm -rf data

@@ -23,9 +23,11 @@ def test_a_schedule_is_linear_between_its_points_and_flat_outside():
     ({"clearance": [[0.5, 1.0]]}, r"clearance\[0\]: expected \[batch, factor\]"),
     ({"clearance": [[0, 1.0, 2.0]]}, r"clearance\[0\]: expected \[batch, factor\]"),
     ({"diversity": [[0, 1.0]]}, "scales model.loss.diversity_weight, which is 0: a schedule scales a weight"),
+    ({"frame": [[0, 1.0]]}, "model.weight_schedules.frame scales the per-frame pose critic, which model.critic.frame=false"),
 ])
 def test_bad_schedules_are_one_line(schedules, message):
-    model = {"weight_schedules": schedules, "scene_terms": {"clearance_weight": 1.0}, "loss": {"diversity_weight": 0.0}}
+    model = {"weight_schedules": schedules, "scene_terms": {"clearance_weight": 1.0}, "loss": {"diversity_weight": 0.0,
+             "weights": {"frame": 1.0}}, "critic": {"frame": False}}
     with pytest.raises(ConfigError, match=message) as info:
         check_schedules(model)
     assert "\n" not in str(info.value)
@@ -42,8 +44,11 @@ def test_every_schedule_has_its_key_in_the_yaml_and_scales_a_weight_there():
     m = OmegaConf.to_container(compose("train", []).model, resolve=True)
     assert set(m["weight_schedules"]) == set(SCALES)
     for path in SCALES.values():
-        group, key = path.split(".")
-        value = m[group][key] if m[group][key] is not None or path not in FALLBACK else base_value(m, path)
+        *groups, key = path.split(".")
+        node = m
+        for g in groups:
+            node = node[g]
+        value = node[key] if node[key] is not None or path not in FALLBACK else base_value(m, path)
         assert isinstance(value, int if key.endswith("_frames") else float), path
     assert base_value(m, "optim.lr_critic") == m["optim"]["lr"] > 0
 
@@ -112,6 +117,31 @@ def test_the_mode_seeking_weight_follows_its_schedule(tiny_synth, tmp_path):
     assert torch.allclose(l0["gen/diversity"], l1["gen/diversity"]) and float(l0["gen/diversity"]) > 0
     # logs hold -term (the spread); the total holds weight * term
     assert torch.allclose(t1 - t0, 0.75 * l0["gen/diversity"], atol=1e-5)
+
+
+def test_the_frame_critics_weight_follows_its_schedule(tiny_synth, tmp_path):
+    """With the per-frame pose critic (weight 2) scheduled 1 -> 0 over batches 0..100: the same
+    generator step (same latents) at batch 0 and at batch 50 differs by half of 2 x its term, the
+    other critics' terms unchanged; at batch 100 the total is the others' alone."""
+    m, batch = _scheduled_module(tiny_synth, tmp_path, "model.critic.frame=true", "model.loss.weights.frame=2",
+                                 "model.loss.diversity_weight=0",
+                                 "model.weight_schedules.frame=[[0,1.0],[100,0.0]]")
+    enc = m.encoder(batch["rgb"])
+    enc = enc._replace(feature=m.scene_feature(enc.feature, batch))
+    cond = m._context(batch, enc.feature.detach(), None if enc.depth is None else enc.depth.detach())
+    state, cpu = m.noise.get_state(), torch.get_rng_state()
+    out = {}
+    for seen in (0, 50, 100):
+        m.noise.set_state(state)
+        torch.set_rng_state(cpu)
+        m.batches_seen = seen
+        logs = {}
+        out[seen] = (m.generator_objective(batch, enc, cond, logs), logs)
+    (t0, l0), (t50, l50), (t100, l100) = out[0], out[50], out[100]
+    assert [float(lg["schedule/frame"]) for lg in (l0, l50, l100)] == [1.0, 0.5, 0.0]
+    assert torch.allclose(l0["gen/frame"], l50["gen/frame"]) and float(l0["gen/frame"].abs()) > 0
+    assert torch.allclose(t0 - t50, 0.5 * 2 * l0["gen/frame"], atol=1e-5)
+    assert torch.allclose(t0 - t100, 2 * l0["gen/frame"], atol=1e-5)
 
 
 @pytest.mark.parametrize("name, frozen", [("lr", "generators"), ("lr_critic", "critics")])

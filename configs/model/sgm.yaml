@@ -96,6 +96,7 @@ weight_schedules:          # beyond the paper: [[batch, factor], ...] scales a w
                            # batches seen (sgm.training.schedules), e.g. clearance: [[800, 1.0], [1000, 3.0]]; null: fixed
   diversity: null          # loss.diversity_weight
   path_diversity: null     # loss.path_diversity_weight
+  frame: null              # loss.weights.frame: the per-frame pose critic's (with critic.frame=true)
   clearance: null          # scene_terms.clearance_weight, and so on
   floor: null
   skate: null

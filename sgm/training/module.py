@@ -534,7 +534,8 @@ class SGMModule(L.LightningModule):
         total = torch.zeros((), device=self.device)
         for name, s in scores.items():
             lg = generator_loss(s.float())
-            total = total + float(lcfg["weights"][name]) * lg
+            # a critic's weight may follow a schedule (SCALES: the per-frame critic's)
+            total = total + self.weight(name, float(lcfg["weights"][name]), logs) * lg
             logs[f"gen/{name}"] = lg.detach()
         for name, on in DIVERSITY_TERMS.items() if div_on else ():
             w = self.weight(name, float(lcfg.get(f"{name}_weight") or 0.0), logs)

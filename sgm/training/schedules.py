@@ -32,9 +32,11 @@ from sgm.errors import ConfigError
 
 #: What each schedule of ``model.weight_schedules`` scales (keys under ``model``): the weights the
 #: generator step reads at every batch (the judge and the scene critics' negatives change what is
-#: built, so not them), and the count of first frames whose clearance hinge moves the body
-#: (rounded to a whole frame), and the two optimisers' learning rates (set before each step).
+#: built, so not them; of the critics' weights the per-frame pose critic's, beyond the paper), the
+#: count of first frames whose clearance hinge moves the body (rounded to a whole frame), and the
+#: two optimisers' learning rates (set before each step).
 SCALES = {"diversity": "loss.diversity_weight", "path_diversity": "loss.path_diversity_weight",
+          "frame": "loss.weights.frame",
           "clearance": "scene_terms.clearance_weight", "floor": "scene_terms.floor_weight",
           "skate": "scene_terms.skate_weight", "pace": "scene_terms.pace_weight", "reach": "scene_terms.reach_weight",
           "clearance_body": "scene_terms.clearance_body_frames",
@@ -42,6 +44,9 @@ SCALES = {"diversity": "loss.diversity_weight", "path_diversity": "loss.path_div
 
 #: A rate left null that stands for another (the critics' rate is the generators' unless set).
 FALLBACK = {"optim.lr_critic": "optim.lr"}
+
+#: Schedules of a term that another switch builds: (the switch under ``model``, what it builds).
+NEEDS = {"frame": ("critic.frame", "the per-frame pose critic")}
 
 Points = tuple[tuple[int, float], ...]
 
@@ -68,6 +73,8 @@ def check_schedules(model: Mapping[str, Any]) -> dict[str, Points]:
             raise ConfigError(f"{name} is not a schedule (one of {', '.join(SCALES)})")
         if points is None:
             continue
+        if key in NEEDS and not _flag(model, NEEDS[key][0]):
+            raise ConfigError(f"{name} scales {NEEDS[key][1]}, which model.{NEEDS[key][0]}=false leaves out")
         if base_value(model, SCALES[key]) <= 0:
             raise ConfigError(f"{name} scales model.{SCALES[key]}, which is 0: a schedule scales a weight, "
                               "it does not switch a term on")
@@ -86,6 +93,13 @@ def check_schedules(model: Mapping[str, Any]) -> dict[str, Points]:
             parsed.append((b, f))
         out[str(key)] = tuple(parsed)
     return out
+
+
+def _flag(model: Mapping[str, Any], path: str) -> bool:
+    node: Any = model
+    for part in path.split("."):
+        node = (node or {}).get(part)
+    return bool(node)
 
 
 def _is_point(pt: Any) -> bool:
