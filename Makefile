@@ -30,7 +30,7 @@ run: $(VENV)/.installed
 
 # The scene-aware recipe (experiment=cpu_budget_scene: the paper's full model plus the scene terms
 # of docs/results/scene_probes.md) on the `views` benchmark, whose 112 training images it needs:
-# 1,600 batches, 85-105 minutes of one AVX2 core; then the main job's evaluation with intervals
+# 1,600 batches, 85-105 minutes of one AVX2 core (3.4 h of a slow Zen-1 one); then the main job's evaluation with intervals
 # (200 sequence-level bootstrap replicates, ~1.5 min more), which issue 20's targets are read with.
 scene: $(VENV)/.installed
 	test -f $(SCENE_DATA)/index.json || $(BIN)/sgm-data source=synth preset=views out=$(SCENE_DATA) seed=0

@@ -602,7 +602,7 @@ def test_the_scene_experiment_is_the_scene_probes_recipe():
                                 "model.scene_terms.clearance_body_frames=8",
                                 "model.weight_schedules.clearance_body=[[799,0.0],[800,1.0]]",
                                 "model.ema.decay=0.995",
-                                "max_batches=1600", "trainer.max_time=00:03:00:00", "data.root=data/synth_views"])
+                                "max_batches=1600", "trainer.max_time=00:06:00:00", "data.root=data/synth_views"])
     assert OmegaConf.to_container(named) == OmegaConf.to_container(spelled)
     assert named.model.scene_terms != compose("train", ["experiment=cpu_budget"]).model.scene_terms
     check_scene_terms(named)

@@ -56,7 +56,7 @@ defaults:
   - cpu_budget
 max_batches: 1600            # the schedule's second half; a batch count, not the main job's 15 minutes,
 trainer:                     # since the schedule is written in batches (85-105 min of one AVX2 core)
-  max_time: "00:03:00:00"    # a guard only
+  max_time: "00:06:00:00"    # a guard only: a slow Zen-1 core beside a second run needs 3.4 h (3 h stopped round 24 at 1,420)
 data:
   root: data/synth_views     # 112 training images (the default benchmark's 14 taught no scene use: round 3)
 model:
