@@ -48,7 +48,8 @@
 # rises at both seeds (val 8.5 / 8.4 against 7.4 / 7.9; both retrained on an AVX-512 machine).
 # Round 23: a per-frame pose critic (model.critic.frame=true, beyond the paper) closes the body's gap in the
 # first half at both seeds (fid_parts val 4.6 / 4.9 at batch 800 against 13.4 / 19.3; the recipe ends at
-# 6.4 / 7.6); left off until its second half, the scene schedule, is read at 1,600 (not run: a slow machine).
+# 6.4 / 7.6). Round 24: trained on to 1,600 it ends at 6.1 / 6.0 (within the seed spread), feet on the floor,
+# but its jitter climbs over the scene schedule to 1.74x / 1.76x the data's (val 500 x 5; the wrists): off.
 # None of rounds 10-22 touches an 800-batch run, so the recipe trains to 1,600 batches on the `views`
 # benchmark (below; `make scene` builds that benchmark and its ERD bundle first):
 #   sgm-train experiment=cpu_budget_scene
