@@ -51,11 +51,17 @@ NEEDS = {"frame": ("critic.frame", "the per-frame pose critic")}
 Points = tuple[tuple[int, float], ...]
 
 
-def base_value(model: Mapping[str, Any], path: str) -> float:
-    """The configured value a schedule scales: ``model.<path>`` (its FALLBACK where null), 0 if unset."""
+def _lookup(model: Mapping[str, Any], path: str) -> Any:
+    """``model.<path>`` for a dotted path, None where any part is missing."""
     node: Any = model
     for part in path.split("."):
         node = (node or {}).get(part)
+    return node
+
+
+def base_value(model: Mapping[str, Any], path: str) -> float:
+    """The configured value a schedule scales: ``model.<path>`` (its FALLBACK where null), 0 if unset."""
+    node = _lookup(model, path)
     if node is None and path in FALLBACK:
         return base_value(model, FALLBACK[path])
     return float(node or 0.0)
@@ -73,7 +79,7 @@ def check_schedules(model: Mapping[str, Any]) -> dict[str, Points]:
             raise ConfigError(f"{name} is not a schedule (one of {', '.join(SCALES)})")
         if points is None:
             continue
-        if key in NEEDS and not _flag(model, NEEDS[key][0]):
+        if key in NEEDS and not _lookup(model, NEEDS[key][0]):
             raise ConfigError(f"{name} scales {NEEDS[key][1]}, which model.{NEEDS[key][0]}=false leaves out")
         if base_value(model, SCALES[key]) <= 0:
             raise ConfigError(f"{name} scales model.{SCALES[key]}, which is 0: a schedule scales a weight, "
@@ -93,13 +99,6 @@ def check_schedules(model: Mapping[str, Any]) -> dict[str, Points]:
             parsed.append((b, f))
         out[str(key)] = tuple(parsed)
     return out
-
-
-def _flag(model: Mapping[str, Any], path: str) -> bool:
-    node: Any = model
-    for part in path.split("."):
-        node = (node or {}).get(part)
-    return bool(node)
 
 
 def _is_point(pt: Any) -> bool:
