@@ -82,11 +82,15 @@ def to_cam(world, W=W2C):
 
 
 def write_sweep(tmp_path, tiny_synth, tiny_erd, name="tiny", base_extra=(), **extra):
+    """A tiny sweep file: 3-batch trials with a validation every 2 batches. The quick validation
+    samples 4 windows x 2 (not the default 128 x 3, which was a third of a trial's time on a
+    slow CPU) with the tiny ERD bundle, so trials still log val/fid_ave and diversity."""
     spec = {
         "name": name,
         "base": [f"data.root={tiny_synth}", *[s for s in SMALL if not s.startswith("logger=")], "logger=wandb",
                  "max_batches=3", "trainer.val_check_interval=2", "trainer.limit_val_batches=1", "sample_sheet=false",
-                 *base_extra],
+                 "quick_eval.windows=4", "quick_eval.num_samples=2", "quick_eval.reference_windows=48",
+                 f"quick_eval.bundle_path={tiny_erd}", *base_extra],
         "grid": {"ablation": ["m", "mdpc"], "seed": [0]},
         "objective": {"metric": "test/fid_ave", "direction": "minimize"},
         "eval": {"splits": ["test"], "max_windows": 6, "num_samples": 2, "reference_windows": 48, "controls.rows": [],

@@ -308,8 +308,8 @@ def test_search_space_sweep_samples_within_bounds(tmp_path, tiny_synth, tiny_erd
 
 @pytest.mark.slow
 def test_two_workers_share_one_sqlite_study(tmp_path, tiny_synth, tiny_erd):
-    path = write_sweep(tmp_path, tiny_synth, tiny_erd, name="shared",
-                       grid={"ablation": ["csgn", "m", "md"], "seed": [0, 1]})
+    # four points for two workers: each must take some, and none may run twice
+    path = write_sweep(tmp_path, tiny_synth, tiny_erd, name="shared", grid={"ablation": ["csgn", "md"], "seed": [0, 1]})
     procs = [subprocess.Popen(_sweep_cmd(path), cwd=tmp_path, env=_env(), stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for _ in range(2)]
     outs = [p.communicate(timeout=600) for p in procs]
@@ -317,7 +317,7 @@ def test_two_workers_share_one_sqlite_study(tmp_path, tiny_synth, tiny_erd):
     study = optuna.load_study(study_name="shared", storage=f"sqlite:///{tmp_path / 'sweep' / 'study.db'}")
     done = study.get_trials(states=(TS.COMPLETE,))
     points = sorted((t.params["ablation"], t.params["seed"]) for t in done)
-    assert points == sorted((a, s) for a in ("csgn", "m", "md") for s in (0, 1))  # each point exactly once
+    assert points == sorted((a, s) for a in ("csgn", "md") for s in (0, 1))  # each point exactly once
     assert len({t.user_attrs["worker"] for t in done}) == 2  # both workers took trials
     assert all(t.user_attrs.get("fail_reason", "").startswith("grid exhausted")
                for t in study.get_trials(states=(TS.FAIL,)))
@@ -352,6 +352,8 @@ def test_ctrl_c_leaves_the_study_consistent_and_rerun_resumes(tmp_path, tiny_syn
     last = Path(stopped.user_attrs["run_dir"]) / "checkpoints" / "last.ckpt"
     saved = torch.load(last, map_location="cpu", weights_only=True)["sgm_state"]["batches_seen"]
     assert saved > 2 and queued.user_attrs["resume_from"] == stopped.user_attrs["run_dir"]
+    if sig == "SIGTERM":  # the re-run below does not depend on which signal stopped the worker
+        return
     # the re-run picks the queued point up and goes on from the stopped trial's last.ckpt (its
     # max_batches shortened below the batches already trained, so nothing more is trained)
     p = subprocess.run(_sweep_cmd(path, "base=[data.root=" + str(tiny_synth) + "," + ",".join(
