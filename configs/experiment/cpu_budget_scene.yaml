@@ -50,6 +50,7 @@
 # first half at both seeds (fid_parts val 4.6 / 4.9 at batch 800 against 13.4 / 19.3; the recipe ends at
 # 6.4 / 7.6). Round 24: trained on to 1,600 it ends at 6.1 / 6.0 (within the seed spread), feet on the floor,
 # but its jitter climbs over the scene schedule to 1.74x / 1.76x the data's (val 500 x 5; the wrists): off.
+# Round 25: nor for the first half only: switched off (or ramped to 0) after batch 800 the body falls apart.
 # None of rounds 10-22 touches an 800-batch run, so the recipe trains to 1,600 batches on the `views`
 # benchmark (below; `make scene` builds that benchmark and its ERD bundle first):
 #   sgm-train experiment=cpu_budget_scene
