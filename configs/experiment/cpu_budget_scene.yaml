@@ -51,6 +51,7 @@
 # 6.4 / 7.6). Round 24: trained on to 1,600 it ends at 6.1 / 6.0 (within the seed spread), feet on the floor,
 # but its jitter climbs over the scene schedule to 1.74x / 1.76x the data's (val 500 x 5; the wrists): off.
 # Round 25: nor for the first half only: switched off (or ramped to 0) after batch 800 the body falls apart.
+# Round 26: no single switch of the schedule below carries that jitter; with none switched it climbs 0.3, not 0.7.
 # None of rounds 10-22 touches an 800-batch run, so the recipe trains to 1,600 batches on the `views`
 # benchmark (below; `make scene` builds that benchmark and its ERD bundle first):
 #   sgm-train experiment=cpu_budget_scene
