@@ -13,7 +13,7 @@ from sgm.metrics.controls import with_scene_of
 from sgm.models.critics import Motion
 from sgm.skeleton import GTA19
 from sgm.training.scene_terms import BevInput, bev_patch, clearance, field_distance, floor_contact, foot_skating, \
-    ground_velocities, heights, pace, reach, turned_negatives
+    ground_velocities, heights, jitter_gap, pace, reach, turned_negatives
 
 FLOOR = np.array([0.0, -1.0, 0.0, 1.5], dtype=np.float32)
 SPEC = BevSpec.from_config(yaml.safe_load((Path(__file__).parents[1] / "configs/model/sgm.yaml").read_text())
@@ -263,6 +263,27 @@ def test_reach_is_the_distance_between_sorted_net_displacements_not_path_lengths
     assert float(fake.grad[1, -1, 0]) < 0 and float(fake.grad[:, :-1].abs().sum()) == 0.0, "only the end point pulls"
 
 
+def test_jitter_gap_is_the_distance_between_sorted_per_joint_accelerations():
+    T, fps, d = 10, 30.0, 0.001
+    t = torch.arange(T, dtype=torch.float32)[:, None]
+    walk = lambda v: torch.stack([torch.zeros(T, 3), torch.cat([v * t, torch.zeros(T, 2)], 1),  # noqa: E731
+                                  torch.cat([torch.zeros(T, 1), -v * t, torch.zeros(T, 1)], 1)], 1)
+    real = torch.stack([walk(0.0625), walk(0.125)])  # (2, T, 3 joints, 3): the root at 0, straight swings (exact)
+    assert float(jitter_gap(real.flip(0), real, fps)) < 1e-6, "the same motions in another order"
+    shake = torch.zeros_like(real)
+    shake[0, :, 1, 0] = d * (-1.0) ** t[:, 0]  # joint 1 of the first motion shakes +-1 mm
+    fake = (real + shake).requires_grad_(True)
+    loss = jitter_gap(fake, real, fps)
+    # the shaken joint's second difference is 4 mm a frame^2 (3.6 m/s^2) against the real 0, in one
+    # of the two motions and one of the three joints
+    assert abs(float(loss.detach()) - 4 * d * fps ** 2 / 2 / 3) < 1e-4, float(loss.detach())
+    loss.backward()
+    assert bool(torch.isfinite(fake.grad).all()), "a still root joint has no acceleration to differentiate"
+    assert float((fake.grad * shake).sum()) > 0, "a step against the gradient shakes less"
+    assert float(fake.grad[1].abs().sum()) == 0.0 and float(fake.grad[0, :, 2].abs().sum()) == 0.0
+    assert float(jitter_gap(fake[:, :2].detach(), real[:, :2], fps)) == 0.0, "no acceleration in 2 frames"
+
+
 def test_clearance_on_the_path_moves_the_path_not_the_body_and_pace_is_logged(tiny_synth, tmp_path):
     """SGMModule.scene_objective: with clearance_moves=all the hinge's gradient reaches the poses
     and the path; with path only the path (the poses are held); pace_weight adds pace() of the
@@ -312,6 +333,15 @@ def test_clearance_on_the_path_moves_the_path_not_the_body_and_pace_is_logged(ti
     far = reach(slow.traj, real.traj, batch["floor"])
     assert float(expected) > 0 and torch.allclose(logs["gen/pace"], expected) and torch.allclose(logs["gen/reach"], far)
     assert torch.allclose(total, 2 * expected + 3 * far)
+    # the jitter term: frame 0 is the initial pose, so the real motion itself costs nothing
+    m.scene_terms.update(pace_weight=0.0, reach_weight=0.0, jitter_weight=1.5)
+    logs = {}
+    assert float(m.scene_objective(real, batch, real.poses.shape[0], 1, None, logs)) < 1e-4
+    shaky = real._replace(poses=real.poses + 0.002 * torch.randn_like(real.poses))
+    logs = {}
+    total = m.scene_objective(shaky, batch, real.poses.shape[0], 1, None, logs)
+    expected = jitter_gap(torch.cat([batch["init_pose"][:, None], shaky.poses], 1), batch["poses"], m.fps)
+    assert float(expected) > 0.5 and torch.allclose(logs["gen/jitter"], expected) and torch.allclose(total, 1.5 * expected)
 
 
 def test_path_terms_on_the_trajectory_generator_stop_before_the_shared_features(tiny_synth, tmp_path):
@@ -377,6 +407,7 @@ def test_path_terms_on_the_trajectory_generator_stop_before_the_shared_features(
     ("model.scene_terms.judge_weight=-1", "model.scene_terms.judge_weight must be >= 0"),
     ("model.scene_terms.pace_weight=-1", "model.scene_terms.pace_weight must be >= 0"),
     ("model.scene_terms.reach_weight=-1", "model.scene_terms.reach_weight must be >= 0"),
+    ("model.scene_terms.jitter_weight=-1", "model.scene_terms.jitter_weight must be >= 0"),
     ("model.scene_terms.clearance_moves=hands", "model.scene_terms.clearance_moves: expected all or path, got 'hands'"),
     ("model.scene_terms.clearance_body_frames=-1", "model.scene_terms.clearance_body_frames must be >= 0, got -1"),
     ("ablation=mdp ablation.depth=false model.critic.proj_depth=true", "model.critic.proj_depth=true needs ablation.depth"),

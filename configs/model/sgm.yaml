@@ -77,6 +77,7 @@ scene_terms:               # beyond the paper (issue 20, sgm.training.scene_term
   skate_speed: 0.25        # m/s a foot in contact may slide before it costs (sgm-eval's skating threshold)
   pace_weight: 0.0         # > 0: 1-D Wasserstein distance between generated and real mean root speeds along the floor
   reach_weight: 0.0        # > 0: the same between generated and real net displacements along the floor
+  jitter_weight: 0.0       # > 0: per joint, the same between generated and real mean accelerations (the jitter statistic)
   negatives: 0.0           # share of the scene critics' (proj, context) fakes replaced by real motions of the
                            # same windows turned by a yaw >= negatives_min_yaw about the start root
   negatives_min_yaw: 90.0  # degrees
@@ -102,6 +103,7 @@ weight_schedules:          # beyond the paper: [[batch, factor], ...] scales a w
   skate: null
   pace: null
   reach: null
+  jitter: null
   clearance_body: null     # scene_terms.clearance_body_frames (the factor rounded to whole frames)
   lr: null                 # optim.lr: the generators' and encoder's learning rate, set before each step
   lr_critic: null          # optim.lr_critic (optim.lr where that is null): the critics'

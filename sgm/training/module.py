@@ -62,7 +62,7 @@ from sgm.data.ground import BevSpec
 from sgm.training.losses import berhu_loss, critic_loss, generator_loss, gradient_penalty
 from sgm.training.schedules import SCALES, base_value, check_schedules, factor_at
 from sgm.training.scene_terms import (BevInput, bev_patch, check_path_terms_train, clearance, floor_contact,
-                                      foot_skating, ground_velocities, heading_basis, pace, reach,
+                                      foot_skating, ground_velocities, heading_basis, jitter_gap, pace, reach,
                                       turned_negatives)
 from sgm.metrics.diversity import apd
 from sgm.metrics.motion_stats import compare_statistics, motion_statistics
@@ -136,7 +136,7 @@ def absolute(motion: Motion, start_root: Tensor) -> Tensor:
 SCENE_TERMS_OFF = {"clearance_weight": 0.0, "floor_weight": 0.0, "skate_weight": 0.0, "ground_frame": False,
                    "ground_heading": False,
                    "bev_input": False, "negatives": 0.0, "judge_weight": 0.0, "pace_weight": 0.0,
-                   "reach_weight": 0.0, "clearance_moves": "all", "clearance_body_frames": 0,
+                   "reach_weight": 0.0, "jitter_weight": 0.0, "clearance_moves": "all", "clearance_body_frames": 0,
                    "path_terms_train": "all"}
 
 #: ``model.ema.warmup`` of checkpoints from before it was an option
@@ -567,17 +567,25 @@ class SGMModule(L.LightningModule):
         the first ``rows`` windows of ``batch`` (``gcond`` their critics' condition); with the
         judge, ``judge_weight * softplus(-judge(fake))`` (the non-saturating generator loss).
         ``path`` (``own_path``'s velocities and traj of the same samples): the path terms
-        (clearance, pace, reach) read it instead of ``fake``'s, with ``fake``'s poses held."""
+        (clearance, pace, reach) read it instead of ``fake``'s, with ``fake``'s poses held; the
+        jitter term reads ``fake``'s poses against the batch's real ones."""
         st = self.scene_terms
         # which terms are on is the config's; a schedule scales their weights (sgm.training.schedules)
-        cw, fw, sw, pw, rw = (self.weight(n, float(st[f"{n}_weight"]), logs)
-                              if float(st[f"{n}_weight"]) > 0 else 0.0
-                              for n in ("clearance", "floor", "skate", "pace", "reach"))
+        cw, fw, sw, pw, rw, jw = (self.weight(n, float(st[f"{n}_weight"]), logs)
+                                  if float(st[f"{n}_weight"]) > 0 else 0.0
+                                  for n in ("clearance", "floor", "skate", "pace", "reach", "jitter"))
         total = torch.zeros((), device=self.device)
         if hasattr(self, "judge"):
             lj = F.softplus(-self.judge.score(fake, gcond).float()).mean()
             total = total + float(st["judge_weight"]) * lj
             logs["gen/judge"] = lj.detach()
+        if jw > 0:
+            # frame 0 is the initial pose, so that the first generated frame's jerk counts too
+            init = batch["init_pose"][:rows].repeat_interleave(k, 0)
+            ljit = jitter_gap(torch.cat([init[:, None], fake.poses], 1).float(),
+                              batch["poses"][:rows].repeat_interleave(k, 0).float(), self.fps)
+            total = total + jw * ljit
+            logs["gen/jitter"] = ljit.detach()
         if cw <= 0 and fw <= 0 and sw <= 0 and pw <= 0 and rw <= 0:
             return total
         if cw > 0 and "bev" not in batch:

@@ -25,6 +25,13 @@ condition depth map (``sgm.data.ground``), and the gravity-aligned trajectory fr
   along the floor (start root to the last frame's root): a path can keep the data's speed and
   still go nowhere by turning back (round 7: speed 0.39 m/s as the data's, displacement 0.46 m
   against 0.82).
+* **jitter** (``jitter_gap``): per joint, the same 1-D distance between the generated and the
+  real motions' mean joint acceleration (the ``jitter`` statistic's per-joint parts, m/s^2,
+  ``sgm.metrics.motion_stats.acceleration`` of the root-relative joints, frame 0 the initial
+  pose), averaged over joints. Not a smoothing prior: a motion as still as the data's costs
+  nothing more when it is stiller, and the data's shake is the target. Round 24: with the
+  per-frame pose critic (it reads single poses, so it cannot see a shake) the wrists shook 1.5x
+  the data's as the scene schedule moved the motion.
 * **floor**: the lowest joint of each frame should sit ``[low, high]`` metres above the floor
   (the data's ankles: 0.073-0.088 m for 98 % of the synthetic benchmark's frames);
   ``relu(low - h_min) + relu(h_min - high)`` averaged over frames: below the floor and floating
@@ -64,12 +71,13 @@ from torch import Tensor, nn
 
 from sgm.data.ground import BevSpec
 from sgm.metrics.heading import body_facing, horizontal
+from sgm.metrics.motion_stats import acceleration
 from sgm.metrics.reference_rows import estimate_up, rotate
 from sgm.models.critics import Motion
 from sgm.skeleton import JointSet
 
 __all__ = ["BevInput", "bev_patch", "check_path_terms_train", "clearance", "floor_contact", "floor_speeds",
-           "foot_skating", "ground_velocities", "heading_basis", "heights", "pace", "reach", "turned_negatives"]
+           "foot_skating", "ground_velocities", "heading_basis", "heights", "jitter_gap", "pace", "reach", "turned_negatives"]
 
 
 def heights(X: Tensor, floor: Tensor) -> Tensor:
@@ -165,6 +173,17 @@ def pace(fake_traj: Tensor, real_traj: Tensor, floor: Tensor, fps: float) -> Ten
     if not ok.any() or fake_traj.shape[1] < 2:
         return fake_traj.sum() * 0.0
     return _w1(floor_speeds(fake_traj[ok], floor[ok], fps), floor_speeds(real_traj[ok].to(fake_traj.dtype), floor[ok], fps))
+
+
+def jitter_gap(fake_poses: Tensor, real_poses: Tensor, fps: float) -> Tensor:
+    """Per joint, the 1-D Wasserstein-1 distance (m/s^2) between the per-motion mean accelerations
+    of ``fake_poses`` (N, T, J, 3, root-relative) and ``real_poses`` (N, T, J, 3, the same windows'
+    real ones, one per fake row), averaged over the joints (0 for fewer than 3 frames)."""
+    if fake_poses.shape[1] < 3:
+        return fake_poses.sum() * 0.0
+    f = acceleration(fake_poses, fps).mean(1)  # (N, J)
+    r = acceleration(real_poses.to(fake_poses.dtype), fps).mean(1)
+    return (f.sort(0).values - r.sort(0).values).abs().mean()
 
 
 def reach(fake_traj: Tensor, real_traj: Tensor, floor: Tensor) -> Tensor:

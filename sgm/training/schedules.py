@@ -39,6 +39,7 @@ SCALES = {"diversity": "loss.diversity_weight", "path_diversity": "loss.path_div
           "frame": "loss.weights.frame",
           "clearance": "scene_terms.clearance_weight", "floor": "scene_terms.floor_weight",
           "skate": "scene_terms.skate_weight", "pace": "scene_terms.pace_weight", "reach": "scene_terms.reach_weight",
+          "jitter": "scene_terms.jitter_weight",
           "clearance_body": "scene_terms.clearance_body_frames",
           "lr": "optim.lr", "lr_critic": "optim.lr_critic"}
 

@@ -320,7 +320,7 @@ def check_scene_terms(cfg: DictConfig) -> None:
     if OmegaConf.select(cfg, "model.scene_terms") is None:
         return
     for key in ("clearance_weight", "floor_weight", "skate_weight", "radius", "judge_weight", "pace_weight",
-                "reach_weight"):
+                "reach_weight", "jitter_weight"):
         get_checked(cfg, f"model.scene_terms.{key}", float, 0)
     get_checked(cfg, "model.scene_terms.margin", float, 0, above=True)
     get_checked(cfg, "model.scene_terms.vertical_scale", float, 0)
