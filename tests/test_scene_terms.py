@@ -263,7 +263,7 @@ def test_reach_is_the_distance_between_sorted_net_displacements_not_path_lengths
     assert float(fake.grad[1, -1, 0]) < 0 and float(fake.grad[:, :-1].abs().sum()) == 0.0, "only the end point pulls"
 
 
-def test_jitter_gap_is_the_distance_between_sorted_per_joint_accelerations():
+def test_jitter_gap_is_the_distance_between_sorted_accelerations_frame_by_frame():
     T, fps, d = 10, 30.0, 0.001
     t = torch.arange(T, dtype=torch.float32)[:, None]
     walk = lambda v: torch.stack([torch.zeros(T, 3), torch.cat([v * t, torch.zeros(T, 2)], 1),  # noqa: E731
@@ -282,6 +282,14 @@ def test_jitter_gap_is_the_distance_between_sorted_per_joint_accelerations():
     assert float((fake.grad * shake).sum()) > 0, "a step against the gradient shakes less"
     assert float(fake.grad[1].abs().sum()) == 0.0 and float(fake.grad[0, :, 2].abs().sum()) == 0.0
     assert float(jitter_gap(fake[:, :2].detach(), real[:, :2], fps)) == 0.0, "no acceleration in 2 frames"
+    # a pop at the first frame is not paid for by stillness later: real, a constant acceleration c;
+    # fake, the same mean acceleration all in the first frame (a kink, straight after it)
+    c, tt = 0.001, t[:, 0]
+    steady, pop = torch.zeros(1, T, 3, 3), torch.zeros(1, T, 3, 3)
+    steady[0, :, 1, 0] = c * tt ** 2 / 2
+    pop[0, :, 1, 0] = (T - 2) * c * (tt - 1).clamp(min=0)
+    gap = float(jitter_gap(pop, steady, fps))  # frame 1: |8c - c|, frames 2-8: |0 - c|; one joint of 3
+    assert abs(gap - (7 + 7) * c * fps ** 2 / (T - 2) / 3) < 1e-4, gap
 
 
 def test_clearance_on_the_path_moves_the_path_not_the_body_and_pace_is_logged(tiny_synth, tmp_path):

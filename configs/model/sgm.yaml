@@ -77,7 +77,7 @@ scene_terms:               # beyond the paper (issue 20, sgm.training.scene_term
   skate_speed: 0.25        # m/s a foot in contact may slide before it costs (sgm-eval's skating threshold)
   pace_weight: 0.0         # > 0: 1-D Wasserstein distance between generated and real mean root speeds along the floor
   reach_weight: 0.0        # > 0: the same between generated and real net displacements along the floor
-  jitter_weight: 0.0       # > 0: per joint, the same between generated and real mean accelerations (the jitter statistic)
+  jitter_weight: 0.0       # > 0: per joint and frame, the same between generated and real acceleration magnitudes
   negatives: 0.0           # share of the scene critics' (proj, context) fakes replaced by real motions of the
                            # same windows turned by a yaw >= negatives_min_yaw about the start root
   negatives_min_yaw: 90.0  # degrees

@@ -25,11 +25,13 @@ condition depth map (``sgm.data.ground``), and the gravity-aligned trajectory fr
   along the floor (start root to the last frame's root): a path can keep the data's speed and
   still go nowhere by turning back (round 7: speed 0.39 m/s as the data's, displacement 0.46 m
   against 0.82).
-* **jitter** (``jitter_gap``): per joint, the same 1-D distance between the generated and the
-  real motions' mean joint acceleration (the ``jitter`` statistic's per-joint parts, m/s^2,
-  ``sgm.metrics.motion_stats.acceleration`` of the root-relative joints, frame 0 the initial
-  pose), averaged over joints. Not a smoothing prior: a motion as still as the data's costs
-  nothing more when it is stiller, and the data's shake is the target. Round 24: with the
+* **jitter** (``jitter_gap``): per joint and frame, the 1-D distance between the generated and
+  the real motions' acceleration magnitudes (m/s^2, ``sgm.metrics.motion_stats.acceleration``
+  of the root-relative joints, whose mean is the ``jitter`` statistic; frame 0 the initial
+  pose), averaged over joints and frames. Not a smoothing prior: the data's own shake is the
+  target, and each frame is matched on its own, so that a pop at the start (the generated first
+  frame jumps from the initial pose: 14-18x the data's acceleration there, round 27) is not paid
+  for by a stiller walk later, which matching each motion's mean did. Round 24: with the
   per-frame pose critic (it reads single poses, so it cannot see a shake) the wrists shook 1.5x
   the data's as the scene schedule moved the motion.
 * **floor**: the lowest joint of each frame should sit ``[low, high]`` metres above the floor
@@ -176,13 +178,14 @@ def pace(fake_traj: Tensor, real_traj: Tensor, floor: Tensor, fps: float) -> Ten
 
 
 def jitter_gap(fake_poses: Tensor, real_poses: Tensor, fps: float) -> Tensor:
-    """Per joint, the 1-D Wasserstein-1 distance (m/s^2) between the per-motion mean accelerations
-    of ``fake_poses`` (N, T, J, 3, root-relative) and ``real_poses`` (N, T, J, 3, the same windows'
-    real ones, one per fake row), averaged over the joints (0 for fewer than 3 frames)."""
+    """Per joint and frame, the 1-D Wasserstein-1 distance (m/s^2) between the acceleration
+    magnitudes of ``fake_poses`` (N, T, J, 3, root-relative) and ``real_poses`` (N, T, J, 3, the
+    same windows' real ones, one per fake row) over the N motions, averaged over frames and
+    joints (0 for fewer than 3 frames)."""
     if fake_poses.shape[1] < 3:
         return fake_poses.sum() * 0.0
-    f = acceleration(fake_poses, fps).mean(1)  # (N, J)
-    r = acceleration(real_poses.to(fake_poses.dtype), fps).mean(1)
+    f = acceleration(fake_poses, fps)  # (N, T - 2, J)
+    r = acceleration(real_poses.to(fake_poses.dtype), fps)
     return (f.sort(0).values - r.sort(0).values).abs().mean()
 
 
