@@ -68,6 +68,8 @@ def test_evaluate_writes_the_table(trained, tiny_synth, tmp_path):
     # an almost untrained generator stretches bones and jitters far more than real motion
     assert gen["quality"]["bone_len_std"] > 100 * gt["quality"]["bone_len_std"]
     assert gen["quality"]["jitter"] > gt["quality"]["jitter"]
+    # the real first frame walks on from the condition pose: its jerk is the data's jitter, not a jump
+    assert 0 < gt["quality"]["start_jerk"] < 3 * gt["quality"]["jitter"] < gen["quality"]["start_jerk"]
     mm = gt["diversity"]["multimodal"]
     assert mm["windows"] == 12 and 0 <= mm["windows_used"] <= 12
     refs = r["references"]
@@ -105,6 +107,10 @@ def test_evaluate_writes_the_table(trained, tiny_synth, tmp_path):
     assert ctl["turned"]["quality"]["jitter"] == pytest.approx(gen["quality"]["jitter"], rel=1e-4)
     assert ctl["turned"]["quality"]["foot_height"] == pytest.approx(gen["quality"]["foot_height"], abs=1e-5)
     assert {"test/turned_exact_collision", "test/other_view_box_collision", "test/turned_nc_ave"} <= set(fm)
+    # a turned sample does not continue its condition pose: no start jerk; another view's sample does
+    assert "start_jerk" not in ctl["turned"]["quality"] and ctl["other_view"]["quality"]["start_jerk"] > 0
+    assert {"test/start_jerk", "test/gt_start_jerk", "test/other_view_start_jerk"} <= set(fm)
+    assert "start jerk (m/s²)" in md
     assert "| model turned by a random yaw (control) |" in md and "another view's image (control)" in md
 
 

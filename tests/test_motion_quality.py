@@ -9,7 +9,7 @@ from sgm.data.datamodule import WindowDataset
 from sgm.data.windows import WindowSpec
 from sgm.geometry import look_at_world2cam, transform_points
 from sgm.metrics.diversity import apd
-from sgm.metrics.motion_quality import below_floor, foot_skating, motion_quality, quality_metrics, summarise
+from sgm.metrics.motion_quality import below_floor, foot_skating, motion_quality, quality_metrics, start_jerk, summarise
 from sgm.metrics.motion_stats import motion_statistics
 from sgm.metrics.multimodal import multimodal_gt_apd, multimodal_sets, pairwise_apd
 from sgm.metrics.scene_geometry import WindowGeometry, floor_plane_from_world2cam, heights_above_floor
@@ -119,6 +119,25 @@ def test_bone_length_spread_hand_computed_and_jitter_reused():
     st = motion_statistics(m, "GTA19", FPS)
     assert q["jitter"].item() == st["jitter"].item() > 0  # reused, not recomputed differently
     assert motion_quality(to_cam(standing(T))[None], "GTA19", FPS)["bone_len_std"].item() < 1e-9
+
+
+def test_start_jerk_sees_a_first_frame_that_jumps_from_the_condition_pose():
+    T = 12
+    w = standing(T + 1)  # frame 0 is the condition pose
+    w = w + np.arange(T + 1)[:, None, None] * np.array([0.02, 0.0, 0.0])  # the whole body walks along x
+    m, x0 = to_cam(w[1:])[None], to_cam(w[:1])
+    q = motion_quality(m, "GTA19", FPS, floor_for(1), start=x0)
+    assert q["start_jerk"].item() < 1e-6, "a body that walks on from its condition pose"
+    assert "start_jerk" not in motion_quality(m, "GTA19", FPS, floor_for(1)), "no frame 0, no value"
+    head = GTA19.index("head")
+    jumped = w.copy()
+    jumped[1:, head] += np.array([0.0, 0.0, 0.03])  # from frame 1 on the head sits 3 cm higher
+    # |x2 - 2 x1 + x0| of the head is 3 cm at frame 1, the other joints' 0; jitter (frames 1..T) misses it
+    got = start_jerk(to_cam(jumped[1:])[None], to_cam(jumped[:1]), "GTA19", FPS).item()
+    assert got == pytest.approx(0.03 * FPS ** 2 / GTA19.num_joints, rel=1e-6)
+    assert motion_quality(to_cam(jumped[1:])[None], "GTA19", FPS)["jitter"].item() < 1e-6
+    with pytest.raises(ValueError, match="start must be"):
+        start_jerk(m, x0[:, :5], "GTA19", FPS)
 
 
 def test_quality_metrics_with_geometry_rows():

@@ -269,8 +269,10 @@ def test_recipe_trains_with_every_option_and_keeps_numbered_checkpoints(tiny_syn
     assert (ck / "batch_000002.ckpt").is_file() and (ck / "batch_000004.ckpt").is_file()
     hist = json.loads((tmp_path / "run" / "result.json").read_text())["val_history"]
     assert [h["batch"] for h in hist] == [2, 4]
-    for key in ("fid_ave", "nc_ave", "jitter", "bone_spread", "traj_std_last", "apd", "gt_nc_ave"):
+    for key in ("fid_ave", "nc_ave", "jitter", "start_jerk", "bone_spread", "traj_std_last", "apd", "gt_nc_ave",
+                "gt_start_jerk"):
         assert key in hist[-1]
+    assert 0 < hist[-1]["gt_start_jerk"] < 3 * hist[-1]["gt_jitter"]  # the data's first frame walks on
     assert hist[-1]["bone_spread"] < 1e-4  # FK: constant bones
     assert hist[-1]["gt_nc_ave"] == 1.0 and 0.0 <= hist[-1]["nc_ave"] <= 1.0
     from sgm.eval import load_model

@@ -103,6 +103,7 @@ COLUMNS: dict[str, Column] = {c.key: c for c in [
     Column("skating", "skating", 3, "lower", _path("quality", "skating"), EVERY, arrow=True),
     Column("starts_forward", "starts forwards", 2, None, _path("quality", "starts_forward"), EVERY),
     Column("jitter", "jitter (m/s²)", 2, None, _path("quality", "jitter"), EVERY),
+    Column("start_jerk", "start jerk (m/s²)", 1, None, _path("quality", "start_jerk"), EVERY),
     Column("bone_spread", "bone spread (mm)", 1, "lower", _path("quality", "bone_len_std"), EVERY, scale=1000.0),
     Column("traj_std_last", "traj std last (m)", 2, "higher", _traj_std_last),
     Column("apd", "APD (m)", 3, None, _path("diversity", "apd")),
@@ -145,7 +146,7 @@ def paper_columns(radii: Iterable[float | str]) -> list[Column]:
 #: What a viewer of the motions notices (sweep report), beside the paper's columns; the control
 #: columns say whether the row's collisions depend on the scene it was given.
 QUALITY = ("exact_collision", "turned_box_collision", "other_view_box_collision", "box_collision", "below_floor",
-           "foot_height", "skating", "starts_forward", "jitter", "bone_spread", "traj_std_last")
+           "foot_height", "skating", "starts_forward", "jitter", "start_jerk", "bone_spread", "traj_std_last")
 #: Metrics with sequence-bootstrap replicates (intervals and claims).
 INTERVALS = ("fid_short", "fid_mid", "fid_long", "fid_ave", "nc_ave", "exact_collision", "box_collision")
 
@@ -228,7 +229,7 @@ _EVAL_QUALITY: list[tuple[str, str | None, str | None]] = [
     ("below floor", "below_floor", "below_floor"), ("lowest sole (m)", "foot_height", "foot_height"),
     ("skating", "skating", "skating"), ("starts forwards", "starts_forward", "starts_forward"),
     ("bone spread (mm)", "bone_spread", "bone_spread"),
-    ("jitter (m/s²)", "jitter", "jitter"), ("APD (m)", "apd", None),
+    ("jitter (m/s²)", "jitter", "jitter"), ("start jerk (m/s²)", "start_jerk", "start_jerk"), ("APD (m)", "apd", None),
 ]
 
 

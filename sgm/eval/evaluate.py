@@ -316,13 +316,15 @@ def _evaluate_split(cfg: DictConfig, model: SGMModule, ds: WindowDataset, idx: l
         pending.append(runner.submit(fid.update, fake_flat, real, refs, mf, B))
         with t("non_collision"):
             nc.update_model(fake_flat, real, clouds, K, mf)
-        quality.update("gen", fake_flat, g.repeat_interleave(K))
-        quality.update("gt", real, g)
+        start = batch["start_root"][:, None] + batch["init_pose"]  # (B, J, 3) frame 0, for the start jerk
+        quality.update("gen", fake_flat, g.repeat_interleave(K), start.repeat_interleave(K, 0))
+        quality.update("gt", real, g, start)
         for r, m in _controls(ctl_rows, model, batch, fake_flat, K, js, idx[s:s + B], seed, sample_seed(seed, s), g,
                               ds, [idx[p] for p in partners[s:s + B]] if partners else None, t).items():
             with t("non_collision_controls"):
                 nc.update_control(r, m, clouds, K, mf)
-            quality.update(r, m, g.repeat_interleave(K))
+            # a turned sample no longer continues its condition pose: no start jerk
+            quality.update(r, m, g.repeat_interleave(K), start.repeat_interleave(K, 0) if r == "other_view" else None)
         for r, m in refs.items():  # float64: a rigid reference keeps exactly 0 jitter / bone spread
             with t("non_collision_references"):
                 nc.update_reference(r, m, clouds, wf)

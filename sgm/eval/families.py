@@ -155,7 +155,7 @@ def merge_nc(parts: list[NonCollisionRatio]) -> NonCollisionRatio:
 
 
 class QualityFamily:
-    """What a viewer sees, per row: per-motion skating, below floor, bone spread, jitter
+    """What a viewer sees, per row: per-motion skating, below floor, bone spread, jitter, start jerk
     (``motion_quality`` with eval.yaml's thresholds) and exact collisions with the stored boxes
     and walls (``exact_collisions``)."""
 
@@ -164,9 +164,11 @@ class QualityFamily:
         self.per: dict[str, list[dict[str, torch.Tensor]]] = {}
         self.col: dict[str, list[dict[str, torch.Tensor]]] = {}
 
-    def update(self, row: str, motions: torch.Tensor, geom: WindowGeometry) -> None:
+    def update(self, row: str, motions: torch.Tensor, geom: WindowGeometry, start: torch.Tensor | None = None) -> None:
+        """``start`` (N, J, 3): the motions' frame-0 poses, for ``start_jerk`` (None: a row whose
+        first frame does not continue the condition pose, e.g. a turned one)."""
         with self.timer("quality"):
-            per = motion_quality(motions, self.js, self.fps, geom.floor, **thresholds(self.q))
+            per = motion_quality(motions, self.js, self.fps, geom.floor, start=start, **thresholds(self.q))
         with self.timer("exact_collision"):
             col = exact_collisions(motions, self.js, geom, radius_m=float(self.q["bone_radius_m"]))
         self.per.setdefault(row, []).append(per)

@@ -36,6 +36,12 @@ NaN for a motion that moves less than 15 cm in them; its mean is the share of th
 that walk the way they face (0.92 for the synthetic data's validation windows; 0.25 for paths
 drawn without regard to the body).
 
+Start jerk (``start_jerk``): the jitter of the first generated frame, which ``jitter`` (frames
+1..T) leaves out: the mean over root-relative joints of |X_2 - 2 X_1 + X_0| (m/s^2), X_0 the
+condition pose. A generator whose first frame jumps from the initial pose shows it here and
+nowhere else (the synthetic data: ~1.2, as its other frames; round 27 of
+docs/results/scene_probes.md found 14-18x that). Computed where the caller gives the frame-0 pose.
+
 Bone-length spread and jitter come from ``sgm.metrics.motion_stats.motion_statistics``
 (``bone_len_std``: std over time of each bone's length (unbiased), mean over bones, metres;
 ``jitter``: mean |second difference| of root-relative joints, m/s^2).
@@ -50,13 +56,13 @@ import torch
 from torch import Tensor
 
 from sgm.metrics.heading import horizontal, starts_forward
-from sgm.metrics.motion_stats import motion_statistics
+from sgm.metrics.motion_stats import acceleration, motion_statistics
 from sgm.metrics.scene_geometry import heights_above_floor
 from sgm.skeleton import get_joint_set
 
 __all__ = [
     "ANKLE_OFFSET_M", "CONTACT_HEIGHT_M", "SKATING_SPEED_M_S", "SUPPORT_TIE_M", "BELOW_FLOOR_TOL_M", "FOOT_JOINTS",
-    "foot_joints", "foot_skating", "below_floor", "foot_height", "motion_quality", "summarise", "quality_metrics", "thresholds",
+    "foot_joints", "foot_skating", "below_floor", "foot_height", "start_jerk", "motion_quality", "summarise", "quality_metrics", "thresholds",
 ]
 
 #: Height of the ankle joint above the sole (m): subtracted from ankle heights.
@@ -139,14 +145,27 @@ def foot_height(motions, joint_set: str, floor, ankle_offset_m: float = ANKLE_OF
     return torch.where(torch.isfinite(f).all(dim=1), out, torch.full_like(out, float("nan")))
 
 
+def start_jerk(motions, start, joint_set: str, fps: float) -> Tensor:
+    """(N,) the mean over root-relative joints of |X_2 - 2 X_1 + X_0| * fps^2 (m/s^2): ``motions``
+    (N, T >= 2, J, 3) frames 1..T, ``start`` (N, J, 3) frame 0, absolute camera-frame joints."""
+    m, x0 = _f64(motions), _f64(start)
+    if m.ndim != 4 or m.shape[1] < 2 or tuple(x0.shape) != (m.shape[0],) + tuple(m.shape[2:]):
+        raise ValueError(f"start must be (N, J, 3) for motions (N, T >= 2, J, 3), got {tuple(x0.shape)} "
+                         f"and {tuple(m.shape)}")
+    root = get_joint_set(joint_set).root
+    x = torch.cat([x0[:, None], m[:, :2]], 1)
+    return acceleration(x - x[:, :, root : root + 1], fps)[:, 0].mean(-1)
+
+
 def motion_quality(motions, joint_set: str, fps: float, floor=None, *, contact_height_m: float = CONTACT_HEIGHT_M,
                    ankle_offset_m: float = ANKLE_OFFSET_M, speed_threshold_m_s: float = SKATING_SPEED_M_S,
-                   support_tie_m: float = SUPPORT_TIE_M, below_floor_tol_m: float = BELOW_FLOOR_TOL_M
-                   ) -> dict[str, Tensor]:
+                   support_tie_m: float = SUPPORT_TIE_M, below_floor_tol_m: float = BELOW_FLOOR_TOL_M,
+                   start=None) -> dict[str, Tensor]:
     """Per-motion (N,) float64: ``skating`` (supporting foot), ``skating_any`` (any foot in
     contact), ``below_floor``, ``foot_height``, ``starts_forward`` (``sgm.metrics.heading``; NaN too
     for a motion that does not move) — NaN without a floor (``floor=None`` or NaN rows) — and
-    ``bone_len_std`` (m), ``jitter`` (m/s^2) from ``motion_statistics``."""
+    ``bone_len_std`` (m), ``jitter`` (m/s^2) from ``motion_statistics``; with ``start`` (N, J, 3),
+    the frame-0 poses, also ``start_jerk`` (m/s^2)."""
     m, f = _check(motions, floor)
     st = motion_statistics(m, joint_set, fps)
     kw = dict(contact_height_m=contact_height_m, ankle_offset_m=ankle_offset_m, speed_threshold_m_s=speed_threshold_m_s)
@@ -159,8 +178,11 @@ def motion_quality(motions, joint_set: str, fps: float, floor=None, *, contact_h
         bf = below_floor(m, f, below_floor_tol_m)
         fh = foot_height(m, joint_set, f, ankle_offset_m)
         fw = starts_forward(m, f[:, :3] / f[:, :3].norm(dim=-1, keepdim=True), get_joint_set(joint_set))
-    return {"skating": sk, "skating_any": ska, "below_floor": bf, "foot_height": fh, "starts_forward": fw,
-            "bone_len_std": st["bone_len_std"], "jitter": st["jitter"]}
+    out = {"skating": sk, "skating_any": ska, "below_floor": bf, "foot_height": fh, "starts_forward": fw,
+           "bone_len_std": st["bone_len_std"], "jitter": st["jitter"]}
+    if start is not None:
+        out["start_jerk"] = start_jerk(m, start, joint_set, fps)
+    return out
 
 
 def summarise(per_motion: Mapping[str, Tensor]) -> dict[str, float | int | None]:
@@ -198,7 +220,8 @@ def quality_metrics(motions, joint_set: str, fps: float, geometry=None, *, radiu
 
     motions: (N, T, J, 3) camera-frame joints; geometry: a ``WindowGeometry`` with one row per
     motion (``WindowGeometry.from_dataset(val_set, batch["index"]).repeat_interleave(K)``) or
-    None; kwargs: the thresholds of ``motion_quality``; radius_m: the capsule radius
+    None; kwargs: the thresholds of ``motion_quality`` and its ``start`` (the frame-0 poses, for
+    ``start_jerk``); radius_m: the capsule radius
     (default ``exact_collision.BONE_RADIUS_M``).
     """
     from sgm.metrics.exact_collision import BONE_RADIUS_M, exact_collisions, summarise_collisions

@@ -73,6 +73,8 @@ class QuickEval(L.Callback):
         from sgm.metrics.scene_geometry import WindowGeometry
 
         self._geometry = WindowGeometry.from_dataset(ds, idx)
+        # each window's frame-0 pose (absolute), for the first generated frame's jerk
+        self._starts = torch.cat([b["start_root"][:, None] + b["init_pose"] for b in self._batches]).float()
         self._fid_ref = None
         if self.bundle_path is not None and self.bundle_path.is_file():
             from sgm.metrics.erd import load_erd_bundle
@@ -86,7 +88,7 @@ class QuickEval(L.Callback):
                      self.bundle_path)
         reals = torch.cat([self._real(pl_module, b) for b in self._batches])
         self._gt = {f"gt_{k}": v for k, v in self._scores(pl_module, reals, reals[:, None], self._clouds()).items()
-                    if k in ("fid_ave", "nc_ave", "jitter", "bone_spread", "skating", "below_floor",
+                    if k in ("fid_ave", "nc_ave", "jitter", "start_jerk", "bone_spread", "skating", "below_floor",
                              "foot_height", "starts_forward", "exact_collision", "box_collision")}
 
     def _clouds(self) -> list[np.ndarray]:
@@ -115,9 +117,10 @@ class QuickEval(L.Callback):
         from sgm.metrics.motion_quality import thresholds
 
         kw = {} if self.quality is None else {**thresholds(self.quality), "radius_m": float(self.quality["bone_radius_m"])}
-        q = quality_metrics(first, pl_module.js.name, pl_module.fps, self._geometry, **kw)
+        q = quality_metrics(first, pl_module.js.name, pl_module.fps, self._geometry, start=self._starts, **kw)
         out["jitter"], out["bone_spread"] = q["jitter"], q["bone_len_std"]
-        for k in ("skating", "below_floor", "foot_height", "starts_forward", "exact_collision", "box_collision"):
+        for k in ("start_jerk", "skating", "below_floor", "foot_height", "starts_forward", "exact_collision",
+                  "box_collision"):
             if k in q:  # absent where the data has no floor / geometry
                 out[k] = q[k]
         if samples.shape[1] > 1:
