@@ -118,7 +118,7 @@ def test_quality_table_layout():
     r = {"generated": {"name": "m", "motion_fid": {"ave": 12.34}, "motion_fid_k1": {"ave": 15.0},
                        "non_collision": {"mean": 0.9}, "diversity": {"apd": 2.5},
                        "quality": {"skating": 0.1, "below_floor": 0.2, "bone_len_std": 0.0123, "jitter": 3.456,
-                                   "foot_height": 0.0314, "starts_forward": 0.357},
+                                   "start_jerk": 21.74, "foot_height": 0.0314, "starts_forward": 0.357},
                        "scene_collision": {"rate": 0.25, "box_rate": 0.125}},
          "gt": {"name": "GT", "motion_fid": {"ave": 1.0}, "non_collision": {"mean": 1.0},
                 "diversity": {"multimodal": {"apd": 1.5, "windows_used": 7}},
@@ -127,9 +127,9 @@ def test_quality_table_layout():
          "references": {"standing_still": {"name": "standing still", "motion_fid": None, "non_collision": None,
                                            "quality": {}, "scene_collision": None}}}
     md = quality_table(r).splitlines()
-    assert md[2] == "| m | 12.3 | 15.0 | 0.900 | 0.250 | 0.125 | 0.200 | 0.031 | 0.100 | 0.36 | 12.3 | 3.46 | 2.500 |"
-    assert md[3] == "| GT | - | 1.0 | 1.000 | - | - | - | - | - | - | 0.0 | 1.00 | 1.500 (multimodal GT, 7 windows) |"
-    assert md[4] == "| standing still | - | - | - | - | - | - | - | - | - | - | - | - |"
+    assert md[2] == "| m | 12.3 | 15.0 | 0.900 | 0.250 | 0.125 | 0.200 | 0.031 | 0.100 | 0.36 | 12.3 | 3.46 | 21.7 | 2.500 |"
+    assert md[3] == "| GT | - | 1.0 | 1.000 | - | - | - | - | - | - | 0.0 | 1.00 | - | 1.500 (multimodal GT, 7 windows) |"
+    assert md[4] == "| standing still | - | - | - | - | - | - | - | - | - | - | - | - | - |"
 
 
 def test_select_motions_equals_direct_features(tiny_erd):
