@@ -248,15 +248,15 @@ def _model_rows_replicates(row: str, nc: CollisionFamily, quality: QualityFamily
 
 def bootstrap(fid: FidFamily, fid_results: dict[str, Any], nc: CollisionFamily, quality: QualityFamily,
               folds: torch.Tensor, F: int, K: int, settings: dict[str, Any], seed: int) -> dict[str, Any]:
-    """Sequence-bootstrap replicates (``sgm.metrics.bootstrap``: ``F`` folds of whole test
-    sequences) of the generated row's Motion FID (short / mid / long / ave), mean non-collision
+    """Sequence-bootstrap replicates (``sgm.metrics.bootstrap``: ``F`` folds of whole
+    sequences of the split) of the generated row's Motion FID (short / mid / long / ave), mean non-collision
     ratio, exact and box collision rates, and of the control rows' under the same draws (paired
     differences)."""
     R, level = int(settings["replicates"]), float(settings["level"])
     w = bootstrap_weights(F, R, seed)
     reps = fid_replicates(fid.base, fid.folded, w)
     out: dict[str, Any] = {"replicates": R, "folds": F, "seed": seed, "level": level, "unit": "sequence",
-                           "method": "fold bootstrap over test sequences (every window of a sequence in one fold; "
+                           "method": "fold bootstrap over the split's sequences (every window of a sequence in one fold; "
                                      "reference side fixed)"}
     for g in ("short", "mid", "long", "ave"):
         point = fid_results["gen"][g]

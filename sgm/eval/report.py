@@ -52,12 +52,12 @@ def results_markdown(results: dict[str, Any]) -> str:
             bs = r.get("bootstrap")
             if bs:
                 notes.append(f"Intervals: {bs['replicates']} bootstrap replicates over {bs['folds']} folds of whole "
-                             f"test sequences ({bs.get('sequences', '?')} sequences): windows of one sequence overlap, "
+                             f"{split} sequences ({bs.get('sequences', '?')} sequences): windows of one sequence overlap, "
                              f"so they are resampled together.")
             mm = r["gt"].get("diversity", {}).get("multimodal")
             if mm is not None:
                 ms = mm["settings"]
-                notes.append(f"GT APD: real futures of test windows in the same scene starting within "
+                notes.append(f"GT APD: real futures of {split} windows in the same scene starting within "
                              f"{ms['start_radius_m']:g} m and {ms['pose_threshold_m']:g} m mean joint distance "
                              f"(start-aligned), over the {mm['windows_used']} of {mm['windows']} windows with >= 2 "
                              f"(mean set size {mm['mean_futures']:.1f}).")
