@@ -52,6 +52,7 @@
 # but its jitter climbs over the scene schedule to 1.74x / 1.76x the data's (val 500 x 5; the wrists): off.
 # Round 25: nor for the first half only: switched off (or ramped to 0) after batch 800 the body falls apart.
 # Round 26: no single switch of the schedule below carries that jitter; with none switched it climbs 0.3, not 0.7.
+# Round 27: a jitter term beside it (scene_terms.jitter_weight=1 from 800) holds it and the body's FID (val 1.31x GT), but the feet slide.
 # None of rounds 10-22 touches an 800-batch run, so the recipe trains to 1,600 batches on the `views`
 # benchmark (below; `make scene` builds that benchmark and its ERD bundle first):
 #   sgm-train experiment=cpu_budget_scene
