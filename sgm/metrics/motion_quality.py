@@ -40,7 +40,7 @@ Start jerk (``start_jerk``): the jitter of the first generated frame, which ``ji
 1..T) leaves out: the mean over root-relative joints of |X_2 - 2 X_1 + X_0| (m/s^2), X_0 the
 condition pose. A generator whose first frame jumps from the initial pose shows it here and
 nowhere else (the synthetic data: ~1.2, as its other frames; round 27 of
-docs/results/scene_probes.md found 14-18x that). Computed where the caller gives the frame-0 pose.
+docs/results/scene_probes.md found ~20x that). Computed where the caller gives the frame-0 pose.
 
 Bone-length spread and jitter come from ``sgm.metrics.motion_stats.motion_statistics``
 (``bone_len_std``: std over time of each bone's length (unbiased), mean over bones, metres;

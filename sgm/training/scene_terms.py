@@ -30,7 +30,7 @@ condition depth map (``sgm.data.ground``), and the gravity-aligned trajectory fr
   of the root-relative joints, whose mean is the ``jitter`` statistic; frame 0 the initial
   pose), averaged over joints and frames. Not a smoothing prior: the data's own shake is the
   target, and each frame is matched on its own, so that a pop at the start (the generated first
-  frame jumps from the initial pose: 14-18x the data's acceleration there, round 27) is not paid
+  frame jumps from the initial pose: ~20x the data's acceleration there, round 27) is not paid
   for by a stiller walk later, which matching each motion's mean did. Round 24: with the
   per-frame pose critic (it reads single poses, so it cannot see a shake) the wrists shook 1.5x
   the data's as the scene schedule moved the motion.
