@@ -162,9 +162,10 @@ def floor_reach(traj: Tensor, floor: Tensor) -> Tensor:
     return torch.sqrt((dh * dh).sum(-1) + 1e-8)
 
 
-def _w1(f: Tensor, r: Tensor) -> Tensor:
-    """1-D Wasserstein-1 distance between two equal-size samples: sorted, paired, mean |diff|."""
-    return (f.sort().values - r.sort().values).abs().mean()
+def _w1(f: Tensor, r: Tensor, dim: int = -1) -> Tensor:
+    """1-D Wasserstein-1 distance between two equal-size samples along ``dim`` (one per position of
+    the other axes): sorted, paired, mean |diff| over all of them."""
+    return (f.sort(dim).values - r.sort(dim).values).abs().mean()
 
 
 def pace(fake_traj: Tensor, real_traj: Tensor, floor: Tensor, fps: float) -> Tensor:
@@ -186,7 +187,7 @@ def jitter_gap(fake_poses: Tensor, real_poses: Tensor, fps: float) -> Tensor:
         return fake_poses.sum() * 0.0
     f = acceleration(fake_poses, fps)  # (N, T - 2, J)
     r = acceleration(real_poses.to(fake_poses.dtype), fps)
-    return (f.sort(0).values - r.sort(0).values).abs().mean()
+    return _w1(f, r, dim=0)
 
 
 def reach(fake_traj: Tensor, real_traj: Tensor, floor: Tensor) -> Tensor:
